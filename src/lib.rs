@@ -11,6 +11,8 @@
 pub mod client;
 #[cfg(feature = "layer")]
 pub mod delta;
+#[cfg(feature = "lod")]
+pub mod lod;
 pub mod negotiate;
 #[cfg(feature = "layer")]
 pub mod store;

@@ -3,6 +3,9 @@
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
 
+mod bench;
+mod lod;
+mod serve;
 mod vcdiff;
 
 /// Delta-encoded HTTP: RFC 3229 deltas, VCDIFF, shared dictionaries, 3D levels of detail.
@@ -18,12 +21,23 @@ enum Command {
     /// Encode or decode VCDIFF (RFC 3284) deltas.
     #[command(subcommand)]
     Vcdiff(vcdiff::VcdiffCommand),
+    /// Serve 3D models' levels of detail over HTTP, with RFC 3229 deltas between LODs.
+    Serve(serve::ServeArgs),
+    /// Build discrete LOD directories and MPDs from meshes.
+    #[command(subcommand)]
+    Lod(lod::LodCommand),
+    /// Measure what LOD delivery costs, byte for byte.
+    #[command(subcommand)]
+    Bench(bench::BenchCommand),
 }
 
 pub(crate) fn run() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Vcdiff(cmd) => vcdiff::run(cmd),
+        Command::Serve(args) => serve::run(args),
+        Command::Lod(cmd) => lod::run(cmd),
+        Command::Bench(cmd) => bench::run(cmd),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -26,4 +26,5 @@ mod list;
 pub use etag::{EntityTag, IfNoneMatch};
 pub use im::{AcceptIm, InstanceManipulation};
 pub use list::ListLimits;
+#[cfg(feature = "layer")]
 pub(crate) use list::trim_ows as trim;

@@ -1,0 +1,319 @@
+//! `tower-delta bench lod`: what delivering a model's LODs costs, byte for byte.
+//!
+//! Reproduces the thesis' results table: for each step of a client walking up the LODs, the
+//! bytes of the full X3D, of gzip and brotli of it (the peers: what a server without deltas
+//! sends), of our VCDIFF delta and of the delta gzipped (`A-IM: vcdiff, gzip`), and the
+//! attribute-only variant (the `point` and `coordIndex` texts delta-coded separately).
+
+use std::io::Write as _;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use clap::{Args, Subcommand};
+use tower_delta::lod::distance;
+use tower_delta::lod::model::{LoadOptions, Lod, Model};
+use tower_delta::lod::x3d::{self, GeometryKind};
+use tower_delta::vcdiff::Encoder;
+
+#[derive(Debug, Subcommand)]
+pub(crate) enum BenchCommand {
+    /// Bytes per LOD step for discrete (as made and aligned) and continuous LODs.
+    Lod(LodArgs),
+}
+
+#[derive(Debug, Args)]
+pub(crate) struct LodArgs {
+    /// Models: a directory of discrete LOD files (or one holding a `dlod/` directory; its
+    /// highest LOD is also the source of the continuous LODs), or one mesh file (continuous
+    /// only).
+    #[arg(required = true)]
+    paths: Vec<PathBuf>,
+    /// Print JSON instead of Markdown tables.
+    #[arg(long)]
+    json: bool,
+    /// VCDIFF encoder level, 1 to 9.
+    #[arg(long, default_value_t = 9, value_parser = clap::value_parser!(u8).range(1..=9))]
+    level: u8,
+    /// Skip the geometric error (Hausdorff distance) columns, which take a few seconds per model.
+    #[arg(long)]
+    no_error: bool,
+}
+
+pub(crate) fn run(command: BenchCommand) -> Result<(), String> {
+    match command {
+        BenchCommand::Lod(args) => bench_lod(&args),
+    }
+}
+
+#[derive(Clone, Debug, serde::Serialize)]
+struct Step {
+    from: Option<String>,
+    to: String,
+    full: usize,
+    gzip: usize,
+    brotli: usize,
+    vcdiff: Option<usize>,
+    vcdiff_gzip: Option<usize>,
+    attributes_vcdiff_gzip: Option<usize>,
+}
+
+impl Step {
+    /// What the step costs a client: the delta gzipped, or for the first load brotli of the file.
+    fn sent(&self) -> usize {
+        self.vcdiff_gzip.unwrap_or(self.brotli)
+    }
+}
+
+#[derive(Debug, serde::Serialize)]
+struct LodRow {
+    id: String,
+    faces: usize,
+    vertices: usize,
+    bytes: usize,
+    /// Hausdorff distance to the highest LOD, % of its bounding-box diagonal.
+    hausdorff_max_percent: Option<f64>,
+    hausdorff_mean_percent: Option<f64>,
+}
+
+#[derive(Debug, serde::Serialize)]
+struct Variant {
+    name: String,
+    lods: Vec<LodRow>,
+    steps: Vec<Step>,
+    /// Σ vcdiff+gzip of the consecutive steps ÷ Σ bytes of their targets, %.
+    chain_percent: f64,
+    /// The same chain sent as brotli of each target, %.
+    chain_brotli_percent: f64,
+    /// The same chain sent as gzip of each target, %.
+    chain_gzip_percent: f64,
+    /// (brotli of the first LOD + Σ consecutive steps) ÷ brotli of the highest LOD.
+    progressive_overhead: f64,
+    build_ms: Option<u128>,
+    extract_ms: Option<f64>,
+}
+
+#[derive(Debug, serde::Serialize)]
+struct Report {
+    model: String,
+    variants: Vec<Variant>,
+}
+
+fn bench_lod(args: &LodArgs) -> Result<(), String> {
+    let mut reports = Vec::new();
+    for path in &args.paths {
+        let report = bench_model(path, args)?;
+        if !args.json {
+            print_markdown(&report);
+        }
+        reports.push(report);
+    }
+    if args.json {
+        let text = serde_json::to_string_pretty(&reports).map_err(|e| e.to_string())?;
+        println!("{text}");
+    }
+    Ok(())
+}
+
+fn bench_model(path: &Path, args: &LodArgs) -> Result<Report, String> {
+    let name = path.file_stem().and_then(|s| s.to_str()).unwrap_or("model").to_owned();
+    let dlod_dir =
+        if path.join("dlod").is_dir() { Some(path.join("dlod")) } else { path.is_dir().then(|| path.to_owned()) };
+    let mut variants = Vec::new();
+    let mut clod_source: Option<PathBuf> = if path.is_file() { Some(path.to_owned()) } else { None };
+    let mut ratios = tower_delta::lod::model::DEFAULT_RATIOS.to_vec();
+    if let Some(dir) = &dlod_dir {
+        let raw = Model::discrete_dir(&name, dir, &LoadOptions { align: false, ..LoadOptions::default() })
+            .map_err(|e| e.to_string())?;
+        let aligned = Model::discrete_dir(&name, dir, &LoadOptions::default()).map_err(|e| e.to_string())?;
+        variants.push(variant("DLOD as made", &raw, args, None));
+        variants.push(variant("DLOD aligned", &aligned, args, None));
+        if let Some(highest) = raw.lods().last() {
+            let full = highest.faces as f64;
+            ratios = raw.lods().iter().map(|l| l.faces as f64 / full).collect();
+            clod_source = highest.file.as_ref().map(|f| dir.join(f));
+        }
+    }
+    if let Some(source) = clod_source {
+        let options = LoadOptions { ratios, ..LoadOptions::default() };
+        let started = Instant::now();
+        let model = Model::load(&name, &source, &options).map_err(|e| e.to_string())?;
+        let build_ms = started.elapsed().as_millis();
+        // Cutting a fresh ratio (not one of the listed LODs, which are already cut).
+        let started = Instant::now();
+        let cuts = 5;
+        for k in 0..cuts {
+            let _ = model.at_ratio(0.31 + 0.13 * f64::from(k));
+        }
+        let extract_ms = started.elapsed().as_secs_f64() * 1000.0 / f64::from(cuts);
+        let mut v = variant("CLOD (progressive mesh)", &model, args, Some(build_ms));
+        v.extract_ms = Some(extract_ms);
+        variants.push(v);
+    }
+    Ok(Report { model: name, variants })
+}
+
+fn variant(name: &str, model: &Model, args: &LodArgs, build_ms: Option<u128>) -> Variant {
+    let lods = model.lods();
+    let encoder = Encoder::new().level(args.level);
+    let highest = lods.last();
+    let lod_rows = lods
+        .iter()
+        .map(|l| {
+            let error = match (args.no_error, highest) {
+                (false, Some(h)) => {
+                    let a = concat(h);
+                    let d = distance::hausdorff(&a, &concat(l));
+                    Some((100.0 * d.max / d.diagonal, 100.0 * d.mean / d.diagonal))
+                }
+                _ => None,
+            };
+            LodRow {
+                id: l.id.clone(),
+                faces: l.faces,
+                vertices: l.vertices,
+                bytes: l.x3d.len(),
+                hausdorff_max_percent: error.map(|e| e.0),
+                hausdorff_mean_percent: error.map(|e| e.1),
+            }
+        })
+        .collect();
+    let mut steps = Vec::new();
+    if let Some(first) = lods.first() {
+        steps.push(step(None, first, &encoder));
+    }
+    for pair in lods.windows(2) {
+        steps.push(step(Some(&pair[0]), &pair[1], &encoder));
+    }
+    if lods.len() > 2 {
+        steps.push(step(lods.first(), &lods[lods.len() - 1], &encoder));
+    }
+    let chain: Vec<&Step> = steps.iter().skip(1).take(lods.len().saturating_sub(1)).collect();
+    let target_bytes: usize = chain.iter().map(|s| s.full).sum();
+    let percent = |f: &dyn Fn(&Step) -> usize| {
+        100.0 * chain.iter().map(|s| f(s)).sum::<usize>() as f64 / target_bytes.max(1) as f64
+    };
+    let first = steps.first().map_or(0, Step::sent);
+    let progressive_overhead = (first + chain.iter().map(|s| s.sent()).sum::<usize>()) as f64
+        / highest.map_or(1, |h| brotli(h.x3d.as_bytes()).len().max(1)) as f64;
+    Variant {
+        name: name.to_owned(),
+        lods: lod_rows,
+        chain_percent: percent(&|s: &Step| s.sent()),
+        chain_brotli_percent: percent(&|s: &Step| s.brotli),
+        chain_gzip_percent: percent(&|s: &Step| s.gzip),
+        progressive_overhead,
+        steps,
+        build_ms,
+        extract_ms: None,
+    }
+}
+
+fn concat(lod: &Lod) -> tower_delta::lod::Mesh {
+    let mut all = tower_delta::lod::Mesh::new();
+    for m in &lod.meshes {
+        let offset = all.vertex_count() as u32;
+        for &p in m.positions() {
+            all.push_vertex(p);
+        }
+        for f in m.faces() {
+            let corners: Vec<u32> = f.iter().map(|&i| i + offset).collect();
+            all.push_face(&corners);
+        }
+    }
+    all
+}
+
+fn step(from: Option<&std::sync::Arc<Lod>>, to: &Lod, encoder: &Encoder) -> Step {
+    let target = to.x3d.as_bytes();
+    let (vcdiff, vcdiff_gzip, attributes) = match from {
+        Some(from) => {
+            let delta = encoder.encode(from.x3d.as_bytes(), target);
+            let attributes = attribute_texts(from)
+                .iter()
+                .zip(attribute_texts(to).iter())
+                .map(|(a, b)| gzip(&encoder.encode(a.as_bytes(), b.as_bytes())).len())
+                .sum();
+            (Some(delta.len()), Some(gzip(&delta).len()), Some(attributes))
+        }
+        None => (None, None, None),
+    };
+    Step {
+        from: from.map(|f| f.id.clone()),
+        to: to.id.clone(),
+        full: target.len(),
+        gzip: gzip(target).len(),
+        brotli: brotli(target).len(),
+        vcdiff,
+        vcdiff_gzip,
+        attributes_vcdiff_gzip: attributes,
+    }
+}
+
+/// The `point` and `coordIndex` texts of a LOD, as its X3D carries them.
+fn attribute_texts(lod: &Lod) -> [String; 2] {
+    let mut points = String::new();
+    let mut indices = String::new();
+    let format = x3d::Document::parse(&lod.x3d, &x3d::Limits::default()).map(|d| d.number_format()).unwrap_or_default();
+    for m in &lod.meshes {
+        indices.push_str(&x3d::index_text(m, GeometryKind::FaceSet));
+        points.push_str(&x3d::point_text(m.positions(), format));
+    }
+    [points, indices]
+}
+
+fn gzip(data: &[u8]) -> Vec<u8> {
+    let mut encoder = flate2::write::GzEncoder::new(Vec::new(), flate2::Compression::best());
+    let _ = encoder.write_all(data);
+    encoder.finish().unwrap_or_default()
+}
+
+fn brotli(data: &[u8]) -> Vec<u8> {
+    let mut out = Vec::new();
+    let params = brotli::enc::BrotliEncoderParams { quality: 11, lgwin: 24, ..Default::default() };
+    let _ = brotli::BrotliCompress(&mut &data[..], &mut out, &params);
+    out
+}
+
+fn print_markdown(report: &Report) {
+    println!("## {}\n", report.model);
+    for v in &report.variants {
+        println!("### {}\n", v.name);
+        if let (Some(b), Some(e)) = (v.build_ms, v.extract_ms) {
+            println!("Progressive mesh built in {b} ms; a LOD cut on request in {e:.1} ms.\n");
+        }
+        println!("| LOD | faces | vertices | X3D bytes | Hausdorff max / mean (% of diagonal) |");
+        println!("|---|---:|---:|---:|---:|");
+        for l in &v.lods {
+            let error = match (l.hausdorff_max_percent, l.hausdorff_mean_percent) {
+                (Some(m), Some(a)) => format!("{m:.3} / {a:.4}"),
+                _ => "–".into(),
+            };
+            println!("| {} | {} | {} | {} | {} |", l.id, l.faces, l.vertices, l.bytes, error);
+        }
+        println!();
+        println!("| step | full X3D | gzip | brotli | vcdiff | vcdiff+gzip | attributes vcdiff+gzip | saved vs full |");
+        println!("|---|---:|---:|---:|---:|---:|---:|---:|");
+        for s in &v.steps {
+            let label = match &s.from {
+                Some(f) => format!("{f} → {}", s.to),
+                None => format!("first load {}", s.to),
+            };
+            let opt = |x: Option<usize>| x.map_or("–".to_owned(), |x| x.to_string());
+            println!(
+                "| {label} | {} | {} | {} | {} | {} | {} | {:.1} % |",
+                s.full,
+                s.gzip,
+                s.brotli,
+                opt(s.vcdiff),
+                opt(s.vcdiff_gzip),
+                opt(s.attributes_vcdiff_gzip),
+                100.0 * (1.0 - s.sent() as f64 / s.full as f64)
+            );
+        }
+        println!();
+        println!(
+            "Chain (consecutive steps), as % of the target files' bytes: vcdiff+gzip **{:.1} %**, brotli of each file {:.1} %, gzip {:.1} %. Progressive overhead (brotli of the first LOD + all steps ÷ brotli of the highest LOD alone): **{:.3}**.\n",
+            v.chain_percent, v.chain_brotli_percent, v.chain_gzip_percent, v.progressive_overhead
+        );
+    }
+}

@@ -1,0 +1,250 @@
+//! Reading a mesh from a file of any of the formats we take: X3D, OBJ (with tobj) and PLY (with
+//! ply-rs), chosen by extension.
+//!
+//! ```no_run
+//! use tower_delta::lod::import::{read_mesh_file, MeshFile};
+//! use tower_delta::lod::x3d::Limits;
+//!
+//! let file: MeshFile = read_mesh_file("bunny.obj".as_ref(), &Limits::default())?;
+//! println!("{} faces", file.mesh.face_count());
+//! # Ok::<(), tower_delta::lod::LodError>(())
+//! ```
+
+use std::io::{BufReader, Read};
+use std::path::Path;
+
+use ply_rs_bw::parser::Parser;
+use ply_rs_bw::ply::{DefaultElement, Property};
+
+use super::number::NumberFormat;
+use super::x3d::{Document, Limits};
+use super::{LodError, Mesh};
+
+/// A mesh read from a file, with what is needed to write it back faithfully.
+#[derive(Clone, Debug)]
+pub struct MeshFile {
+    /// All geometry of the file as one mesh (an X3D document's geometry nodes, an OBJ file's
+    /// objects, concatenated).
+    pub mesh: Mesh,
+    /// The X3D document, when the file was X3D, so LODs can be written back into it.
+    pub document: Option<Document>,
+    /// The number format that prints the file's coordinates exactly.
+    pub format: NumberFormat,
+}
+
+/// The formats [`read_mesh_file`] takes.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum MeshFormat {
+    /// X3D, XML encoding (`.x3d`).
+    X3d,
+    /// Wavefront OBJ (`.obj`).
+    Obj,
+    /// Stanford PLY, ASCII or binary (`.ply`).
+    Ply,
+}
+
+impl MeshFormat {
+    /// The format a file name's extension names, case-insensitively.
+    ///
+    /// ```
+    /// use tower_delta::lod::import::MeshFormat;
+    /// assert_eq!(MeshFormat::of("lod030.X3D".as_ref()), Some(MeshFormat::X3d));
+    /// assert_eq!(MeshFormat::of("notes.txt".as_ref()), None);
+    /// ```
+    pub fn of(path: &Path) -> Option<MeshFormat> {
+        let ext = path.extension()?.to_str()?.to_ascii_lowercase();
+        match ext.as_str() {
+            "x3d" => Some(MeshFormat::X3d),
+            "obj" => Some(MeshFormat::Obj),
+            "ply" => Some(MeshFormat::Ply),
+            _ => None,
+        }
+    }
+}
+
+/// Reads a mesh file; errors name the file.
+///
+/// The file size is checked against `limits.max_bytes` before it is read.
+pub fn read_mesh_file(path: &Path, limits: &Limits) -> Result<MeshFile, LodError> {
+    read(path, limits).map_err(|e| e.in_file(path))
+}
+
+fn read(path: &Path, limits: &Limits) -> Result<MeshFile, LodError> {
+    let format = MeshFormat::of(path)
+        .ok_or_else(|| LodError::UnknownFormat(path.extension().and_then(|e| e.to_str()).unwrap_or("").to_owned()))?;
+    let size = std::fs::metadata(path)?.len();
+    limits.check_bytes("the file", size)?;
+    let mut bytes = Vec::with_capacity(size as usize);
+    // `take` guards against a file that grows between the check and the read.
+    std::fs::File::open(path)?.take(limits.max_bytes + 1).read_to_end(&mut bytes)?;
+    limits.check_bytes("the file", bytes.len() as u64)?;
+    read_mesh_bytes(&bytes, format, limits)
+}
+
+/// Reads a mesh from bytes in the given format (what an upload handler has).
+///
+/// ```
+/// use tower_delta::lod::import::{read_mesh_bytes, MeshFormat};
+/// use tower_delta::lod::x3d::Limits;
+///
+/// let obj = b"v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n";
+/// let file = read_mesh_bytes(obj, MeshFormat::Obj, &Limits::default()).unwrap();
+/// assert_eq!(file.mesh.face(0), &[0, 1, 2]);
+/// ```
+pub fn read_mesh_bytes(bytes: &[u8], format: MeshFormat, limits: &Limits) -> Result<MeshFile, LodError> {
+    limits.check_bytes("the input", bytes.len() as u64)?;
+    let file = match format {
+        MeshFormat::X3d => {
+            let text = std::str::from_utf8(bytes)
+                .map_err(|e| LodError::Xml { position: e.valid_up_to() as u64, message: "not UTF-8".into() })?;
+            let document = Document::parse(text, limits)?;
+            let mesh = concatenate(&document.meshes()?);
+            MeshFile { mesh, format: document.number_format(), document: Some(document) }
+        }
+        MeshFormat::Obj => {
+            let mesh = read_obj(bytes)?;
+            MeshFile { format: NumberFormat::for_values(mesh.positions()), mesh, document: None }
+        }
+        MeshFormat::Ply => {
+            let mesh = read_ply(bytes)?;
+            MeshFile { format: NumberFormat::for_values(mesh.positions()), mesh, document: None }
+        }
+    };
+    check_counts(&file.mesh, limits)?;
+    file.mesh.validate()?;
+    Ok(file)
+}
+
+fn check_counts(mesh: &Mesh, limits: &Limits) -> Result<(), LodError> {
+    if mesh.vertex_count() > limits.max_vertices {
+        return Err(LodError::TooMany { what: "vertices", count: mesh.vertex_count(), limit: limits.max_vertices });
+    }
+    Ok(())
+}
+
+/// One mesh holding all of `meshes`, indices offset.
+pub(crate) fn concatenate(meshes: &[Mesh]) -> Mesh {
+    if let [one] = meshes {
+        return one.clone();
+    }
+    let mut out = Mesh::new();
+    for mesh in meshes {
+        let offset = out.vertex_count() as u32;
+        for &p in mesh.positions() {
+            out.push_vertex(p);
+        }
+        let mut corners = Vec::new();
+        for face in mesh.faces() {
+            corners.clear();
+            corners.extend(face.iter().map(|&i| i + offset));
+            out.push_face(&corners);
+        }
+    }
+    out
+}
+
+fn read_obj(bytes: &[u8]) -> Result<Mesh, LodError> {
+    let mut reader = BufReader::new(bytes);
+    let options = tobj::LoadOptions { triangulate: false, single_index: false, ..Default::default() };
+    // Materials do not change geometry; an OBJ's mtllib is not ours to open.
+    let (models, _materials) = tobj::load_obj_buf(&mut reader, &options, |_| Err(tobj::LoadError::OpenFileFailed))
+        .map_err(|e| LodError::Obj(e.to_string()))?;
+    let mut meshes = Vec::with_capacity(models.len());
+    for model in models {
+        let m = model.mesh;
+        if m.positions.len() % 3 != 0 {
+            return Err(LodError::Obj("a vertex with fewer than 3 coordinates".into()));
+        }
+        let positions: Vec<[f64; 3]> = m.positions.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect();
+        let mut mesh = if m.face_arities.is_empty() {
+            Mesh::from_triangles(positions, m.indices)
+        } else {
+            let mut mesh = Mesh::new();
+            mesh.set_positions(positions);
+            let mut at = 0usize;
+            for &arity in &m.face_arities {
+                let end = at + arity as usize;
+                let face = m.indices.get(at..end).ok_or_else(|| LodError::Obj("face list ends early".into()))?;
+                if face.len() >= 3 {
+                    mesh.push_face(face);
+                }
+                at = end;
+            }
+            mesh
+        };
+        if mesh.face_count() > 0 {
+            mesh.validate()?;
+            meshes.push(std::mem::take(&mut mesh));
+        }
+    }
+    if meshes.is_empty() {
+        return Err(LodError::NoGeometry);
+    }
+    Ok(concatenate(&meshes))
+}
+
+fn read_ply(bytes: &[u8]) -> Result<Mesh, LodError> {
+    let mut reader = BufReader::new(bytes);
+    let ply = Parser::<DefaultElement>::new().read_ply(&mut reader).map_err(|e| LodError::Ply(e.to_string()))?;
+    let vertices = ply.payload.get("vertex").ok_or_else(|| LodError::Ply("no vertex element".into()))?;
+    let mut mesh = Mesh::new();
+    for (i, vertex) in vertices.iter().enumerate() {
+        let coordinate = |key: &str| -> Result<f64, LodError> {
+            vertex.get(key).and_then(scalar).ok_or_else(|| LodError::Ply(format!("vertex {i} has no numeric {key}")))
+        };
+        mesh.push_vertex([coordinate("x")?, coordinate("y")?, coordinate("z")?]);
+    }
+    let faces = ply.payload.get("face").ok_or_else(|| LodError::Ply("no face element".into()))?;
+    let mut corners = Vec::new();
+    for (i, face) in faces.iter().enumerate() {
+        let list = face
+            .get("vertex_indices")
+            .or_else(|| face.get("vertex_index"))
+            .ok_or_else(|| LodError::Ply(format!("face {i} has no vertex_indices")))?;
+        corners.clear();
+        if !list_into(list, &mut corners) {
+            return Err(LodError::Ply(format!("face {i}: vertex_indices is not a list of non-negative integers")));
+        }
+        if corners.len() >= 3 {
+            mesh.push_face(&corners);
+        }
+    }
+    Ok(mesh)
+}
+
+fn scalar(p: &Property) -> Option<f64> {
+    Some(match *p {
+        Property::Char(v) => f64::from(v),
+        Property::UChar(v) => f64::from(v),
+        Property::Short(v) => f64::from(v),
+        Property::UShort(v) => f64::from(v),
+        Property::Int(v) => f64::from(v),
+        Property::UInt(v) => f64::from(v),
+        // The shortest decimal that reads back as this f32 is what the author wrote (or as
+        // close as the file allows), so print that rather than the f32's long binary expansion.
+        Property::Float(v) => format!("{v}").parse().ok()?,
+        Property::Double(v) => v,
+        _ => return None,
+    })
+}
+
+fn list_into(p: &Property, out: &mut Vec<u32>) -> bool {
+    fn push<T: Copy + TryInto<u32>>(values: &[T], out: &mut Vec<u32>) -> bool {
+        for &v in values {
+            match v.try_into() {
+                Ok(v) => out.push(v),
+                Err(_) => return false,
+            }
+        }
+        true
+    }
+    match p {
+        Property::ListChar(v) => push(v, out),
+        Property::ListUChar(v) => push(v, out),
+        Property::ListShort(v) => push(v, out),
+        Property::ListUShort(v) => push(v, out),
+        Property::ListInt(v) => push(v, out),
+        Property::ListUInt(v) => push(v, out),
+        _ => false,
+    }
+}

@@ -1,0 +1,474 @@
+//! A model as the server holds it: its levels of detail, ready to serve as X3D, and for a
+//! continuous model the progressive mesh any further LOD is cut from.
+//!
+//! ```
+//! use tower_delta::lod::model::{LoadOptions, Model};
+//! use tower_delta::lod::generate;
+//!
+//! let mesh = generate::noisy_sphere(3, 7);
+//! let model = Model::continuous("rock", "A rock", vec![mesh], None, &LoadOptions::default()).unwrap();
+//! assert_eq!(model.lods().len(), 6);
+//! let lod = model.at_ratio(0.37).unwrap();
+//! assert!(lod.x3d.contains("IndexedFaceSet"));
+//! ```
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex};
+
+use serde::Deserialize;
+
+use super::import::{self, MeshFile, MeshFormat};
+use super::mpd::{Manifest, Representation};
+use super::number::NumberFormat;
+use super::x3d::{self, Document, Limits};
+use super::{LodError, Mesh, ProgressiveMesh, align};
+
+/// The face ratios a continuous model is cut at unless told otherwise.
+pub const DEFAULT_RATIOS: [f64; 6] = [0.3, 0.4, 0.6, 0.7, 0.9, 1.0];
+
+/// How models are read and laid out.
+///
+/// ```
+/// use tower_delta::lod::model::LoadOptions;
+///
+/// let options = LoadOptions::default();
+/// assert!(options.align);
+/// let custom = LoadOptions { ratios: vec![0.5, 1.0], align: false, ..LoadOptions::default() };
+/// assert_eq!(custom.ratios.len(), 2);
+/// ```
+#[derive(Clone, Debug)]
+pub struct LoadOptions {
+    /// Caps on input files.
+    pub limits: Limits,
+    /// Align discrete LODs for small deltas (see [`align`](super::align)). Off, they are
+    /// served as they were written.
+    pub align: bool,
+    /// The ratios of faces a continuous model's listed LODs are cut at.
+    pub ratios: Vec<f64>,
+    /// How many LODs cut on request (`?faces=`) a continuous model keeps, most recent first.
+    pub max_cached_cuts: usize,
+}
+
+impl Default for LoadOptions {
+    fn default() -> Self {
+        LoadOptions { limits: Limits::default(), align: true, ratios: DEFAULT_RATIOS.to_vec(), max_cached_cuts: 32 }
+    }
+}
+
+/// Whether a model's LODs were made by hand or are cut from one progressive mesh.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ModelKind {
+    /// Discrete LODs, one file each (DLOD).
+    Discrete,
+    /// Continuous LOD (CLOD): any ratio of faces on request.
+    Continuous,
+}
+
+impl ModelKind {
+    /// `"discrete"` or `"continuous"`.
+    ///
+    /// ```
+    /// assert_eq!(tower_delta::lod::model::ModelKind::Discrete.as_str(), "discrete");
+    /// ```
+    pub fn as_str(self) -> &'static str {
+        match self {
+            ModelKind::Discrete => "discrete",
+            ModelKind::Continuous => "continuous",
+        }
+    }
+}
+
+/// One level of detail, ready to serve.
+#[derive(Clone, Debug)]
+pub struct Lod {
+    /// The representation id (`lod030`, ...), unique within the model.
+    pub id: String,
+    /// Faces (polygons) in this LOD.
+    pub faces: usize,
+    /// Vertices in this LOD.
+    pub vertices: usize,
+    /// The DASH bandwidth, bits per second.
+    pub bandwidth: u64,
+    /// The DASH quality ranking: 1 is the best (most faces).
+    pub quality_ranking: u32,
+    /// For a continuous LOD, the progressive mesh's geometric error estimate, in model units.
+    pub error: Option<f64>,
+    /// The X3D document.
+    pub x3d: Arc<str>,
+    /// The LOD's meshes (one per geometry node), as laid out.
+    pub meshes: Vec<Mesh>,
+    /// For a discrete LOD, the name of the file it was read from.
+    pub file: Option<String>,
+}
+
+/// A model: an id, its LODs, and (for continuous models) what cuts new ones.
+#[derive(Debug)]
+pub struct Model {
+    id: String,
+    title: String,
+    kind: ModelKind,
+    lods: Vec<Arc<Lod>>,
+    continuous: Option<Continuous>,
+}
+
+#[derive(Debug)]
+struct Continuous {
+    nodes: Vec<ProgressiveMesh>,
+    template: Template,
+    format: NumberFormat,
+    cuts: Mutex<Cuts>,
+    max_cuts: usize,
+}
+
+#[derive(Debug, Default)]
+struct Cuts {
+    by_faces: HashMap<usize, Arc<Lod>>,
+    order: Vec<usize>,
+}
+
+#[derive(Debug)]
+enum Template {
+    Document(Box<Document>),
+    Scene(String),
+}
+
+impl Template {
+    fn write(&self, meshes: &[Mesh], format: NumberFormat) -> Result<String, LodError> {
+        match self {
+            Template::Document(doc) => doc.write_with(meshes, format),
+            Template::Scene(name) => Ok(x3d::scene(&import::concatenate(meshes), name, format)),
+        }
+    }
+}
+
+/// `lods.toml`: optional per-LOD settings of a discrete model directory.
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct LodsToml {
+    title: Option<String>,
+    #[serde(default)]
+    lod: Vec<LodToml>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct LodToml {
+    file: String,
+    id: Option<String>,
+    quality_ranking: Option<u32>,
+    bandwidth: Option<u64>,
+}
+
+impl Model {
+    /// Loads a model from `path`: a directory of discrete LOD files, or one mesh file (a
+    /// continuous model cut at `options.ratios`).
+    pub fn load(id: &str, path: &Path, options: &LoadOptions) -> Result<Model, LodError> {
+        if path.is_dir() {
+            Model::discrete_dir(id, path, options)
+        } else {
+            let file = import::read_mesh_file(path, &options.limits)?;
+            let title = path.file_stem().and_then(|s| s.to_str()).unwrap_or(id).to_owned();
+            let (meshes, template) = match file.document {
+                Some(doc) => (doc.meshes()?, Some(doc)),
+                None => (vec![file.mesh], None),
+            };
+            Model::build_continuous(id, &title, meshes, template, file.format, options).map_err(|e| e.in_file(path))
+        }
+    }
+
+    /// A continuous model from meshes (one per geometry node of `document`, or one mesh that
+    /// gets a new scene of its own when `document` is `None`).
+    pub fn continuous(
+        id: &str,
+        title: &str,
+        meshes: Vec<Mesh>,
+        document: Option<Document>,
+        options: &LoadOptions,
+    ) -> Result<Model, LodError> {
+        let format = match &document {
+            Some(doc) => doc.number_format(),
+            None => meshes.iter().fold(NumberFormat::Fixed(0), |f, m| f.union(NumberFormat::for_values(m.positions()))),
+        };
+        Model::build_continuous(id, title, meshes, document, format, options)
+    }
+
+    fn build_continuous(
+        id: &str,
+        title: &str,
+        meshes: Vec<Mesh>,
+        document: Option<Document>,
+        format: NumberFormat,
+        options: &LoadOptions,
+    ) -> Result<Model, LodError> {
+        let nodes = meshes.iter().map(ProgressiveMesh::build).collect::<Result<Vec<_>, _>>()?;
+        let template = match document {
+            Some(doc) => Template::Document(Box::new(doc)),
+            None => Template::Scene(id.to_owned()),
+        };
+        let continuous = Continuous {
+            nodes,
+            template,
+            format,
+            cuts: Mutex::new(Cuts::default()),
+            max_cuts: options.max_cached_cuts,
+        };
+        let mut ratios: Vec<f64> = options.ratios.iter().copied().filter(|r| *r > 0.0 && *r <= 1.0).collect();
+        ratios.sort_by(f64::total_cmp);
+        ratios.dedup();
+        let mut lods = Vec::with_capacity(ratios.len());
+        for &ratio in &ratios {
+            let mut lod = continuous.cut(ratio)?;
+            lod.id = ratio_id(ratio);
+            lods.push(lod);
+        }
+        let mut model = Model {
+            id: id.to_owned(),
+            title: title.to_owned(),
+            kind: ModelKind::Continuous,
+            lods: Vec::new(),
+            continuous: Some(continuous),
+        };
+        model.lods = rank(lods);
+        Ok(model)
+    }
+
+    /// A discrete model from a directory of LOD files (`.x3d`, `.obj`, `.ply`) and an optional
+    /// `lods.toml`.
+    pub fn discrete_dir(id: &str, dir: &Path, options: &LoadOptions) -> Result<Model, LodError> {
+        let manifest = read_lods_toml(dir)?;
+        let mut files: Vec<PathBuf> = match manifest.lod.is_empty() {
+            false => manifest.lod.iter().map(|l| dir.join(&l.file)).collect(),
+            true => {
+                let mut files = Vec::new();
+                for entry in std::fs::read_dir(dir).map_err(|e| LodError::from(e).in_file(dir))? {
+                    let path = entry.map_err(|e| LodError::from(e).in_file(dir))?.path();
+                    if path.is_file() && MeshFormat::of(&path).is_some() {
+                        files.push(path);
+                    }
+                }
+                files
+            }
+        };
+        // One LOD per stem: a directory holding lod030.x3d and lod030.obj has one LOD, read from
+        // the X3D (its document is kept).
+        files.sort_by_key(|p| (p.file_stem().map(|s| s.to_owned()), MeshFormat::of(p) != Some(MeshFormat::X3d)));
+        files.dedup_by(|a, b| a.file_stem() == b.file_stem());
+        let mut inputs = Vec::with_capacity(files.len());
+        for path in &files {
+            let file = import::read_mesh_file(path, &options.limits)?;
+            let stem = path.file_stem().and_then(|s| s.to_str()).unwrap_or("lod").to_owned();
+            let name = path.file_name().and_then(|s| s.to_str()).unwrap_or_default().to_owned();
+            let settings = manifest.lod.iter().find(|l| l.file == name);
+            inputs.push(Input {
+                id: settings.and_then(|s| s.id.clone()).unwrap_or(stem),
+                file_name: name.clone(),
+                quality_ranking: settings.and_then(|s| s.quality_ranking),
+                bandwidth: settings.and_then(|s| s.bandwidth),
+                file,
+            });
+        }
+        let title = manifest.title.clone().unwrap_or_else(|| id.to_owned());
+        Model::discrete(id, &title, inputs, options)
+    }
+
+    fn discrete(id: &str, title: &str, mut inputs: Vec<Input>, options: &LoadOptions) -> Result<Model, LodError> {
+        if inputs.is_empty() {
+            return Err(LodError::NoGeometry);
+        }
+        inputs.sort_by_key(|i| i.file.mesh.face_count());
+        let format = inputs.iter().fold(NumberFormat::Fixed(0), |f, i| f.union(i.file.format));
+        // In place in their own documents when every LOD is X3D with the same geometry nodes;
+        // otherwise each LOD becomes one mesh in a new scene.
+        let nodes = inputs[0].file.document.as_ref().map(Document::geometry_count);
+        let in_place =
+            nodes.is_some() && inputs.iter().all(|i| i.file.document.as_ref().map(Document::geometry_count) == nodes);
+        let per_lod: Vec<Vec<Mesh>> = if in_place {
+            inputs
+                .iter()
+                .map(|i| i.file.document.as_ref().map_or(Ok(Vec::new()), Document::meshes))
+                .collect::<Result<_, _>>()?
+        } else {
+            inputs.iter().map(|i| vec![i.file.mesh.clone()]).collect()
+        };
+        let node_count = per_lod[0].len();
+        let mut laid_out: Vec<Vec<Mesh>> = vec![Vec::with_capacity(node_count); per_lod.len()];
+        for node in 0..node_count {
+            let sequence: Vec<Mesh> = per_lod.iter().map(|m| m[node].clone()).collect();
+            let sequence = if options.align { align::align(&sequence) } else { sequence };
+            for (lod, mesh) in sequence.into_iter().enumerate() {
+                laid_out[lod].push(mesh);
+            }
+        }
+        let mut lods = Vec::with_capacity(inputs.len());
+        for (input, meshes) in inputs.iter().zip(laid_out) {
+            let text = match (&input.file.document, in_place) {
+                (Some(doc), true) => doc.write_with(&meshes, format)?,
+                _ => x3d::scene(&import::concatenate(&meshes), id, format),
+            };
+            lods.push(Lod {
+                id: input.id.clone(),
+                faces: meshes.iter().map(Mesh::face_count).sum(),
+                vertices: meshes.iter().map(Mesh::vertex_count).sum(),
+                bandwidth: input.bandwidth.unwrap_or(text.len() as u64 * 8),
+                quality_ranking: input.quality_ranking.unwrap_or(0),
+                error: None,
+                x3d: Arc::from(text),
+                meshes,
+                file: Some(input.file_name.clone()),
+            });
+        }
+        let mut ids: Vec<&str> = lods.iter().map(|l| l.id.as_str()).collect();
+        ids.sort_unstable();
+        if ids.windows(2).any(|w| w[0] == w[1]) {
+            return Err(LodError::Manifest(format!("two LODs have the same id in {id}")));
+        }
+        Ok(Model {
+            id: id.to_owned(),
+            title: title.to_owned(),
+            kind: ModelKind::Discrete,
+            lods: rank(lods),
+            continuous: None,
+        })
+    }
+
+    /// The model id (the `{id}` of `/models/{id}/...`).
+    pub fn id(&self) -> &str {
+        &self.id
+    }
+
+    /// A human-readable title.
+    pub fn title(&self) -> &str {
+        &self.title
+    }
+
+    /// Discrete or continuous.
+    pub fn kind(&self) -> ModelKind {
+        self.kind
+    }
+
+    /// The listed LODs, fewest faces first.
+    pub fn lods(&self) -> &[Arc<Lod>] {
+        &self.lods
+    }
+
+    /// The listed LOD with representation id `id`.
+    pub fn lod(&self, id: &str) -> Option<&Arc<Lod>> {
+        self.lods.iter().find(|l| l.id == id)
+    }
+
+    /// The face count of the full mesh (the highest LOD).
+    pub fn full_faces(&self) -> usize {
+        match &self.continuous {
+            Some(c) => c.nodes.iter().map(ProgressiveMesh::face_count).sum(),
+            None => self.lods.last().map_or(0, |l| l.faces),
+        }
+    }
+
+    /// A continuous model's LOD at `ratio` of its faces (0 < ratio ≤ 1), cut on first request
+    /// and kept among the most recent cuts. `None` for discrete models.
+    pub fn at_ratio(&self, ratio: f64) -> Option<Arc<Lod>> {
+        let continuous = self.continuous.as_ref()?;
+        let ratio = if ratio.is_finite() { ratio.clamp(0.0, 1.0) } else { 1.0 };
+        let faces =
+            (ratio * continuous.nodes.iter().map(ProgressiveMesh::face_count).sum::<usize>() as f64).round() as usize;
+        if let Some(listed) = self.lods.iter().find(|l| l.faces == faces) {
+            return Some(listed.clone());
+        }
+        let cached = continuous.cuts.lock().ok().and_then(|c| c.by_faces.get(&faces).cloned());
+        if let Some(lod) = cached {
+            return Some(lod);
+        }
+        let mut lod = continuous.cut(ratio).ok()?;
+        lod.id = ratio_id(ratio);
+        lod.quality_ranking = 0;
+        let lod = Arc::new(lod);
+        if let Ok(mut cuts) = continuous.cuts.lock() {
+            if cuts.by_faces.insert(faces, lod.clone()).is_none() {
+                cuts.order.push(faces);
+            }
+            while cuts.order.len() > continuous.max_cuts {
+                let oldest = cuts.order.remove(0);
+                cuts.by_faces.remove(&oldest);
+            }
+        }
+        Some(lod)
+    }
+
+    /// The MPEG-DASH manifest of the listed LODs, with `base_url(lod)` as each one's BaseURL.
+    pub fn manifest(&self, base_url: impl Fn(&Lod) -> String) -> Manifest {
+        let mut manifest = Manifest::new(self.id.clone()).title(self.title.clone());
+        for lod in &self.lods {
+            manifest.push(Representation {
+                id: lod.id.clone(),
+                base_url: base_url(lod),
+                bandwidth: lod.bandwidth,
+                quality_ranking: lod.quality_ranking,
+                faces: lod.faces as u64,
+                vertices: lod.vertices as u64,
+                bytes: lod.x3d.len() as u64,
+            });
+        }
+        manifest
+    }
+}
+
+impl Continuous {
+    fn cut(&self, ratio: f64) -> Result<Lod, LodError> {
+        let cuts: Vec<_> = self.nodes.iter().map(|n| n.extract(ratio)).collect();
+        let error = cuts.iter().map(|c| c.error).fold(0.0, f64::max);
+        let meshes: Vec<Mesh> = cuts.into_iter().map(|c| c.mesh).collect();
+        let text = self.template.write(&meshes, self.format)?;
+        Ok(Lod {
+            id: String::new(),
+            faces: meshes.iter().map(Mesh::face_count).sum(),
+            vertices: meshes.iter().map(Mesh::vertex_count).sum(),
+            bandwidth: text.len() as u64 * 8,
+            quality_ranking: 0,
+            error: Some(error),
+            x3d: Arc::from(text),
+            meshes,
+            file: None,
+        })
+    }
+}
+
+struct Input {
+    id: String,
+    file_name: String,
+    quality_ranking: Option<u32>,
+    bandwidth: Option<u64>,
+    file: MeshFile,
+}
+
+/// `lod030` for 0.3: the names Blender-made hierarchies use, so DLOD and CLOD ids agree.
+fn ratio_id(ratio: f64) -> String {
+    let permille = (ratio * 1000.0).round() as u32;
+    if permille.is_multiple_of(10) {
+        format!("lod{:03}", permille / 10)
+    } else {
+        format!("lod{:03}.{}", permille / 10, permille % 10)
+    }
+}
+
+/// Sorts by faces and fills in missing quality rankings: DASH ranks 1 as the best, so the LOD
+/// with the most faces is 1.
+fn rank(mut lods: Vec<Lod>) -> Vec<Arc<Lod>> {
+    lods.sort_by_key(|l| l.faces);
+    let n = lods.len() as u32;
+    for (i, lod) in lods.iter_mut().enumerate() {
+        if lod.quality_ranking == 0 {
+            lod.quality_ranking = n - i as u32;
+        }
+    }
+    lods.into_iter().map(Arc::new).collect()
+}
+
+fn read_lods_toml(dir: &Path) -> Result<LodsToml, LodError> {
+    let path = dir.join("lods.toml");
+    match std::fs::read_to_string(&path) {
+        Ok(text) => toml::from_str(&text).map_err(|e| LodError::Manifest(e.to_string()).in_file(&path)),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(LodsToml::default()),
+        Err(e) => Err(LodError::from(e).in_file(&path)),
+    }
+}

@@ -1,0 +1,712 @@
+//! X3D in and out: the geometry of a document is read into [`Mesh`]es and written back in
+//! place, leaving every other byte of the document as it was.
+//!
+//! Reading records, for each `IndexedFaceSet` / `IndexedTriangleSet` and its `Coordinate`, where
+//! in the source text the `coordIndex` (or `index`) and `point` values sit. Writing splices new
+//! values into exactly those places, so a scene's transforms, materials, comments, indentation and
+//! quoting survive and the file stays the human-readable X3D it was.
+//!
+//! ```
+//! use tower_delta::lod::x3d::{Document, Limits};
+//!
+//! let text = r#"<X3D><Scene><Shape><IndexedFaceSet coordIndex="0 1 2 -1">
+//!   <Coordinate point="0 0 0 1 0 0 0 1 0"/></IndexedFaceSet></Shape></Scene></X3D>"#;
+//! let doc = Document::parse(text, &Limits::default()).unwrap();
+//! let mesh = doc.mesh(0).unwrap();
+//! assert_eq!(mesh.face(0), &[0, 1, 2]);
+//! // Written back unchanged, the document is the same text.
+//! assert_eq!(doc.write(&[mesh]).unwrap(), text);
+//! ```
+
+use std::collections::HashMap;
+use std::ops::Range;
+
+use quick_xml::events::{BytesStart, Event};
+
+use super::number::{self, NumberFormat};
+use super::{LodError, Mesh};
+
+/// Caps on what a document may hold, checked while reading.
+///
+/// ```
+/// use tower_delta::lod::x3d::Limits;
+///
+/// let limits = Limits::default();
+/// assert_eq!(limits.max_bytes, 256 << 20);
+/// let small = Limits { max_bytes: 1 << 20, ..Limits::default() };
+/// assert!(small.max_bytes < limits.max_bytes);
+/// ```
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Limits {
+    /// The largest input file or document, in bytes.
+    pub max_bytes: u64,
+    /// The largest vertex count of one geometry.
+    pub max_vertices: usize,
+    /// The largest index count (corners plus separators) of one geometry.
+    pub max_indices: usize,
+}
+
+impl Default for Limits {
+    fn default() -> Self {
+        Limits { max_bytes: 256 << 20, max_vertices: 8 << 20, max_indices: 64 << 20 }
+    }
+}
+
+impl Limits {
+    pub(crate) fn check_bytes(&self, what: impl Into<String>, size: u64) -> Result<(), LodError> {
+        if size > self.max_bytes {
+            return Err(LodError::TooLarge { what: what.into(), size, limit: self.max_bytes });
+        }
+        Ok(())
+    }
+}
+
+/// Which X3D node carries the faces.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum GeometryKind {
+    /// `IndexedFaceSet`: polygons in `coordIndex`, each ended by `-1`.
+    FaceSet,
+    /// `IndexedTriangleSet`: triangles in `index`, three indices each.
+    TriangleSet,
+}
+
+#[derive(Clone, Debug)]
+struct Geometry {
+    kind: GeometryKind,
+    index: Attribute,
+    coordinate: usize,
+    mesh_faces: Mesh,
+}
+
+#[derive(Clone, Debug)]
+struct Coordinate {
+    point: Attribute,
+    positions: Vec<[f64; 3]>,
+    users: usize,
+}
+
+/// Where an attribute value sits in the source, or where one would be inserted.
+#[derive(Clone, Debug)]
+struct Attribute {
+    value: Option<Range<usize>>,
+    /// Just after the element name, for an attribute the element lacks.
+    insert_at: usize,
+    trailing_space: bool,
+}
+
+/// A parsed X3D document: its text and the geometry found in it.
+#[derive(Clone, Debug)]
+pub struct Document {
+    source: String,
+    geometries: Vec<Geometry>,
+    coordinates: Vec<Coordinate>,
+    format: NumberFormat,
+}
+
+impl Document {
+    /// Parses an X3D (XML encoding) document.
+    ///
+    /// Geometry nodes that `USE` another are instances of it, not geometry of their own, and are
+    /// skipped; a `Coordinate USE=` is resolved to its `DEF`. Faces of fewer than three corners
+    /// draw nothing and are dropped.
+    ///
+    /// ```
+    /// use tower_delta::lod::x3d::{Document, Limits};
+    /// assert!(Document::parse("<X3D><Scene/></X3D>", &Limits::default()).is_err());
+    /// ```
+    pub fn parse(source: &str, limits: &Limits) -> Result<Document, LodError> {
+        limits.check_bytes("the document", source.len() as u64)?;
+        let mut reader = quick_xml::Reader::from_str(source);
+        let base = source.as_ptr() as usize;
+        let mut geometries: Vec<Option<Geometry>> = Vec::new();
+        let mut coordinates: Vec<Coordinate> = Vec::new();
+        let mut defs: HashMap<String, usize> = HashMap::new();
+        let mut format: Option<NumberFormat> = None;
+        // The geometry element we are inside (its depth), waiting for its Coordinate.
+        let mut open: Option<(usize, Pending)> = None;
+        let mut depth = 0usize;
+        loop {
+            let position = reader.buffer_position();
+            let event = reader.read_event().map_err(|e| LodError::Xml {
+                position: reader.error_position().max(position),
+                message: e.to_string(),
+            })?;
+            let (element, empty) = match &event {
+                Event::Start(e) => (e, false),
+                Event::Empty(e) => (e, true),
+                Event::End(_) => {
+                    depth = depth.saturating_sub(1);
+                    if open.as_ref().is_some_and(|(d, _)| *d == depth)
+                        && let Some((_, pending)) = open.take()
+                    {
+                        geometries.push(pending.finish(None)?);
+                    }
+                    continue;
+                }
+                Event::Eof => break,
+                _ => continue,
+            };
+            let name = element.local_name();
+            match name.as_ref() {
+                "IndexedFaceSet" | "IndexedTriangleSet" if attribute(element, "USE", base)?.is_none() => {
+                    let kind = if name.as_ref() == "IndexedFaceSet" {
+                        GeometryKind::FaceSet
+                    } else {
+                        GeometryKind::TriangleSet
+                    };
+                    let key = if kind == GeometryKind::FaceSet { "coordIndex" } else { "index" };
+                    let index = attribute(element, key, base)?;
+                    let at = Attribute {
+                        value: index.as_ref().map(|a| a.range.clone()),
+                        insert_at: insert_point(element, base),
+                        trailing_space: index.as_ref().is_some_and(|a| a.text.ends_with(' ')),
+                    };
+                    let values = match &index {
+                        Some(a) => parse_indices(&a.text, kind, limits)?,
+                        None => Vec::new(),
+                    };
+                    let pending = Pending { kind, index: at, values };
+                    if empty {
+                        // A geometry without a Coordinate child draws nothing.
+                        continue;
+                    }
+                    open = Some((depth, pending));
+                }
+                "Coordinate" | "CoordinateDouble" if open.is_some() => {
+                    let coordinate = if let Some(used) = attribute(element, "USE", base)? {
+                        let id =
+                            *defs.get(used.text.as_ref()).ok_or_else(|| LodError::UnknownUse(used.text.to_string()))?;
+                        coordinates[id].users += 1;
+                        id
+                    } else {
+                        let point = attribute(element, "point", base)?;
+                        let (positions, detected) = match &point {
+                            Some(a) => parse_points(&a.text, limits)?,
+                            None => (Vec::new(), NumberFormat::Fixed(0)),
+                        };
+                        format = Some(format.map_or(detected, |f| f.union(detected)));
+                        coordinates.push(Coordinate {
+                            point: Attribute {
+                                value: point.as_ref().map(|a| a.range.clone()),
+                                insert_at: insert_point(element, base),
+                                trailing_space: point.as_ref().is_some_and(|a| a.text.ends_with(' ')),
+                            },
+                            positions,
+                            users: 1,
+                        });
+                        let id = coordinates.len() - 1;
+                        if let Some(def) = attribute(element, "DEF", base)? {
+                            defs.insert(def.text.to_string(), id);
+                        }
+                        id
+                    };
+                    // Only the first Coordinate child belongs to the geometry node.
+                    if let Some((_, pending)) = open.take() {
+                        geometries.push(pending.finish(Some((coordinate, &coordinates[coordinate].positions)))?);
+                    }
+                }
+                _ => {}
+            }
+            if !empty {
+                depth += 1;
+            }
+        }
+        let geometries: Vec<Geometry> = geometries.into_iter().flatten().collect();
+        if geometries.iter().all(|g| g.mesh_faces.is_empty()) {
+            return Err(LodError::NoGeometry);
+        }
+        Ok(Document { source: source.to_owned(), geometries, coordinates, format: format.unwrap_or_default() })
+    }
+
+    /// Number of geometry nodes (with faces or without).
+    ///
+    /// ```
+    /// # use tower_delta::lod::x3d::{Document, Limits};
+    /// # let doc = Document::parse(r#"<X3D><IndexedFaceSet coordIndex="0 1 2"><Coordinate point="0 0 0 1 0 0 0 1 0"/></IndexedFaceSet></X3D>"#, &Limits::default()).unwrap();
+    /// assert_eq!(doc.geometry_count(), 1);
+    /// ```
+    pub fn geometry_count(&self) -> usize {
+        self.geometries.len()
+    }
+
+    /// The kind of geometry node `i`.
+    ///
+    /// ```
+    /// # use tower_delta::lod::x3d::{Document, GeometryKind, Limits};
+    /// # let doc = Document::parse(r#"<X3D><IndexedTriangleSet index="0 1 2"><Coordinate point="0 0 0 1 0 0 0 1 0"/></IndexedTriangleSet></X3D>"#, &Limits::default()).unwrap();
+    /// assert_eq!(doc.kind(0), Some(GeometryKind::TriangleSet));
+    /// ```
+    pub fn kind(&self, i: usize) -> Option<GeometryKind> {
+        self.geometries.get(i).map(|g| g.kind)
+    }
+
+    /// The mesh of geometry node `i`: its Coordinate's points and its faces.
+    ///
+    /// ```
+    /// # use tower_delta::lod::x3d::{Document, Limits};
+    /// # let doc = Document::parse(r#"<X3D><IndexedFaceSet coordIndex="0 1 2 3 -1"><Coordinate point="0 0 0 1 0 0 1 1 0 0 1 0"/></IndexedFaceSet></X3D>"#, &Limits::default()).unwrap();
+    /// assert_eq!(doc.mesh(0).unwrap().face(0), &[0, 1, 2, 3]);
+    /// ```
+    pub fn mesh(&self, i: usize) -> Result<Mesh, LodError> {
+        let geometry = self.geometries.get(i).ok_or(LodError::NoGeometry)?;
+        let mut mesh = geometry.mesh_faces.clone();
+        mesh.set_positions(self.coordinates[geometry.coordinate].positions.clone());
+        Ok(mesh)
+    }
+
+    /// All geometry of the document as meshes, in document order.
+    ///
+    /// ```
+    /// # use tower_delta::lod::x3d::{Document, Limits};
+    /// # let doc = Document::parse(r#"<X3D><IndexedFaceSet coordIndex="0 1 2"><Coordinate point="0 0 0 1 0 0 0 1 0"/></IndexedFaceSet></X3D>"#, &Limits::default()).unwrap();
+    /// assert_eq!(doc.meshes().unwrap().len(), 1);
+    /// ```
+    pub fn meshes(&self) -> Result<Vec<Mesh>, LodError> {
+        (0..self.geometries.len()).map(|i| self.mesh(i)).collect()
+    }
+
+    /// The number format the document's points use (see [`NumberFormat::detect`]).
+    ///
+    /// ```
+    /// # use tower_delta::lod::{number::NumberFormat, x3d::{Document, Limits}};
+    /// # let doc = Document::parse(r#"<X3D><IndexedFaceSet coordIndex="0 1 2"><Coordinate point="0.00 0 0 1 0 0 0 1 0"/></IndexedFaceSet></X3D>"#, &Limits::default()).unwrap();
+    /// assert_eq!(doc.number_format(), NumberFormat::Fixed(2));
+    /// ```
+    pub fn number_format(&self) -> NumberFormat {
+        self.format
+    }
+
+    /// The document's text as read.
+    ///
+    /// ```
+    /// # use tower_delta::lod::x3d::{Document, Limits};
+    /// let text = r#"<X3D><IndexedFaceSet coordIndex="0 1 2"><Coordinate point="0 0 0 1 0 0 0 1 0"/></IndexedFaceSet></X3D>"#;
+    /// assert_eq!(Document::parse(text, &Limits::default()).unwrap().source(), text);
+    /// ```
+    pub fn source(&self) -> &str {
+        &self.source
+    }
+
+    /// The document with geometry node `i` replaced by `meshes[i]`, numbers in the document's
+    /// own format.
+    ///
+    /// ```
+    /// # use tower_delta::lod::x3d::{Document, Limits};
+    /// # use tower_delta::lod::Mesh;
+    /// let doc = Document::parse(r#"<X3D><IndexedFaceSet coordIndex="0 1 2 -1"><Coordinate point="0 0 0 1 0 0 0 1 0"/></IndexedFaceSet></X3D>"#, &Limits::default()).unwrap();
+    /// let flipped = Mesh::from_triangles(doc.mesh(0).unwrap().positions().to_vec(), vec![0, 2, 1]);
+    /// assert!(doc.write(&[flipped]).unwrap().contains(r#"coordIndex="0 2 1 -1""#));
+    /// ```
+    pub fn write(&self, meshes: &[Mesh]) -> Result<String, LodError> {
+        self.write_with(meshes, self.format)
+    }
+
+    /// [`Document::write`] with numbers printed in `format` (a model uses one format for all its
+    /// LODs, so that their texts agree).
+    ///
+    /// ```
+    /// # use tower_delta::lod::{number::NumberFormat, x3d::{Document, Limits}};
+    /// let doc = Document::parse(r#"<X3D><IndexedFaceSet coordIndex="0 1 2 -1"><Coordinate point="0 0 0 1 0 0 0 1 0"/></IndexedFaceSet></X3D>"#, &Limits::default()).unwrap();
+    /// let text = doc.write_with(&doc.meshes().unwrap(), NumberFormat::Fixed(1)).unwrap();
+    /// assert!(text.contains(r#"point="0.0 0.0 0.0 1.0"#));
+    /// ```
+    pub fn write_with(&self, meshes: &[Mesh], format: NumberFormat) -> Result<String, LodError> {
+        if meshes.len() != self.geometries.len() {
+            return Err(LodError::GeometryMismatch {
+                lod: "replacement".into(),
+                found: meshes.len(),
+                expected: self.geometries.len(),
+            });
+        }
+        // (where, replaced range or insertion, new text)
+        let mut edits: Vec<(usize, usize, String)> = Vec::with_capacity(meshes.len() * 2);
+        for (i, (geometry, mesh)) in self.geometries.iter().zip(meshes).enumerate() {
+            let coordinate = &self.coordinates[geometry.coordinate];
+            if coordinate.users > 1 {
+                let unchanged =
+                    mesh.positions() == coordinate.positions.as_slice() && same_faces(mesh, &geometry.mesh_faces);
+                if unchanged {
+                    continue;
+                }
+                return Err(LodError::SharedCoordinate(i));
+            }
+            mesh.validate()?;
+            let mut index = String::new();
+            write_indices(&mut index, mesh, geometry.kind, geometry.index.trailing_space);
+            edits.push(edit(
+                &geometry.index,
+                index,
+                if geometry.kind == GeometryKind::FaceSet { "coordIndex" } else { "index" },
+            ));
+            let mut point = String::new();
+            write_points(&mut point, mesh.positions(), format, coordinate.point.trailing_space);
+            edits.push(edit(&coordinate.point, point, "point"));
+        }
+        edits.sort_by_key(|e| (e.0, e.1));
+        let mut out = String::with_capacity(self.source.len() + edits.iter().map(|e| e.2.len()).sum::<usize>());
+        let mut at = 0;
+        for (start, end, text) in edits {
+            out.push_str(&self.source[at..start]);
+            out.push_str(&text);
+            at = end;
+        }
+        out.push_str(&self.source[at..]);
+        Ok(out)
+    }
+}
+
+fn same_faces(a: &Mesh, b: &Mesh) -> bool {
+    a.face_count() == b.face_count() && a.faces().zip(b.faces()).all(|(x, y)| x == y)
+}
+
+fn edit(at: &Attribute, text: String, name: &str) -> (usize, usize, String) {
+    match &at.value {
+        Some(range) => (range.start, range.end, text),
+        None => (at.insert_at, at.insert_at, format!(" {name}=\"{text}\"")),
+    }
+}
+
+/// Writes a face list: `coordIndex` style (`a b c -1 `) or `index` style (`a b c `).
+pub(crate) fn write_indices(out: &mut String, mesh: &Mesh, kind: GeometryKind, trailing_space: bool) {
+    out.reserve(mesh.face_count() * 24);
+    let mut first = true;
+    let mut put = |out: &mut String, value: i64| {
+        if !first {
+            out.push(' ');
+        }
+        first = false;
+        number::write_int(out, value);
+    };
+    match kind {
+        GeometryKind::FaceSet => {
+            for face in mesh.faces() {
+                for &corner in face {
+                    put(out, i64::from(corner));
+                }
+                put(out, -1);
+            }
+        }
+        GeometryKind::TriangleSet => {
+            for triangle in mesh.triangles() {
+                for corner in triangle {
+                    put(out, i64::from(corner));
+                }
+            }
+        }
+    }
+    if trailing_space && !first {
+        out.push(' ');
+    }
+}
+
+/// Writes a `point` list.
+pub(crate) fn write_points(out: &mut String, positions: &[[f64; 3]], format: NumberFormat, trailing_space: bool) {
+    out.reserve(positions.len() * 30);
+    for (i, p) in positions.iter().enumerate() {
+        for (k, &c) in p.iter().enumerate() {
+            if i + k > 0 {
+                out.push(' ');
+            }
+            format.write(out, c);
+        }
+    }
+    if trailing_space && !positions.is_empty() {
+        out.push(' ');
+    }
+}
+
+struct Pending {
+    kind: GeometryKind,
+    index: Attribute,
+    values: Vec<i64>,
+}
+
+impl Pending {
+    /// Builds the geometry once its Coordinate is known; `None` (no Coordinate child) gives no
+    /// geometry, since such a node draws nothing.
+    fn finish(self, coordinate: Option<(usize, &[[f64; 3]])>) -> Result<Option<Geometry>, LodError> {
+        let Some((id, positions)) = coordinate else { return Ok(None) };
+        let mut faces = Mesh::new();
+        let mut corners: Vec<u32> = Vec::new();
+        let mut push = |corners: &mut Vec<u32>| -> Result<(), LodError> {
+            if corners.len() >= 3 {
+                faces.push_face(corners);
+            }
+            corners.clear();
+            Ok(())
+        };
+        for &value in &self.values {
+            if value == -1 && self.kind == GeometryKind::FaceSet {
+                push(&mut corners)?;
+                continue;
+            }
+            if value < 0 {
+                let attribute = if self.kind == GeometryKind::FaceSet { "coordIndex" } else { "index" };
+                return Err(bad_number(attribute, &value.to_string()));
+            }
+            let index = u32::try_from(value).unwrap_or(u32::MAX);
+            if index as usize >= positions.len() {
+                return Err(LodError::IndexOutOfRange { face: faces.face_count(), index, vertices: positions.len() });
+            }
+            corners.push(index);
+            if self.kind == GeometryKind::TriangleSet && corners.len() == 3 {
+                push(&mut corners)?;
+            }
+        }
+        if self.kind == GeometryKind::FaceSet {
+            push(&mut corners)?;
+        }
+        if let Some(i) = positions.iter().position(|p| p.iter().any(|c| !c.is_finite())) {
+            return Err(LodError::NonFiniteCoordinate { vertex: i });
+        }
+        Ok(Some(Geometry { kind: self.kind, index: self.index, coordinate: id, mesh_faces: faces }))
+    }
+}
+
+struct Found<'a> {
+    range: Range<usize>,
+    text: std::borrow::Cow<'a, str>,
+}
+
+/// The value of attribute `key` and where its raw text sits in the source.
+fn attribute<'a>(element: &'a BytesStart<'_>, key: &str, base: usize) -> Result<Option<Found<'a>>, LodError> {
+    for attr in element.attributes().with_checks(false) {
+        let attr = attr.map_err(|e| LodError::Xml { position: 0, message: e.to_string() })?;
+        if attr.key.local_name().as_ref() != key {
+            continue;
+        }
+        let raw: &[u8] = attr.value.as_bytes();
+        let start = (raw.as_ptr() as usize).wrapping_sub(base);
+        let range = start..start + raw.len();
+        let text = attr
+            .normalized_value(quick_xml::XmlVersion::Implicit1_0)
+            .map_err(|e| LodError::Xml { position: start as u64, message: e.to_string() })?;
+        let text = std::borrow::Cow::Owned(text.into_owned());
+        return Ok(Some(Found { range, text }));
+    }
+    Ok(None)
+}
+
+/// Just after the element's name, where a missing attribute can be added.
+fn insert_point(element: &BytesStart<'_>, base: usize) -> usize {
+    let name = element.name();
+    (name.as_ref().as_ptr() as usize).wrapping_sub(base) + name.as_ref().len()
+}
+
+fn parse_indices(text: &str, kind: GeometryKind, limits: &Limits) -> Result<Vec<i64>, LodError> {
+    let attribute = if kind == GeometryKind::FaceSet { "coordIndex" } else { "index" };
+    let mut values = Vec::with_capacity(text.len() / 5);
+    for token in number::tokens(text) {
+        if values.len() >= limits.max_indices {
+            return Err(LodError::TooMany { what: "indices", count: values.len() + 1, limit: limits.max_indices });
+        }
+        let value: i64 = token.parse().map_err(|_| bad_number(attribute, token))?;
+        values.push(value);
+    }
+    Ok(values)
+}
+
+fn parse_points(text: &str, limits: &Limits) -> Result<(Vec<[f64; 3]>, NumberFormat), LodError> {
+    let mut values = Vec::with_capacity(text.len() / 9);
+    let mut format = NumberFormat::Fixed(0);
+    for token in number::tokens(text) {
+        if values.len() / 3 >= limits.max_vertices {
+            return Err(LodError::TooMany {
+                what: "vertices",
+                count: values.len() / 3 + 1,
+                limit: limits.max_vertices,
+            });
+        }
+        let value: f64 = token.parse().map_err(|_| bad_number("point", token))?;
+        format = format.union(NumberFormat::detect([token]));
+        values.push(value);
+    }
+    if values.len() % 3 != 0 {
+        return Err(LodError::RaggedPoints(values.len()));
+    }
+    Ok((values.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect(), format))
+}
+
+fn bad_number(attribute: &'static str, token: &str) -> LodError {
+    LodError::BadNumber { attribute, value: token.chars().take(40).collect() }
+}
+
+/// The text of a face list as `coordIndex` (`FaceSet`) or `index` (`TriangleSet`) carries it.
+///
+/// ```
+/// use tower_delta::lod::{x3d::{index_text, GeometryKind}, Mesh};
+/// let mesh = Mesh::from_triangles(vec![[0.0; 3]; 3], vec![0, 1, 2]);
+/// assert_eq!(index_text(&mesh, GeometryKind::FaceSet), "0 1 2 -1");
+/// ```
+pub fn index_text(mesh: &Mesh, kind: GeometryKind) -> String {
+    let mut out = String::new();
+    write_indices(&mut out, mesh, kind, false);
+    out
+}
+
+/// The text of a `point` list.
+///
+/// ```
+/// use tower_delta::lod::{number::NumberFormat, x3d::point_text};
+/// assert_eq!(point_text(&[[0.5, 1.0, -2.0]], NumberFormat::Fixed(1)), "0.5 1.0 -2.0");
+/// ```
+pub fn point_text(positions: &[[f64; 3]], format: NumberFormat) -> String {
+    let mut out = String::new();
+    write_points(&mut out, positions, format, false);
+    out
+}
+
+/// A new X3D scene holding `mesh` as one `IndexedFaceSet`, laid out like Blender's exporter
+/// writes (one attribute per line, tabs), for meshes that came from OBJ, PLY or our own
+/// generators and so have no document of their own.
+///
+/// ```
+/// use tower_delta::lod::{number::NumberFormat, x3d::{scene, Document, Limits}, Mesh};
+///
+/// let mesh = Mesh::from_triangles(vec![[0.0; 3], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]], vec![0, 1, 2]);
+/// let text = scene(&mesh, "tri", NumberFormat::Fixed(1));
+/// let back = Document::parse(&text, &Limits::default()).unwrap();
+/// assert_eq!(back.mesh(0).unwrap(), mesh);
+/// ```
+pub fn scene(mesh: &Mesh, name: &str, format: NumberFormat) -> String {
+    let name = escape_attribute(name);
+    let mut index = String::new();
+    write_indices(&mut index, mesh, GeometryKind::FaceSet, true);
+    let mut point = String::new();
+    write_points(&mut point, mesh.positions(), format, true);
+    format!(
+        r#"<?xml version="1.0" encoding="UTF-8"?>
+<!DOCTYPE X3D PUBLIC "ISO//Web3D//DTD X3D 3.0//EN" "http://www.web3d.org/specifications/x3d-3.0.dtd">
+<X3D version="3.0" profile="Immersive" xmlns:xsd="http://www.w3.org/2001/XMLSchema-instance" xsd:noNamespaceSchemaLocation="http://www.web3d.org/specifications/x3d-3.0.xsd">
+	<head>
+		<meta name="generator" content="tower-delta {version}" />
+	</head>
+	<Scene>
+		<Transform DEF="{name}_TRANSFORM">
+			<Shape>
+				<Appearance>
+					<Material diffuseColor="0.8 0.8 0.8" />
+				</Appearance>
+				<IndexedFaceSet solid="false"
+				                creaseAngle="4.0000"
+				                coordIndex="{index}"
+				                >
+					<Coordinate DEF="coords_{name}"
+					            point="{point}"
+					            />
+				</IndexedFaceSet>
+			</Shape>
+		</Transform>
+	</Scene>
+</X3D>
+"#,
+        version = env!("CARGO_PKG_VERSION"),
+    )
+}
+
+/// Escapes text for a double-quoted XML attribute.
+pub(crate) fn escape_attribute(text: &str) -> String {
+    let mut out = String::with_capacity(text.len());
+    for c in text.chars() {
+        match c {
+            '&' => out.push_str("&amp;"),
+            '<' => out.push_str("&lt;"),
+            '>' => out.push_str("&gt;"),
+            '"' => out.push_str("&quot;"),
+            '\'' => out.push_str("&apos;"),
+            c => out.push(c),
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const LIMITS: Limits = Limits { max_bytes: 1 << 20, max_vertices: 1 << 16, max_indices: 1 << 20 };
+
+    #[test]
+    fn def_use_and_several_shapes() {
+        let text = r#"<X3D><Scene>
+  <Transform><Shape><IndexedFaceSet DEF="a" coordIndex="0 1 2 -1 0, 2, 3, -1">
+    <Coordinate DEF="c" point="0 0 0, 1 0 0, 1 1 0, 0 1 0"/></IndexedFaceSet></Shape></Transform>
+  <Shape><IndexedFaceSet USE="a"/></Shape>
+  <Group><Shape><IndexedTriangleSet index="0 1 2"><Coordinate point="5 5 5 6 5 5 5 6 5"/></IndexedTriangleSet></Shape></Group>
+</Scene></X3D>"#;
+        let doc = Document::parse(text, &LIMITS).unwrap();
+        assert_eq!(doc.geometry_count(), 2);
+        assert_eq!(doc.mesh(0).unwrap().face_count(), 2);
+        assert_eq!(doc.kind(1), Some(GeometryKind::TriangleSet));
+        assert_eq!(doc.mesh(1).unwrap().positions()[0], [5.0, 5.0, 5.0]);
+        let meshes = doc.meshes().unwrap();
+        let again = doc.write_with(&meshes, NumberFormat::Fixed(0)).unwrap();
+        let back = Document::parse(&again, &LIMITS).unwrap();
+        assert_eq!(back.meshes().unwrap(), meshes);
+        // Outside the geometry attributes, nothing changed.
+        assert!(again.contains(r#"<Shape><IndexedFaceSet USE="a"/></Shape>"#));
+    }
+
+    #[test]
+    fn coordinate_use_is_resolved_and_guards_relayout() {
+        let text = r#"<X3D><Shape><IndexedFaceSet coordIndex="0 1 2"><Coordinate DEF="c" point="0 0 0 1 0 0 0 1 0"/></IndexedFaceSet></Shape>
+<Shape><IndexedFaceSet coordIndex="2 1 0"><Coordinate USE="c"/></IndexedFaceSet></Shape></X3D>"#;
+        let doc = Document::parse(text, &LIMITS).unwrap();
+        assert_eq!(doc.mesh(1).unwrap().positions(), doc.mesh(0).unwrap().positions());
+        let meshes = doc.meshes().unwrap();
+        assert!(doc.write(&meshes).is_ok());
+        let mut changed = meshes.clone();
+        changed[1] = Mesh::from_triangles(meshes[1].positions().to_vec(), vec![0, 2, 1]);
+        assert!(matches!(doc.write(&changed), Err(LodError::SharedCoordinate(1))));
+        let bad = r#"<X3D><IndexedFaceSet coordIndex="0 1 2"><Coordinate USE="nope"/></IndexedFaceSet></X3D>"#;
+        assert!(matches!(Document::parse(bad, &LIMITS), Err(LodError::UnknownUse(_))));
+    }
+
+    type Expectation = fn(&LodError) -> bool;
+
+    #[test]
+    fn bad_input_is_a_clear_error() {
+        let cases: &[(&str, Expectation)] = &[
+            ("<X3D><Scene>", |e| matches!(e, LodError::NoGeometry | LodError::Xml { .. })),
+            ("<X3D></Scene></X3D>", |e| matches!(e, LodError::Xml { .. })),
+            ("<X3D><Scene/></X3D>", |e| matches!(e, LodError::NoGeometry)),
+            (
+                r#"<X3D><IndexedFaceSet coordIndex="0 1 9"><Coordinate point="0 0 0 1 0 0 0 1 0"/></IndexedFaceSet></X3D>"#,
+                |e| matches!(e, LodError::IndexOutOfRange { index: 9, .. }),
+            ),
+            (
+                r#"<X3D><IndexedFaceSet coordIndex="0 1 2"><Coordinate point="0 0 0 1 0 0 0 1 NaN"/></IndexedFaceSet></X3D>"#,
+                |e| matches!(e, LodError::NonFiniteCoordinate { vertex: 2 }),
+            ),
+            (
+                r#"<X3D><IndexedFaceSet coordIndex="0 1 x"><Coordinate point="0 0 0 1 0 0 0 1 0"/></IndexedFaceSet></X3D>"#,
+                |e| matches!(e, LodError::BadNumber { attribute: "coordIndex", .. }),
+            ),
+            (
+                r#"<X3D><IndexedFaceSet coordIndex="0 1 2"><Coordinate point="0 0 0 1 0 0 0 1"/></IndexedFaceSet></X3D>"#,
+                |e| matches!(e, LodError::RaggedPoints(8)),
+            ),
+            (
+                r#"<X3D><IndexedFaceSet coordIndex="0 1 2 -5"><Coordinate point="0 0 0 1 0 0 0 1 0"/></IndexedFaceSet></X3D>"#,
+                |e| matches!(e, LodError::BadNumber { attribute: "coordIndex", .. }) && e.to_string().contains("-5"),
+            ),
+        ];
+        for (text, expected) in cases {
+            let error = Document::parse(text, &LIMITS).unwrap_err();
+            assert!(expected(&error), "{text}: {error}");
+        }
+        let tiny = Limits { max_bytes: 10, ..LIMITS };
+        assert!(matches!(Document::parse("<X3D><Scene/></X3D>", &tiny), Err(LodError::TooLarge { .. })));
+        let few = Limits { max_vertices: 2, ..LIMITS };
+        let text =
+            r#"<X3D><IndexedFaceSet coordIndex="0 1 2"><Coordinate point="0 0 0 1 0 0 0 1 0"/></IndexedFaceSet></X3D>"#;
+        assert!(matches!(Document::parse(text, &few), Err(LodError::TooMany { what: "vertices", .. })));
+    }
+
+    #[test]
+    fn missing_attributes_are_inserted() {
+        let text = r#"<X3D><IndexedFaceSet><Coordinate/></IndexedFaceSet></X3D>"#;
+        // No faces anywhere: nothing to serve.
+        assert!(matches!(Document::parse(text, &LIMITS), Err(LodError::NoGeometry)));
+    }
+}

@@ -1,0 +1,232 @@
+//! The LOD pipeline on the real meshes of `../shared/models`: X3D round trips, OBJ/PLY import,
+//! alignment that keeps every LOD's geometry, bad input.
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+
+use tower_delta::lod::LodError;
+use tower_delta::lod::Mesh;
+use tower_delta::lod::align::align;
+use tower_delta::lod::import::{MeshFormat, read_mesh_bytes, read_mesh_file};
+use tower_delta::lod::model::{LoadOptions, Model};
+use tower_delta::lod::x3d::{Document, Limits};
+use tower_delta::vcdiff::Encoder;
+
+fn models() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/models")
+}
+
+fn x3d_files() -> Vec<PathBuf> {
+    let mut files = Vec::new();
+    for model in ["bunny", "suzanne"] {
+        for dir in [models().join(model), models().join(model).join("dlod")] {
+            for entry in std::fs::read_dir(&dir).unwrap() {
+                let path = entry.unwrap().path();
+                if path.extension().is_some_and(|e| e == "x3d") {
+                    files.push(path);
+                }
+            }
+        }
+    }
+    files.sort();
+    assert!(files.len() >= 13, "the shared corpus is missing: {files:?}");
+    files
+}
+
+/// The polygons by position, rotated to start at their smallest corner, sorted: what is drawn.
+fn drawn(mesh: &Mesh) -> Vec<Vec<[u64; 3]>> {
+    let mut out: Vec<Vec<[u64; 3]>> = mesh
+        .faces()
+        .map(|f| {
+            let mut p: Vec<[u64; 3]> = f
+                .iter()
+                .map(|&v| {
+                    let q = mesh.positions()[v as usize];
+                    [q[0].to_bits(), q[1].to_bits(), q[2].to_bits()]
+                })
+                .collect();
+            let at = (0..p.len()).min_by_key(|&i| p[i]).unwrap();
+            p.rotate_left(at);
+            p
+        })
+        .collect();
+    out.sort();
+    out
+}
+
+#[test]
+fn every_shared_x3d_file_round_trips_byte_for_byte() {
+    for path in x3d_files() {
+        let text = std::fs::read_to_string(&path).unwrap();
+        let doc = Document::parse(&text, &Limits::default()).unwrap();
+        assert_eq!(doc.geometry_count(), 1, "{path:?}");
+        let meshes = doc.meshes().unwrap();
+        assert_eq!(doc.write(&meshes).unwrap(), text, "{path:?}");
+    }
+}
+
+#[test]
+fn obj_and_x3d_of_one_lod_draw_the_same_triangles() {
+    let dir = models().join("suzanne/dlod");
+    for lod in ["lod030", "lod100"] {
+        let x3d = read_mesh_file(&dir.join(format!("{lod}.x3d")), &Limits::default()).unwrap();
+        let obj = read_mesh_file(&dir.join(format!("{lod}.obj")), &Limits::default()).unwrap();
+        assert_eq!(x3d.mesh.face_count(), obj.mesh.face_count());
+        // X3D may print -0.000000 where OBJ prints 0.000000; compare with zeros unsigned.
+        let unsign = |m: &Mesh| {
+            let positions = m.positions().iter().map(|p| p.map(|c| if c == 0.0 { 0.0 } else { c })).collect();
+            Mesh::from_triangles(positions, m.triangles().flatten().collect())
+        };
+        assert_eq!(drawn(&unsign(&x3d.mesh)), drawn(&unsign(&obj.mesh)), "{lod}");
+    }
+}
+
+#[test]
+fn ply_ascii_and_binary_import() {
+    let ascii = b"ply\nformat ascii 1.0\nelement vertex 4\nproperty float x\nproperty float y\nproperty float z\n\
+element face 1\nproperty list uchar int vertex_indices\nend_header\n0 0 0\n1 0 0\n1 1 0\n0.1 1 0\n4 0 1 2 3\n";
+    let file = read_mesh_bytes(ascii, MeshFormat::Ply, &Limits::default()).unwrap();
+    assert_eq!(file.mesh.face(0), &[0, 1, 2, 3]);
+    // The float 0.1 comes back as the decimal the author wrote, not its binary expansion.
+    assert_eq!(file.mesh.positions()[3][0], 0.1);
+
+    let mut binary = b"ply\nformat binary_little_endian 1.0\nelement vertex 3\nproperty double x\nproperty double y\n\
+property double z\nelement face 1\nproperty list uchar uint vertex_indices\nend_header\n"
+        .to_vec();
+    for c in [0.0f64, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0] {
+        binary.extend_from_slice(&c.to_le_bytes());
+    }
+    binary.push(3);
+    for i in [0u32, 1, 2] {
+        binary.extend_from_slice(&i.to_le_bytes());
+    }
+    let file = read_mesh_bytes(&binary, MeshFormat::Ply, &Limits::default()).unwrap();
+    assert_eq!(file.mesh.triangle_count(), 1);
+
+    let bad = b"ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nproperty float y\nproperty float z\n\
+element face 1\nproperty list uchar int vertex_indices\nend_header\n0 0 0\n3 0 1 7\n";
+    assert!(matches!(read_mesh_bytes(bad, MeshFormat::Ply, &Limits::default()), Err(LodError::IndexOutOfRange { .. })));
+}
+
+#[test]
+fn bad_files_give_errors_that_name_the_file() {
+    let dir = std::env::temp_dir().join(format!("tower-delta-lod-bad-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let cases: &[(&str, &[u8], &str)] = &[
+        ("notxml.x3d", b"this is not XML <<<", "not well-formed XML"),
+        ("nan.obj", b"v 0 0 0\nv 1 0 nan\nv 0 1 0\nf 1 2 3\n", "NaN"),
+        ("range.obj", b"v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 9\n", "OBJ"),
+        ("empty.obj", b"# nothing\n", "no geometry"),
+        ("mesh.stl", b"solid", "unknown mesh format"),
+    ];
+    for (name, bytes, message) in cases {
+        let path = dir.join(name);
+        std::fs::write(&path, bytes).unwrap();
+        let error = read_mesh_file(&path, &Limits::default()).unwrap_err().to_string();
+        assert!(error.contains(name) && error.contains(message), "{name}: {error}");
+    }
+    // A 2 GB file is refused from its size, before a byte is read.
+    let huge = dir.join("huge.x3d");
+    std::fs::File::create(&huge).unwrap().set_len(2 << 30).unwrap();
+    let error = read_mesh_file(&huge, &Limits::default()).unwrap_err();
+    assert!(error.to_string().contains("over the limit"), "{error}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+fn dlod(model: &str) -> Vec<Mesh> {
+    let dir = models().join(model).join("dlod");
+    ["lod030", "lod040", "lod060", "lod070", "lod090", "lod100"]
+        .iter()
+        .map(|l| read_mesh_file(&dir.join(format!("{l}.x3d")), &Limits::default()).unwrap().mesh)
+        .collect()
+}
+
+#[test]
+fn alignment_keeps_every_lod_drawing_the_same_triangles() {
+    for model in ["suzanne", "bunny"] {
+        let lods = dlod(model);
+        let aligned = align(&lods);
+        for (k, (a, b)) in lods.iter().zip(&aligned).enumerate() {
+            b.validate().unwrap();
+            assert_eq!(a.vertex_count(), b.vertex_count(), "{model} {k}");
+            assert_eq!(drawn(a), drawn(b), "{model} LOD {k} changed what it draws");
+        }
+    }
+}
+
+#[test]
+fn aligned_vertices_shared_with_the_previous_lod_keep_their_index() {
+    let aligned = align(&dlod("bunny"));
+    for pair in aligned.windows(2) {
+        let before: HashMap<[u64; 3], u32> =
+            pair[0].positions().iter().enumerate().map(|(i, p)| (p.map(f64::to_bits), i as u32)).collect();
+        let mut shared = 0;
+        for (i, p) in pair[1].positions().iter().enumerate() {
+            if let Some(&j) = before.get(&p.map(f64::to_bits)) {
+                shared += 1;
+                assert_eq!(i as u32, j);
+            }
+        }
+        assert!(shared > pair[0].vertex_count() / 4, "too few shared vertices: {shared}");
+    }
+}
+
+#[test]
+fn aligned_dlod_deltas_are_smaller_than_as_made() {
+    let dir = models().join("bunny/dlod");
+    let raw = Model::discrete_dir("bunny", &dir, &LoadOptions { align: false, ..LoadOptions::default() }).unwrap();
+    let aligned = Model::discrete_dir("bunny", &dir, &LoadOptions::default()).unwrap();
+    let encoder = Encoder::new().level(6);
+    let chain = |m: &Model| -> usize {
+        m.lods().windows(2).map(|w| encoder.encode(w[0].x3d.as_bytes(), w[1].x3d.as_bytes()).len()).sum()
+    };
+    let (raw, aligned) = (chain(&raw), chain(&aligned));
+    assert!(aligned * 10 < raw * 8, "aligned chain {aligned} bytes vs as made {raw}");
+}
+
+#[test]
+fn a_dlod_directory_loads_in_face_order_with_rankings_and_toml() {
+    let dir = std::env::temp_dir().join(format!("tower-delta-lod-toml-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    for lod in ["lod030", "lod100"] {
+        std::fs::copy(models().join(format!("suzanne/dlod/{lod}.x3d")), dir.join(format!("{lod}.x3d"))).unwrap();
+        // The OBJ twin of a file is the same LOD, not another.
+        std::fs::copy(models().join(format!("suzanne/dlod/{lod}.obj")), dir.join(format!("{lod}.obj"))).unwrap();
+    }
+    let model = Model::discrete_dir("s", &dir, &LoadOptions::default()).unwrap();
+    assert_eq!(
+        model.lods().iter().map(|l| (l.id.as_str(), l.quality_ranking)).collect::<Vec<_>>(),
+        [("lod030", 2), ("lod100", 1)]
+    );
+    std::fs::write(
+        dir.join("lods.toml"),
+        "title = \"Suzanne\"\n[[lod]]\nfile = \"lod100.x3d\"\nid = \"high\"\nbandwidth = 1000\n[[lod]]\nfile = \"lod030.obj\"\nid = \"low\"\n",
+    )
+    .unwrap();
+    let model = Model::discrete_dir("s", &dir, &LoadOptions::default()).unwrap();
+    assert_eq!(model.title(), "Suzanne");
+    assert_eq!(model.lods()[0].id, "low");
+    assert_eq!(model.lods()[1].bandwidth, 1000);
+    std::fs::write(dir.join("lods.toml"), "[[lod]]\nfile = 3\n").unwrap();
+    let error = Model::discrete_dir("s", &dir, &LoadOptions::default()).unwrap_err().to_string();
+    assert!(error.contains("lods.toml"), "{error}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn clod_from_a_mesh_file_has_prefix_points_across_listed_lods() {
+    let path = models().join("suzanne/subdiv1.obj");
+    let model = Model::load("s", &path, &LoadOptions::default()).unwrap();
+    let lods = model.lods();
+    assert_eq!(lods.len(), 6);
+    for pair in lods.windows(2) {
+        let (a, b) = (&pair[0].meshes[0], &pair[1].meshes[0]);
+        assert!(a.face_count() < b.face_count());
+        assert_eq!(a.positions(), &b.positions()[..a.vertex_count()]);
+    }
+    let cut = model.at_ratio(0.37).unwrap();
+    let faces = cut.faces as f64 / model.full_faces() as f64;
+    assert!((faces - 0.37).abs() < 0.02, "{faces}");
+    let doc = Document::parse(&cut.x3d, &Limits::default()).unwrap();
+    assert_eq!(doc.mesh(0).unwrap(), cut.meshes[0]);
+}

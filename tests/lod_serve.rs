@@ -1,0 +1,216 @@
+//! `tower-delta serve` as a process, spoken to with raw HTTP/1.1 over TCP: the MPD, the LODs,
+//! and 226 deltas between LODs that an independent decoder (xdelta3) turns into exactly the
+//! bytes a plain GET returns.
+
+use std::io::{BufRead, BufReader, Read, Write};
+use std::net::TcpStream;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+
+struct Server {
+    child: Child,
+    addr: String,
+}
+
+impl Drop for Server {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+fn models() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/models")
+}
+
+fn start(args: &[String]) -> Server {
+    let mut child = Command::new(env!("CARGO_BIN_EXE_tower-delta"))
+        .args(["serve", "--listen", "127.0.0.1:0"])
+        .args(args)
+        .env("RUST_LOG", "warn")
+        .stdout(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut line = String::new();
+    BufReader::new(child.stdout.take().unwrap()).read_line(&mut line).unwrap();
+    let addr = line.trim().strip_prefix("tower-delta serve: http://").and_then(|a| a.strip_suffix('/'));
+    let addr = addr.unwrap_or_else(|| panic!("unexpected first line {line:?}")).to_owned();
+    Server { child, addr }
+}
+
+struct Wire {
+    status: u16,
+    headers: Vec<(String, String)>,
+    body: Vec<u8>,
+}
+
+impl Wire {
+    fn header(&self, name: &str) -> Option<&str> {
+        self.headers.iter().find(|(n, _)| n.eq_ignore_ascii_case(name)).map(|(_, v)| v.as_str())
+    }
+}
+
+fn get(server: &Server, path: &str, extra: &[&str]) -> Wire {
+    let mut stream = TcpStream::connect(&server.addr).unwrap();
+    let mut request = format!("GET {path} HTTP/1.1\r\nHost: test\r\nConnection: close\r\n");
+    for h in extra {
+        request.push_str(h);
+        request.push_str("\r\n");
+    }
+    request.push_str("\r\n");
+    stream.write_all(request.as_bytes()).unwrap();
+    let mut bytes = Vec::new();
+    stream.read_to_end(&mut bytes).unwrap();
+    let split = bytes.windows(4).position(|w| w == b"\r\n\r\n").expect("end of head");
+    let head = std::str::from_utf8(&bytes[..split]).unwrap();
+    let mut lines = head.split("\r\n");
+    let status = lines.next().unwrap().split(' ').nth(1).unwrap().parse().unwrap();
+    let headers: Vec<(String, String)> =
+        lines.map(|l| l.split_once(':').unwrap()).map(|(n, v)| (n.to_owned(), v.trim().to_owned())).collect();
+    let mut body = bytes[split + 4..].to_vec();
+    if headers.iter().any(|(n, v)| n.eq_ignore_ascii_case("transfer-encoding") && v.contains("chunked")) {
+        body = dechunk(&body);
+    }
+    if let Some(length) = headers.iter().find(|(n, _)| n.eq_ignore_ascii_case("content-length")) {
+        assert_eq!(body.len(), length.1.parse::<usize>().unwrap(), "Content-Length matches the body");
+    }
+    Wire { status, headers, body }
+}
+
+fn dechunk(mut b: &[u8]) -> Vec<u8> {
+    let mut out = Vec::new();
+    loop {
+        let eol = b.windows(2).position(|w| w == b"\r\n").unwrap();
+        let size = usize::from_str_radix(std::str::from_utf8(&b[..eol]).unwrap().trim(), 16).unwrap();
+        b = &b[eol + 2..];
+        if size == 0 {
+            return out;
+        }
+        out.extend_from_slice(&b[..size]);
+        b = &b[size + 2..];
+    }
+}
+
+fn gunzip(data: &[u8]) -> Vec<u8> {
+    let mut out = Vec::new();
+    flate2::read::GzDecoder::new(data).read_to_end(&mut out).unwrap();
+    out
+}
+
+/// Decodes with xdelta3, which nobody here wrote.
+fn xdelta3_apply(base: &[u8], delta: &[u8]) -> Vec<u8> {
+    let dir = std::env::temp_dir().join(format!(
+        "tower-delta-serve-{}-{:?}",
+        std::process::id(),
+        std::thread::current().id()
+    ));
+    std::fs::create_dir_all(&dir).unwrap();
+    let (s, d, o) = (dir.join("base"), dir.join("delta"), dir.join("out"));
+    std::fs::write(&s, base).unwrap();
+    std::fs::write(&d, delta).unwrap();
+    let status = Command::new("xdelta3").args(["-d", "-f", "-s"]).arg(&s).arg(&d).arg(&o).status();
+    assert!(status.is_ok_and(|s| s.success()), "xdelta3 must be installed and accept the delta");
+    let out = std::fs::read(&o).unwrap();
+    let _ = std::fs::remove_dir_all(&dir);
+    out
+}
+
+fn model_args() -> Vec<String> {
+    vec![
+        "--model".into(),
+        format!("suzanne={}", models().join("suzanne/dlod").display()),
+        "--model".into(),
+        format!("bunny={}", models().join("bunny/dlod/lod100.obj").display()),
+    ]
+}
+
+#[test]
+fn the_mpd_lists_every_lod_and_its_base_urls_resolve() {
+    let server = start(&model_args());
+    let mpd = get(&server, "/models/suzanne/manifest.mpd", &[]);
+    assert_eq!(mpd.status, 200);
+    assert_eq!(mpd.header("content-type"), Some("application/dash+xml"));
+    // dash-mpd's async parser fetches nothing for an MPD without XLinks.
+    let downloader = dash_mpd::DashDownloader::new("http://localhost/model.mpd");
+    let parsed = futures_lite::future::block_on(dash_mpd::parse_resolving_xlinks(&downloader, &mpd.body)).unwrap();
+    let set = &parsed.periods[0].adaptations[0];
+    assert_eq!(set.mimeType.as_deref(), Some("model/x3d+xml"));
+    assert_eq!(set.representations.len(), 6);
+    let mut previous_faces = 0;
+    for r in &set.representations {
+        let url = &r.BaseURL[0].base;
+        let lod = get(&server, &format!("/models/suzanne/{url}"), &[]);
+        assert_eq!(lod.status, 200, "{url}");
+        assert_eq!(lod.header("content-type"), Some("model/x3d+xml"));
+        let etag = lod.header("etag").unwrap();
+        assert!(etag.starts_with('"') && !etag.starts_with("W/"), "strong ETag: {etag}");
+        let text = String::from_utf8(lod.body).unwrap();
+        let faces = text.matches(" -1").count();
+        assert!(faces > previous_faces, "representations are in face order");
+        previous_faces = faces;
+    }
+    // The highest LOD has quality ranking 1 (DASH: lower is better).
+    assert_eq!(set.representations.last().unwrap().qualityRanking, Some(1));
+
+    let index = get(&server, "/", &[]);
+    assert_eq!(index.status, 200);
+    let html = String::from_utf8(index.body).unwrap();
+    assert!(html.contains("/models/suzanne/lod/lod030") && html.contains("/models/bunny/manifest.mpd"));
+    let list = get(&server, "/models", &[]);
+    let json: serde_json::Value = serde_json::from_slice(&list.body).unwrap();
+    let kinds: Vec<&str> = json.as_array().unwrap().iter().map(|m| m["kind"].as_str().unwrap()).collect();
+    assert_eq!(kinds, ["continuous", "discrete"]);
+    assert_eq!(get(&server, "/models/nope/manifest.mpd", &[]).status, 404);
+    assert_eq!(get(&server, "/models/suzanne/lod/lod999", &[]).status, 404);
+}
+
+#[test]
+fn a_client_holding_one_lod_gets_the_next_as_a_226_it_can_apply() {
+    let server = start(&model_args());
+    let low = get(&server, "/models/suzanne/lod/lod030", &[]);
+    let high = get(&server, "/models/suzanne/lod/lod070", &[]);
+    let inm = format!("If-None-Match: {}", low.header("etag").unwrap());
+    let delta = get(&server, "/models/suzanne/lod/lod070", &["A-IM: vcdiff, gzip", &inm]);
+    assert_eq!(delta.status, 226);
+    assert_eq!(delta.header("im"), Some("vcdiff, gzip"));
+    assert_eq!(delta.header("etag"), high.header("etag"));
+    assert_eq!(delta.header("delta-base"), low.header("etag"));
+    assert!(delta.body.len() * 3 < high.body.len(), "{} vs {}", delta.body.len(), high.body.len());
+    let rebuilt = xdelta3_apply(&low.body, &gunzip(&delta.body));
+    assert_eq!(rebuilt, high.body);
+    assert_eq!(tower_delta::vcdiff::decode(&low.body, &gunzip(&delta.body)).unwrap(), high.body);
+    // Holding the LOD asked for: 304.
+    let inm = format!("If-None-Match: {}", high.header("etag").unwrap());
+    assert_eq!(get(&server, "/models/suzanne/lod/lod070", &["A-IM: vcdiff", &inm]).status, 304);
+}
+
+#[test]
+fn continuous_models_cut_any_ratio_and_delta_it_against_a_listed_lod() {
+    let server = start(&model_args());
+    let low = get(&server, "/models/bunny/lod/lod030", &[]);
+    assert_eq!(low.status, 200);
+    let cut = get(&server, "/models/bunny/lod?faces=0.37", &[]);
+    assert_eq!(cut.status, 200);
+    let inm = format!("If-None-Match: {}", low.header("etag").unwrap());
+    let delta = get(&server, "/models/bunny/lod?faces=0.37", &["A-IM: vcdiff", &inm]);
+    assert_eq!(delta.status, 226);
+    assert_eq!(xdelta3_apply(&low.body, &delta.body), cut.body);
+    // The lower LOD's points are a prefix of the higher one's, so the delta is mostly new data.
+    assert!(delta.body.len() < cut.body.len() / 2);
+    assert_eq!(get(&server, "/models/bunny/lod?faces=abc", &[]).status, 400);
+    assert_eq!(get(&server, "/models/suzanne/lod?faces=0.5", &[]).status, 404);
+    let scene = get(&server, "/models/bunny/scene.x3d", &[]);
+    let scene = String::from_utf8(scene.body).unwrap();
+    assert!(scene.contains(r#"<Inline DEF="bunny" url='"lod/lod030"'"#), "{scene}");
+}
+
+#[cfg(unix)]
+#[test]
+fn sigterm_shuts_down_cleanly() {
+    let mut server = start(&model_args());
+    assert_eq!(get(&server, "/models", &[]).status, 200);
+    let pid = server.child.id().to_string();
+    assert!(Command::new("kill").args(["-TERM", &pid]).status().unwrap().success());
+    let status = server.child.wait().unwrap();
+    assert!(status.success(), "{status:?}");
+}
