@@ -55,6 +55,9 @@ struct Step {
     vcdiff: Option<usize>,
     vcdiff_gzip: Option<usize>,
     attributes_vcdiff_gzip: Option<usize>,
+    /// Brotli with the previous LOD as a custom dictionary, plus RFC 9842's 36-byte `dcb` header:
+    /// what a browser holding the previous LOD as a dictionary would receive.
+    dcb: Option<usize>,
 }
 
 impl Step {
@@ -88,6 +91,10 @@ struct Variant {
     chain_gzip_percent: f64,
     /// (brotli of the first LOD + Σ consecutive steps) ÷ brotli of the highest LOD.
     progressive_overhead: f64,
+    /// The same with every step sent as `dcb` (RFC 9842, the browser's own transport).
+    progressive_overhead_dcb: f64,
+    /// Σ dcb of the consecutive steps ÷ Σ bytes of their targets, %.
+    chain_dcb_percent: f64,
     build_ms: Option<u128>,
     extract_ms: Option<f64>,
 }
@@ -195,8 +202,12 @@ fn variant(name: &str, model: &Model, args: &LodArgs, build_ms: Option<u128>) ->
     let first = steps.first().map_or(0, Step::sent);
     let progressive_overhead = (first + chain.iter().map(|s| s.sent()).sum::<usize>()) as f64
         / highest.map_or(1, |h| brotli(h.x3d.as_bytes()).len().max(1)) as f64;
+    let progressive_overhead_dcb = (first + chain.iter().map(|s| s.dcb.unwrap_or(s.brotli)).sum::<usize>()) as f64
+        / highest.map_or(1, |h| brotli(h.x3d.as_bytes()).len().max(1)) as f64;
     Variant {
         name: name.to_owned(),
+        progressive_overhead_dcb,
+        chain_dcb_percent: percent(&|s: &Step| s.dcb.unwrap_or(s.brotli)),
         lods: lod_rows,
         chain_percent: percent(&|s: &Step| s.sent()),
         chain_brotli_percent: percent(&|s: &Step| s.brotli),
@@ -225,6 +236,7 @@ fn concat(lod: &Lod) -> tower_delta::lod::Mesh {
 
 fn step(from: Option<&std::sync::Arc<Lod>>, to: &Lod, encoder: &Encoder) -> Step {
     let target = to.x3d.as_bytes();
+    let dcb = from.map(|from| brotli_with_dictionary(from.x3d.as_bytes(), target)).map(|payload| payload + 36);
     let (vcdiff, vcdiff_gzip, attributes) = match from {
         Some(from) => {
             let delta = encoder.encode(from.x3d.as_bytes(), target);
@@ -246,6 +258,7 @@ fn step(from: Option<&std::sync::Arc<Lod>>, to: &Lod, encoder: &Encoder) -> Step
         vcdiff,
         vcdiff_gzip,
         attributes_vcdiff_gzip: attributes,
+        dcb,
     }
 }
 
@@ -274,6 +287,47 @@ fn brotli(data: &[u8]) -> Vec<u8> {
     out
 }
 
+/// The size of brotli (quality 11, 16 MiB window) of `data` with `dictionary` as its custom
+/// dictionary, checked by decoding it back.
+fn brotli_with_dictionary(dictionary: &[u8], data: &[u8]) -> usize {
+    use brotli::enc::StandardAlloc;
+    let params = brotli::enc::BrotliEncoderParams { quality: 11, lgwin: 24, ..Default::default() };
+    let mut out = Vec::new();
+    let (mut inb, mut outb) = ([0u8; 4096], [0u8; 4096]);
+    let mut nop = |_: &mut brotli::interface::PredictionModeContextMap<brotli::InputReferenceMut>,
+                   _: &mut [brotli::interface::StaticCommand],
+                   _: brotli::InputPair,
+                   _: &mut StandardAlloc| ();
+    let eof = || std::io::Error::new(std::io::ErrorKind::UnexpectedEof, "unexpected end");
+    let encoded = brotli::BrotliCompressCustomIoCustomDict(
+        &mut brotli::IoReaderWrapper(&mut &data[..]),
+        &mut brotli::IoWriterWrapper(&mut out),
+        &mut inb,
+        &mut outb,
+        &params,
+        StandardAlloc::default(),
+        &mut nop,
+        dictionary,
+        eof(),
+    );
+    let mut back = Vec::new();
+    let decoded = brotli::BrotliDecompressCustomIoCustomDict(
+        &mut brotli::IoReaderWrapper(&mut &out[..]),
+        &mut brotli::IoWriterWrapper(&mut back),
+        &mut inb,
+        &mut outb,
+        StandardAlloc::default(),
+        StandardAlloc::default(),
+        StandardAlloc::default(),
+        dictionary.to_vec().into(),
+        eof(),
+    );
+    if encoded.is_err() || decoded.is_err() || back != data {
+        eprintln!("tower-delta bench: brotli with a dictionary did not round-trip");
+    }
+    out.len()
+}
+
 fn print_markdown(report: &Report) {
     println!("## {}\n", report.model);
     for v in &report.variants {
@@ -291,8 +345,10 @@ fn print_markdown(report: &Report) {
             println!("| {} | {} | {} | {} | {} |", l.id, l.faces, l.vertices, l.bytes, error);
         }
         println!();
-        println!("| step | full X3D | gzip | brotli | vcdiff | vcdiff+gzip | attributes vcdiff+gzip | saved vs full |");
-        println!("|---|---:|---:|---:|---:|---:|---:|---:|");
+        println!(
+            "| step | full X3D | gzip | brotli | vcdiff | vcdiff+gzip | attributes vcdiff+gzip | saved vs full | dcb (brotli, previous LOD as dictionary) |"
+        );
+        println!("|---|---:|---:|---:|---:|---:|---:|---:|---:|");
         for s in &v.steps {
             let label = match &s.from {
                 Some(f) => format!("{f} → {}", s.to),
@@ -300,20 +356,26 @@ fn print_markdown(report: &Report) {
             };
             let opt = |x: Option<usize>| x.map_or("–".to_owned(), |x| x.to_string());
             println!(
-                "| {label} | {} | {} | {} | {} | {} | {} | {:.1} % |",
+                "| {label} | {} | {} | {} | {} | {} | {} | {:.1} % | {} |",
                 s.full,
                 s.gzip,
                 s.brotli,
                 opt(s.vcdiff),
                 opt(s.vcdiff_gzip),
                 opt(s.attributes_vcdiff_gzip),
-                100.0 * (1.0 - s.sent() as f64 / s.full as f64)
+                100.0 * (1.0 - s.sent() as f64 / s.full as f64),
+                opt(s.dcb)
             );
         }
         println!();
         println!(
-            "Chain (consecutive steps), as % of the target files' bytes: vcdiff+gzip **{:.1} %**, brotli of each file {:.1} %, gzip {:.1} %. Progressive overhead (brotli of the first LOD + all steps ÷ brotli of the highest LOD alone): **{:.3}**.\n",
-            v.chain_percent, v.chain_brotli_percent, v.chain_gzip_percent, v.progressive_overhead
+            "Chain (consecutive steps), as % of the target files' bytes: vcdiff+gzip **{:.1} %**, dcb {:.1} %, brotli of each file {:.1} %, gzip {:.1} %. Progressive overhead (brotli of the first LOD + all steps ÷ brotli of the highest LOD alone): vcdiff+gzip **{:.3}**, dcb {:.3}.\n",
+            v.chain_percent,
+            v.chain_dcb_percent,
+            v.chain_brotli_percent,
+            v.chain_gzip_percent,
+            v.progressive_overhead,
+            v.progressive_overhead_dcb
         );
     }
 }

@@ -34,6 +34,7 @@
 use std::collections::HashMap;
 
 use super::Mesh;
+use super::morton::Morton;
 
 /// Aligns `lods`, ordered from fewest to most faces; returns them in the same order.
 pub fn align(lods: &[Mesh]) -> Vec<Mesh> {
@@ -145,9 +146,8 @@ fn rotate_to_smallest(corners: &mut [u32]) {
 
 /// Face order along a Morton (Z-order) curve through the face centroids.
 fn morton_order(mesh: &Mesh) -> Vec<u32> {
-    let Some((lo, hi)) = mesh.bounds() else { return Vec::new() };
-    let scale: Vec<f64> =
-        (0..3).map(|k| if hi[k] > lo[k] { f64::from((1u32 << 21) - 1) / (hi[k] - lo[k]) } else { 0.0 }).collect();
+    let Some(bounds) = mesh.bounds() else { return Vec::new() };
+    let morton = Morton::new(bounds);
     let mut keyed: Vec<(u64, u32)> = mesh
         .faces()
         .enumerate()
@@ -156,27 +156,14 @@ fn morton_order(mesh: &Mesh) -> Vec<u32> {
             for &v in corners {
                 let p = mesh.positions()[v as usize];
                 for k in 0..3 {
-                    c[k] += p[k];
+                    c[k] += p[k] / corners.len() as f64;
                 }
             }
-            let count = corners.len().max(1) as f64;
-            let q: Vec<u64> =
-                (0..3).map(|k| (((c[k] / count) - lo[k]) * scale[k]).clamp(0.0, 2097151.0) as u64).collect();
-            (interleave(q[0]) | interleave(q[1]) << 1 | interleave(q[2]) << 2, f as u32)
+            (morton.key(c), f as u32)
         })
         .collect();
     keyed.sort_unstable();
     keyed.into_iter().map(|(_, f)| f).collect()
-}
-
-/// Spreads the low 21 bits of `x` to every third bit.
-fn interleave(mut x: u64) -> u64 {
-    x &= 0x1f_ffff;
-    x = (x | x << 32) & 0x1f00000000ffff;
-    x = (x | x << 16) & 0x1f0000ff0000ff;
-    x = (x | x << 8) & 0x100f00f00f00f00f;
-    x = (x | x << 4) & 0x10c30c30c30c30c3;
-    (x | x << 2) & 0x1249249249249249
 }
 
 trait SharedFirst {

@@ -15,6 +15,7 @@ pub mod generate;
 pub mod import;
 mod mesh;
 pub mod model;
+mod morton;
 pub mod mpd;
 pub mod number;
 pub mod progressive;

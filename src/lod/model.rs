@@ -201,7 +201,13 @@ impl Model {
         format: NumberFormat,
         options: &LoadOptions,
     ) -> Result<Model, LodError> {
-        let nodes = meshes.iter().map(ProgressiveMesh::build).collect::<Result<Vec<_>, _>>()?;
+        let mut ratios: Vec<f64> = options.ratios.iter().copied().filter(|r| *r > 0.0 && *r <= 1.0).collect();
+        ratios.sort_by(f64::total_cmp);
+        ratios.dedup();
+        let nodes = meshes
+            .iter()
+            .map(|m| ProgressiveMesh::build(m).map(|p| p.banded(&ratios)))
+            .collect::<Result<Vec<_>, _>>()?;
         let template = match document {
             Some(doc) => Template::Document(Box::new(doc)),
             None => Template::Scene(id.to_owned()),
@@ -213,9 +219,6 @@ impl Model {
             cuts: Mutex::new(Cuts::default()),
             max_cuts: options.max_cached_cuts,
         };
-        let mut ratios: Vec<f64> = options.ratios.iter().copied().filter(|r| *r > 0.0 && *r <= 1.0).collect();
-        ratios.sort_by(f64::total_cmp);
-        ratios.dedup();
         let mut lods = Vec::with_capacity(ratios.len());
         for &ratio in &ratios {
             let mut lod = continuous.cut(ratio)?;

@@ -14,8 +14,9 @@
 //!   first `n` positions: a lower LOD's point list is a prefix of every higher LOD's;
 //! - faces are numbered by the vertex count at which they appear, so a lower LOD's face list is a
 //!   prefix of a higher LOD's except for the faces around the vertices split in between;
-//! - every face keeps its winding and starts at its smallest index, so an unchanged face is
-//!   unchanged text.
+//! - every face keeps its winding and starts, in the first LOD that has it, at its smallest
+//!   index; later LODs keep that rotation, so a vertex split rewrites only the corner it moves
+//!   and an unchanged face is unchanged text.
 //!
 //! Open borders (holes, cut edges) are kept: a border vertex only ever slides along its border
 //! into another border vertex, and constraint planes through the border edges price that move.
@@ -52,6 +53,7 @@ use std::collections::BinaryHeap;
 
 use super::error::LodError;
 use super::mesh::Mesh;
+use super::morton::Morton;
 
 type Point = [f64; 3];
 
@@ -103,6 +105,18 @@ pub struct ProgressiveMesh {
     face_counts: Vec<u32>,
     /// `errors[n - base]`: the error estimate of the LOD with `n` vertices.
     errors: Vec<f64>,
+    /// `appear[f]`: the vertex count from which face `f` exists.
+    appear: Vec<u32>,
+    /// `appearing[f]`: face `f`'s corners in the first LOD that has it (same corner order as
+    /// `faces[f]`).
+    appearing: Vec<[u32; 3]>,
+    /// Vertex counts at which the layout is exactly a prefix (the listed LODs, and the full
+    /// mesh); see [`ProgressiveMesh::banded`].
+    bands: Vec<u32>,
+    /// `labels[i]`: the index vertex `i` (in collapse order) prints as.
+    labels: Vec<u32>,
+    /// `inverse[labels[i]] == i`.
+    inverse: Vec<u32>,
 }
 
 /// One level of detail cut from a [`ProgressiveMesh`].
@@ -290,8 +304,100 @@ impl ProgressiveMesh {
         ratios.iter().map(|&ratio| self.extract(ratio)).collect()
     }
 
-    /// The LOD with `vertices` vertices (clamped to the sequence): each face of the prefix has
-    /// its corners moved to their first ancestor below `vertices`.
+    /// The same progressive mesh laid out for the LODs at `ratios` (as [`extract`](Self::extract)
+    /// cuts them): between two consecutive listed LODs, the vertices the finer one adds and the
+    /// faces it adds are each put in a spatial (Morton) order instead of collapse order.
+    ///
+    /// Collapse order scatters consecutive vertices all over the model, so the indices of
+    /// consecutive faces jump about and their text compresses poorly; in spatial order,
+    /// neighbouring faces use neighbouring indices. The listed LODs keep every property of the
+    /// plain layout (each one's points a prefix of the next one's, faces changed only around
+    /// vertex splits); a LOD cut between two listed ones has the same geometry as before, its
+    /// vertices beyond the lower listed LOD numbered in that band's order.
+    ///
+    /// ```
+    /// use tower_delta::lod::{Mesh, ProgressiveMesh};
+    ///
+    /// let mut mesh = Mesh::new();
+    /// for j in 0..8 {
+    ///     for i in 0..8 {
+    ///         mesh.push_vertex([f64::from(i), f64::from(j), f64::from((i * j) % 3)]);
+    ///     }
+    /// }
+    /// for j in 0..7 {
+    ///     for i in 0..7 {
+    ///         let v = j * 8 + i;
+    ///         mesh.push_face(&[v, v + 1, v + 9, v + 8]);
+    ///     }
+    /// }
+    /// let banded = ProgressiveMesh::build(&mesh)?.banded(&[0.5, 1.0]);
+    /// let (half, full) = (banded.extract(0.5), banded.extract(1.0));
+    /// assert_eq!(half.mesh.positions(), &full.mesh.positions()[..half.vertices]);
+    /// # Ok::<(), tower_delta::lod::LodError>(())
+    /// ```
+    pub fn banded(mut self, ratios: &[f64]) -> ProgressiveMesh {
+        let total = self.positions.len() as u32;
+        let mut bands: Vec<u32> = ratios.iter().map(|&r| self.vertices_for(r) as u32).collect();
+        bands.push(total);
+        bands.sort_unstable();
+        bands.dedup();
+        let Some(morton) = bounds(&self.positions).map(Morton::new) else { return self };
+        let mut start = 0u32;
+        for &end in &bands {
+            let mut band: Vec<u32> = (start..end).collect();
+            band.sort_by_key(|&i| (morton.key(self.positions[i as usize]), i));
+            for (k, &i) in band.iter().enumerate() {
+                self.labels[i as usize] = start + k as u32;
+            }
+            start = end;
+        }
+        for (i, &label) in self.labels.iter().enumerate() {
+            self.inverse[label as usize] = i as u32;
+        }
+        let mut first = 0usize;
+        for &end in &bands {
+            let last = self.face_counts[end as usize - self.base] as usize;
+            let mut band: Vec<(u64, [u32; 3], u32, [u32; 3])> = (first..last)
+                .map(|f| {
+                    let t = self.faces[f];
+                    let c = [0, 1, 2].map(|k| t.iter().map(|&v| self.positions[v as usize][k]).sum::<f64>() / 3.0);
+                    (morton.key(c), t, self.appear[f], self.appearing[f])
+                })
+                .collect();
+            band.sort_unstable();
+            for (k, (_, t, appear, appearing)) in band.into_iter().enumerate() {
+                self.faces[first + k] = t;
+                self.appear[first + k] = appear;
+                self.appearing[first + k] = appearing;
+            }
+            first = last;
+        }
+        self.bands = bands;
+        self.rotate_faces();
+        self
+    }
+
+    /// Rotates each face so it starts at its smallest printed index in the first LOD that has
+    /// it; the rotation then stays, so later splits change single corners in place.
+    fn rotate_faces(&mut self) {
+        for (face, appearing) in self.faces.iter_mut().zip(self.appearing.iter_mut()) {
+            let printed = appearing.map(|v| self.labels[v as usize]);
+            let at = (0..3).min_by_key(|&k| printed[k]).unwrap_or(0);
+            face.rotate_left(at);
+            appearing.rotate_left(at);
+        }
+    }
+
+    /// The vertex count [`extract`](Self::extract) picks for `ratio`.
+    fn vertices_for(&self, ratio: f64) -> usize {
+        let ratio = if ratio.is_nan() { 1.0 } else { ratio.clamp(0.0, 1.0) };
+        let faces = (ratio * self.faces.len() as f64 + 1e-6).floor() as usize;
+        let fitting = self.face_counts.partition_point(|&count| count as usize <= faces);
+        self.base + fitting.saturating_sub(1)
+    }
+
+    /// The LOD with `vertices` vertices (clamped to the sequence): each face present has its
+    /// corners moved to their first ancestor below `vertices`, then printed by label.
     fn with_vertices(&self, vertices: usize) -> ProgressiveLod {
         let n = vertices.clamp(self.base, self.positions.len());
         // Parents have smaller indices, so one ascending pass resolves every chain.
@@ -300,17 +406,48 @@ impl ProgressiveMesh {
             let resolved = if i < n { i as u32 } else { ancestor[parent as usize] };
             ancestor.push(resolved);
         }
+        // Bands wholly below `n` print their labels; the band `n` cuts into numbers its present
+        // vertices densely, in the band's order.
+        let at = self.bands.partition_point(|&b| (b as usize) < n);
+        let band_end = self.bands.get(at).map_or(self.positions.len(), |&b| b as usize);
+        let band_start = if band_end == n { n } else { at.checked_sub(1).map_or(0, |k| self.bands[k] as usize) };
+        let mut printed: Vec<u32> = self.labels[..n].to_vec();
+        let mut next = band_start as u32;
+        for &i in &self.inverse[band_start..band_end] {
+            if (i as usize) < n {
+                printed[i as usize] = next;
+                next += 1;
+            }
+        }
+        let mut positions = vec![[0.0; 3]; n];
+        for (i, &p) in printed.iter().enumerate() {
+            positions[p as usize] = self.positions[i];
+        }
+        let candidates = self.face_counts[band_end - self.base] as usize;
         let face_count = self.face_counts[n - self.base] as usize;
         let mut indices = Vec::with_capacity(3 * face_count);
-        for face in &self.faces[..face_count] {
-            indices.extend(smallest_first(face.map(|v| ancestor[v as usize])));
+        for (face, &appear) in self.faces[..candidates].iter().zip(&self.appear) {
+            if appear as usize <= n {
+                indices.extend(face.map(|v| printed[ancestor[v as usize] as usize]));
+            }
         }
         ProgressiveLod {
-            mesh: Mesh::from_triangles(self.positions[..n].to_vec(), indices),
+            mesh: Mesh::from_triangles(positions, indices),
             vertices: n,
             error: self.errors[n - self.base],
         }
     }
+}
+
+fn bounds(positions: &[Point]) -> Option<(Point, Point)> {
+    let first = *positions.first()?;
+    Some(positions.iter().fold((first, first), |(mut lo, mut hi), p| {
+        for k in 0..3 {
+            lo[k] = lo[k].min(p[k]);
+            hi[k] = hi[k].max(p[k]);
+        }
+        (lo, hi)
+    }))
 }
 
 /// The face rotated, winding kept, so its smallest index comes first: the same face then prints
@@ -736,6 +873,8 @@ impl Simplifier {
             .collect();
         keyed.sort_unstable();
         let faces = keyed.iter().map(|&(_, _, f)| renumber(self.original[f as usize])).collect();
+        let appear = keyed.iter().map(|&(appears, _, _)| appears).collect();
+        let appearing = keyed.iter().map(|&(_, _, f)| renumber(self.triangles[f as usize])).collect();
         let mut face_counts = vec![0u32; total - base + 1];
         for &(appears, _, _) in &keyed {
             face_counts[appears as usize - base] += 1;
@@ -751,7 +890,22 @@ impl Simplifier {
             worst.push(e.max(previous));
         }
         let errors = (base..=total).map(|n| worst[total - n]).collect();
-        ProgressiveMesh { positions, parents, faces, base, face_counts, errors }
+        let identity: Vec<u32> = (0..total as u32).collect();
+        let mut mesh = ProgressiveMesh {
+            positions,
+            parents,
+            faces,
+            base,
+            face_counts,
+            errors,
+            appear,
+            appearing,
+            bands: vec![total as u32],
+            labels: identity.clone(),
+            inverse: identity,
+        };
+        mesh.rotate_faces();
+        mesh
     }
 }
 
@@ -1008,7 +1162,6 @@ mod tests {
         for face in lod.mesh.faces() {
             let [a, b, c] = [face[0], face[1], face[2]];
             assert!(a != b && b != c && c != a, "degenerate face {face:?}");
-            assert!(a < b && a < c, "face {face:?} must start at its smallest index");
             assert!(face.iter().all(|&v| (v as usize) < lod.vertices));
             let mut sorted = [a, b, c];
             sorted.sort_unstable();
@@ -1185,7 +1338,6 @@ mod tests {
                 assert_eq!(lod.mesh.positions(), &full.mesh.positions()[..lod.vertices], "round {round}");
                 let mut used = vec![false; lod.vertices];
                 for face in lod.mesh.faces() {
-                    assert!(face[0] < face[1] && face[0] < face[2], "round {round}: {face:?}");
                     face.iter().for_each(|&v| used[v as usize] = true);
                 }
                 assert!(used.iter().all(|&u| u), "round {round}, ratio {ratio}: a point without a face");
@@ -1236,6 +1388,61 @@ mod tests {
         check_sequence(progressive, bunny);
         check_full_is_input(progressive, bunny);
         assert_eq!(&ProgressiveMesh::build(bunny).unwrap(), progressive, "a second build differs");
+    }
+
+    /// The triangles of a LOD by position, sorted: what it draws, whatever the numbering.
+    fn drawn(mesh: &Mesh) -> Vec<[[u64; 3]; 3]> {
+        let mut out: Vec<[[u64; 3]; 3]> = mesh
+            .triangles()
+            .map(|t| {
+                let mut p = t.map(|v| bits(mesh.positions()[v as usize]));
+                let at = (0..3).min_by_key(|&i| p[i]).unwrap_or(0);
+                p.rotate_left(at);
+                p
+            })
+            .collect();
+        out.sort();
+        out
+    }
+
+    #[test]
+    fn banded_layout_keeps_geometry_and_listed_prefixes() {
+        let Some((_, plain)) = bunny() else { return };
+        let ratios = [0.3, 0.4, 0.6, 0.7, 0.9, 1.0];
+        let banded = plain.clone().banded(&ratios);
+        // Listed and in-between cuts draw exactly what the plain layout draws.
+        for ratio in [0.05, 0.3, 0.37, 0.4, 0.65, 0.7, 0.95, 1.0] {
+            let (a, b) = (plain.extract(ratio), banded.extract(ratio));
+            assert_eq!(a.vertices, b.vertices);
+            b.mesh.validate().unwrap();
+            assert_eq!(drawn(&a.mesh), drawn(&b.mesh), "ratio {ratio}");
+        }
+        let lods = banded.lods(&ratios);
+        for pair in lods.windows(2) {
+            assert_eq!(pair[0].mesh.positions(), &pair[1].mesh.positions()[..pair[0].vertices]);
+            // A face keeps its rotation, so a split rewrites only the corners it moves: most faces
+            // that changed in place changed in one corner (measured on the bunny: 72 % to 83 % per
+            // step; the others sit where two splits meet).
+            let (mut changed, mut one_corner) = (0, 0);
+            for (a, b) in pair[0].mesh.faces().zip(pair[1].mesh.faces()) {
+                let differing = a.iter().zip(b).filter(|(x, y)| x != y).count();
+                changed += usize::from(differing > 0);
+                one_corner += usize::from(differing == 1);
+            }
+            eprintln!("{} faces changed in place, {one_corner} in one corner", changed);
+            assert!(one_corner * 3 >= changed * 2, "{one_corner} of {changed}");
+        }
+        // In spatial order, consecutive faces use nearby indices: the median jump between the
+        // smallest corners of consecutive faces shrinks a lot.
+        let jump = |m: &Mesh| {
+            let firsts: Vec<i64> = m.faces().map(|f| f.iter().copied().map(i64::from).min().unwrap_or(0)).collect();
+            let mut jumps: Vec<i64> = firsts.windows(2).map(|w| (w[1] - w[0]).abs()).collect();
+            jumps.sort_unstable();
+            jumps[jumps.len() / 2]
+        };
+        let (plain_jump, banded_jump) = (jump(&plain.extract(1.0).mesh), jump(&lods[5].mesh));
+        eprintln!("median jump between consecutive faces: plain {plain_jump}, banded {banded_jump}");
+        assert!(banded_jump * 4 < plain_jump, "{banded_jump} vs {plain_jump}");
     }
 
     #[test]
