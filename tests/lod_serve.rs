@@ -130,9 +130,7 @@ fn the_mpd_lists_every_lod_and_its_base_urls_resolve() {
     let mpd = get(&server, "/models/suzanne/manifest.mpd", &[]);
     assert_eq!(mpd.status, 200);
     assert_eq!(mpd.header("content-type"), Some("application/dash+xml"));
-    // dash-mpd's async parser fetches nothing for an MPD without XLinks.
-    let downloader = dash_mpd::DashDownloader::new("http://localhost/model.mpd");
-    let parsed = futures_lite::future::block_on(dash_mpd::parse_resolving_xlinks(&downloader, &mpd.body)).unwrap();
+    let parsed = dash_mpd_core::parse(std::str::from_utf8(&mpd.body).unwrap()).unwrap();
     let set = &parsed.periods[0].adaptations[0];
     assert_eq!(set.mimeType.as_deref(), Some("model/x3d+xml"));
     assert_eq!(set.representations.len(), 6);

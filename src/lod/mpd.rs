@@ -791,16 +791,10 @@ mod tests {
         manifest
     }
 
-    /// Parses with dash-mpd, an independent reader (xot, then serde over quick-xml), as the oracle.
-    ///
-    /// dash-mpd 0.21 does not re-export dash-mpd-core's synchronous `parse` or its `MPD` type (so
-    /// this is a macro: the type cannot be named). `parse_resolving_xlinks` is async, but it
-    /// fetches nothing when the MPD has no XLinks, so a trivial executor runs it offline.
+    /// Parses with dash-mpd's model crate (dash-mpd-core: xot, then serde over quick-xml), an
+    /// independent reader, as the oracle.
     macro_rules! dash_parse {
-        ($xml:expr) => {{
-            let downloader = dash_mpd::DashDownloader::new("http://localhost/model.mpd");
-            futures_lite::future::block_on(dash_mpd::parse_resolving_xlinks(&downloader, $xml.as_bytes())).unwrap()
-        }};
+        ($xml:expr) => {{ dash_mpd_core::parse(&$xml).unwrap() }};
     }
 
     #[test]
