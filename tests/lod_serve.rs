@@ -212,3 +212,90 @@ fn sigterm_shuts_down_cleanly() {
     let status = server.child.wait().unwrap();
     assert!(status.success(), "{status:?}");
 }
+
+fn scratch(tag: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("tower-delta-lodcli-{tag}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+fn bin() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_tower-delta"))
+}
+
+#[test]
+fn lod_build_writes_a_directory_that_lod_mpd_and_serve_read_back() {
+    let dir = scratch("build");
+    let out = dir.join("suzanne");
+    let status = bin()
+        .args(["lod", "build"])
+        .arg(models().join("suzanne/subdiv1.obj"))
+        .arg("--out")
+        .arg(&out)
+        .args(["--ratios", "0.25,0.5,1"])
+        .stdout(Stdio::null())
+        .status()
+        .unwrap();
+    assert!(status.success());
+    let mpd = std::fs::read_to_string(out.join("manifest.mpd")).unwrap();
+    let parsed = dash_mpd_core::parse(&mpd).unwrap();
+    let urls: Vec<&str> =
+        parsed.periods[0].adaptations[0].representations.iter().map(|r| r.BaseURL[0].base.as_str()).collect();
+    assert_eq!(urls, ["lod025.x3d", "lod050.x3d", "lod100.x3d"]);
+    for url in &urls {
+        assert!(out.join(url).is_file());
+    }
+    // The points of each LOD are a prefix of the next one's.
+    let points = |name: &str| {
+        let text = std::fs::read_to_string(out.join(name)).unwrap();
+        let start = text.find("point=\"").unwrap() + 7;
+        text[start..start + text[start..].find('"').unwrap()].trim_end().to_owned()
+    };
+    assert!(points("lod050.x3d").starts_with(&points("lod025.x3d")));
+    // A second build into the same, now non-empty, directory is refused and changes nothing.
+    let again =
+        bin().args(["lod", "build"]).arg(models().join("suzanne/subdiv1.obj")).arg("--out").arg(&out).output().unwrap();
+    assert!(!again.status.success());
+    assert!(String::from_utf8_lossy(&again.stderr).contains("not empty"));
+    // A bad input leaves no directory behind.
+    let bad = dir.join("bad.obj");
+    std::fs::write(&bad, "v 0 0 0\nf 1 2 3\n").unwrap();
+    let failed = bin().args(["lod", "build"]).arg(&bad).arg("--out").arg(dir.join("never")).output().unwrap();
+    assert!(!failed.status.success());
+    assert!(!dir.join("never").exists() && !dir.join("never.partial").exists());
+
+    let printed = bin().args(["lod", "mpd"]).arg(&out).args(["--out", "-", "--base-url", "files/"]).output().unwrap();
+    assert!(printed.status.success());
+    let parsed = dash_mpd_core::parse(std::str::from_utf8(&printed.stdout).unwrap()).unwrap();
+    assert_eq!(parsed.periods[0].adaptations[0].representations[0].BaseURL[0].base, "files/lod025.x3d");
+    // The directory, lods.toml included, is a discrete model for serve.
+    let server = start(&["--model".into(), format!("built={}", out.display())]);
+    let lod = get(&server, "/models/built/lod/lod050", &[]);
+    assert_eq!(lod.status, 200);
+    assert_eq!(lod.body, std::fs::read(out.join("lod050.x3d")).unwrap(), "aligning a CLOD-built set changes nothing");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn bench_lod_reports_every_step_as_json() {
+    let output = bin().args(["bench", "lod", "--json", "--no-error"]).arg(models().join("suzanne")).output().unwrap();
+    assert!(output.status.success(), "{}", String::from_utf8_lossy(&output.stderr));
+    let json: serde_json::Value = serde_json::from_slice(&output.stdout).unwrap();
+    let variants = json[0]["variants"].as_array().unwrap();
+    let names: Vec<&str> = variants.iter().map(|v| v["name"].as_str().unwrap()).collect();
+    assert_eq!(names, ["DLOD as made", "DLOD aligned", "CLOD (progressive mesh)"]);
+    for v in variants {
+        let steps = v["steps"].as_array().unwrap();
+        // First load, five consecutive steps, lowest to highest.
+        assert_eq!(steps.len(), 7);
+        assert!(steps[0]["from"].is_null());
+        for s in &steps[1..] {
+            assert!(s["vcdiff_gzip"].as_u64().unwrap() < s["full"].as_u64().unwrap());
+        }
+        assert!(v["progressive_overhead"].as_f64().unwrap() > 1.0);
+    }
+    // Aligned beats as made, and the progressive mesh beats both.
+    let chain = |i: usize| variants[i]["chain_percent"].as_f64().unwrap();
+    assert!(chain(1) < chain(0) && chain(2) < chain(1), "{} {} {}", chain(0), chain(1), chain(2));
+}

@@ -37,7 +37,17 @@ use super::Mesh;
 use super::morton::Morton;
 
 /// Aligns `lods`, ordered from fewest to most faces; returns them in the same order.
+///
+/// A set that is already progressive (each LOD's points a prefix of the next one's, as
+/// `tower-delta lod build` writes them) is returned unchanged: renumbering it could only undo
+/// that.
 pub fn align(lods: &[Mesh]) -> Vec<Mesh> {
+    let progressive = lods.windows(2).all(|w| {
+        w[0].vertex_count() <= w[1].vertex_count() && w[0].positions() == &w[1].positions()[..w[0].vertex_count()]
+    });
+    if progressive && lods.len() > 1 {
+        return lods.to_vec();
+    }
     let mut out: Vec<Mesh> = Vec::with_capacity(lods.len());
     for lod in lods {
         let next = match out.last() {
