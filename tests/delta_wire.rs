@@ -16,6 +16,9 @@ use tokio::net::{TcpListener, TcpStream};
 use tower::ServiceBuilder;
 use tower_delta::delta::DeltaLayer;
 
+mod common;
+use common::{Wire, xdelta3_apply};
+
 type Content = Arc<Mutex<HashMap<String, Vec<u8>>>>;
 
 struct Server {
@@ -90,22 +93,6 @@ async fn start(layer: DeltaLayer) -> Server {
     Server { addr, content }
 }
 
-#[derive(Debug)]
-struct Wire {
-    status: u16,
-    headers: Vec<(String, String)>,
-    body: Vec<u8>,
-}
-
-impl Wire {
-    fn header(&self, name: &str) -> Option<&str> {
-        self.headers.iter().find(|(n, _)| n.eq_ignore_ascii_case(name)).map(|(_, v)| v.as_str())
-    }
-    fn all(&self, name: &str) -> Vec<&str> {
-        self.headers.iter().filter(|(n, _)| n.eq_ignore_ascii_case(name)).map(|(_, v)| v.as_str()).collect()
-    }
-}
-
 /// Sends `head` (request line and headers, without the final blank line) and reads the
 /// response until the server closes the connection.
 async fn raw(server: &Server, head: &str) -> Wire {
@@ -114,32 +101,7 @@ async fn raw(server: &Server, head: &str) -> Wire {
     stream.write_all(request.as_bytes()).await.unwrap();
     let mut bytes = Vec::new();
     stream.read_to_end(&mut bytes).await.unwrap();
-    let split = bytes.windows(4).position(|w| w == b"\r\n\r\n").expect("end of head");
-    let head = std::str::from_utf8(&bytes[..split]).unwrap();
-    let mut lines = head.split("\r\n");
-    let status = lines.next().unwrap().split(' ').nth(1).unwrap().parse().unwrap();
-    let headers: Vec<(String, String)> =
-        lines.map(|l| l.split_once(':').unwrap()).map(|(n, v)| (n.to_owned(), v.trim().to_owned())).collect();
-    let mut body = bytes[split + 4..].to_vec();
-    let chunked = headers.iter().any(|(n, v)| n.eq_ignore_ascii_case("transfer-encoding") && v.contains("chunked"));
-    if chunked {
-        body = dechunk(&body);
-    }
-    Wire { status, headers, body }
-}
-
-fn dechunk(mut b: &[u8]) -> Vec<u8> {
-    let mut out = Vec::new();
-    loop {
-        let eol = b.windows(2).position(|w| w == b"\r\n").unwrap();
-        let size = usize::from_str_radix(std::str::from_utf8(&b[..eol]).unwrap().trim(), 16).unwrap();
-        b = &b[eol + 2..];
-        if size == 0 {
-            return out;
-        }
-        out.extend_from_slice(&b[..size]);
-        b = &b[size + 2..];
-    }
+    Wire::parse(&bytes)
 }
 
 fn get(path: &str, extra: &[&str]) -> String {
@@ -149,21 +111,6 @@ fn get(path: &str, extra: &[&str]) -> String {
         s.push_str(h);
     }
     s
-}
-
-/// Decodes a 226 body with xdelta3 against `base`.
-fn xdelta3_apply(base: &[u8], delta: &[u8]) -> Vec<u8> {
-    let dir =
-        std::env::temp_dir().join(format!("tower-delta-wire-{}-{:?}", std::process::id(), std::thread::current().id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    let (s, d, o) = (dir.join("base"), dir.join("delta"), dir.join("out"));
-    std::fs::write(&s, base).unwrap();
-    std::fs::write(&d, delta).unwrap();
-    let status = std::process::Command::new("xdelta3").args(["-d", "-f", "-s"]).arg(&s).arg(&d).arg(&o).status();
-    assert!(status.is_ok_and(|s| s.success()), "xdelta3 must be installed and accept the delta");
-    let out = std::fs::read(&o).unwrap();
-    let _ = std::fs::remove_dir_all(&dir);
-    out
 }
 
 fn model(version: u32) -> Vec<u8> {

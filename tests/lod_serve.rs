@@ -7,6 +7,9 @@ use std::net::TcpStream;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 
+mod common;
+use common::{Wire, xdelta3_apply};
+
 struct Server {
     child: Child,
     addr: String,
@@ -38,18 +41,6 @@ fn start(args: &[String]) -> Server {
     Server { child, addr }
 }
 
-struct Wire {
-    status: u16,
-    headers: Vec<(String, String)>,
-    body: Vec<u8>,
-}
-
-impl Wire {
-    fn header(&self, name: &str) -> Option<&str> {
-        self.headers.iter().find(|(n, _)| n.eq_ignore_ascii_case(name)).map(|(_, v)| v.as_str())
-    }
-}
-
 fn get(server: &Server, path: &str, extra: &[&str]) -> Wire {
     let mut stream = TcpStream::connect(&server.addr).unwrap();
     let mut request = format!("GET {path} HTTP/1.1\r\nHost: test\r\nConnection: close\r\n");
@@ -61,57 +52,16 @@ fn get(server: &Server, path: &str, extra: &[&str]) -> Wire {
     stream.write_all(request.as_bytes()).unwrap();
     let mut bytes = Vec::new();
     stream.read_to_end(&mut bytes).unwrap();
-    let split = bytes.windows(4).position(|w| w == b"\r\n\r\n").expect("end of head");
-    let head = std::str::from_utf8(&bytes[..split]).unwrap();
-    let mut lines = head.split("\r\n");
-    let status = lines.next().unwrap().split(' ').nth(1).unwrap().parse().unwrap();
-    let headers: Vec<(String, String)> =
-        lines.map(|l| l.split_once(':').unwrap()).map(|(n, v)| (n.to_owned(), v.trim().to_owned())).collect();
-    let mut body = bytes[split + 4..].to_vec();
-    if headers.iter().any(|(n, v)| n.eq_ignore_ascii_case("transfer-encoding") && v.contains("chunked")) {
-        body = dechunk(&body);
+    let wire = Wire::parse(&bytes);
+    if let Some(length) = wire.header("content-length") {
+        assert_eq!(wire.body.len(), length.parse::<usize>().unwrap(), "Content-Length matches the body");
     }
-    if let Some(length) = headers.iter().find(|(n, _)| n.eq_ignore_ascii_case("content-length")) {
-        assert_eq!(body.len(), length.1.parse::<usize>().unwrap(), "Content-Length matches the body");
-    }
-    Wire { status, headers, body }
-}
-
-fn dechunk(mut b: &[u8]) -> Vec<u8> {
-    let mut out = Vec::new();
-    loop {
-        let eol = b.windows(2).position(|w| w == b"\r\n").unwrap();
-        let size = usize::from_str_radix(std::str::from_utf8(&b[..eol]).unwrap().trim(), 16).unwrap();
-        b = &b[eol + 2..];
-        if size == 0 {
-            return out;
-        }
-        out.extend_from_slice(&b[..size]);
-        b = &b[size + 2..];
-    }
+    wire
 }
 
 fn gunzip(data: &[u8]) -> Vec<u8> {
     let mut out = Vec::new();
     flate2::read::GzDecoder::new(data).read_to_end(&mut out).unwrap();
-    out
-}
-
-/// Decodes with xdelta3, which nobody here wrote.
-fn xdelta3_apply(base: &[u8], delta: &[u8]) -> Vec<u8> {
-    let dir = std::env::temp_dir().join(format!(
-        "tower-delta-serve-{}-{:?}",
-        std::process::id(),
-        std::thread::current().id()
-    ));
-    std::fs::create_dir_all(&dir).unwrap();
-    let (s, d, o) = (dir.join("base"), dir.join("delta"), dir.join("out"));
-    std::fs::write(&s, base).unwrap();
-    std::fs::write(&d, delta).unwrap();
-    let status = Command::new("xdelta3").args(["-d", "-f", "-s"]).arg(&s).arg(&d).arg(&o).status();
-    assert!(status.is_ok_and(|s| s.success()), "xdelta3 must be installed and accept the delta");
-    let out = std::fs::read(&o).unwrap();
-    let _ = std::fs::remove_dir_all(&dir);
     out
 }
 

@@ -25,8 +25,7 @@
 //! ```
 
 use super::mesh::Mesh;
-
-type Point = [f64; 3];
+use super::vector::{Point, add, cross, dot, length, scale, sub};
 
 /// Edge subdivisions of the sample grid on one triangle, at most: a triangle far larger than the
 /// other mesh's edges would otherwise take samples quadratic in its size.
@@ -475,30 +474,6 @@ fn bounding_box(t: &[Point; 3]) -> [Point; 2] {
     let lo = std::array::from_fn(|k| t[0][k].min(t[1][k]).min(t[2][k]));
     let hi = std::array::from_fn(|k| t[0][k].max(t[1][k]).max(t[2][k]));
     [lo, hi]
-}
-
-fn add(a: Point, b: Point) -> Point {
-    [a[0] + b[0], a[1] + b[1], a[2] + b[2]]
-}
-
-fn sub(a: Point, b: Point) -> Point {
-    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
-}
-
-fn scale(a: Point, s: f64) -> Point {
-    [a[0] * s, a[1] * s, a[2] * s]
-}
-
-fn dot(a: Point, b: Point) -> f64 {
-    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
-}
-
-fn cross(a: Point, b: Point) -> Point {
-    [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
-}
-
-fn length(a: Point) -> f64 {
-    dot(a, a).sqrt()
 }
 
 #[cfg(test)]

@@ -30,6 +30,7 @@ use std::f64::consts::TAU;
 use std::hash::{BuildHasherDefault, Hasher};
 
 use super::Mesh;
+use super::vector::{add, cross, dot, normalize, scale, sub};
 
 /// The largest `subdivisions` [`noisy_sphere`] honours; larger values are clamped to it.
 ///
@@ -137,16 +138,25 @@ pub fn embedded_models() -> Vec<GeneratedModel> {
 /// assert_ne!(mesh, noisy_sphere(2, 8));
 /// ```
 pub fn noisy_sphere(subdivisions: u32, seed: u64) -> Mesh {
+    let mut mesh = icosphere(subdivisions);
+    let noise = Fractal::new(seed, ASTEROID_OCTAVES);
+    let positions = mesh
+        .positions()
+        .iter()
+        .map(|&p| scale(p, 1.0 + ASTEROID_AMPLITUDE * noise.sample(scale(p, ASTEROID_BASE_FREQUENCY))))
+        .collect();
+    mesh.set_positions(quantize(positions));
+    mesh
+}
+
+/// A unit icosphere: the icosahedron with each triangle split in four `subdivisions` times
+/// (clamped to [`MAX_SPHERE_SUBDIVISIONS`]), wound counter-clockwise seen from outside.
+pub(crate) fn icosphere(subdivisions: u32) -> Mesh {
     let (mut positions, mut triangles) = icosahedron();
     for _ in 0..subdivisions.min(MAX_SPHERE_SUBDIVISIONS) {
         triangles = subdivide(&mut positions, &triangles);
     }
-    let noise = Fractal::new(seed, ASTEROID_OCTAVES);
-    for p in &mut positions {
-        let radius = 1.0 + ASTEROID_AMPLITUDE * noise.sample(scale(*p, ASTEROID_BASE_FREQUENCY));
-        *p = scale(*p, radius);
-    }
-    Mesh::from_triangles(quantize(positions), triangles)
+    Mesh::from_triangles(positions, triangles)
 }
 
 /// A tube around the (p, q) torus knot: the curve that winds `p` times around the axis of a torus
@@ -479,32 +489,6 @@ fn perpendicular(v: [f64; 3]) -> [f64; 3] {
         [0.0, 0.0, 1.0]
     };
     normalize(cross(v, axis))
-}
-
-fn add(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
-    [a[0] + b[0], a[1] + b[1], a[2] + b[2]]
-}
-
-fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
-    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
-}
-
-fn scale(a: [f64; 3], s: f64) -> [f64; 3] {
-    [a[0] * s, a[1] * s, a[2] * s]
-}
-
-fn dot(a: [f64; 3], b: [f64; 3]) -> f64 {
-    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
-}
-
-fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
-    [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
-}
-
-/// `a` scaled to unit length; the zero vector stays zero rather than becoming NaN.
-fn normalize(a: [f64; 3]) -> [f64; 3] {
-    let length = dot(a, a).sqrt();
-    if length > 0.0 { scale(a, 1.0 / length) } else { a }
 }
 
 /// Rounds coordinates to six decimals, so the X3D of a generated model prints them in `%.6f`

@@ -19,6 +19,7 @@ mod morton;
 pub mod mpd;
 pub mod number;
 pub mod progressive;
+mod vector;
 pub mod x3d;
 
 pub use error::LodError;

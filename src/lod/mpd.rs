@@ -753,7 +753,7 @@ fn push_attribute(out: &mut String, name: &str, value: &str) {
 /// In attributes, tab, line feed and carriage return become character references: written
 /// literally, a parser would normalise them to spaces. In content only carriage return needs
 /// it (parsers turn a literal CR into LF).
-fn push_escaped(out: &mut String, text: &str, attribute: bool) {
+pub(crate) fn push_escaped(out: &mut String, text: &str, attribute: bool) {
     for c in text.chars() {
         match c {
             '&' => out.push_str("&amp;"),

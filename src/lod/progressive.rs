@@ -54,8 +54,7 @@ use std::collections::BinaryHeap;
 use super::error::LodError;
 use super::mesh::Mesh;
 use super::morton::Morton;
-
-type Point = [f64; 3];
+use super::vector::{Point, cross, dot, length, scale, sub};
 
 /// Weight of a border edge's constraint plane per squared edge length. Face planes weigh their
 /// area, about half a squared edge, so pulling a border off its line costs two hundred times
@@ -950,26 +949,6 @@ fn bounding_center(positions: &[Point]) -> Point {
     if center.iter().all(|c: &f64| c.is_finite()) { center } else { [0.0; 3] }
 }
 
-fn sub(a: Point, b: Point) -> Point {
-    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
-}
-
-fn scale(a: Point, s: f64) -> Point {
-    [a[0] * s, a[1] * s, a[2] * s]
-}
-
-fn dot(a: Point, b: Point) -> f64 {
-    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
-}
-
-fn cross(a: Point, b: Point) -> Point {
-    [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
-}
-
-fn length(a: Point) -> f64 {
-    dot(a, a).sqrt()
-}
-
 #[cfg(test)]
 mod tests {
     use std::collections::{HashMap, HashSet};
@@ -1018,68 +997,8 @@ mod tests {
         loaded.as_ref()
     }
 
-    /// A unit sphere: an icosahedron with each triangle split in four `levels` times, wound
-    /// counter-clockwise seen from outside.
     fn icosphere(levels: u32) -> Mesh {
-        let t = (1.0 + 5f64.sqrt()) / 2.0;
-        let mut positions: Vec<Point> = [
-            [-1.0, t, 0.0],
-            [1.0, t, 0.0],
-            [-1.0, -t, 0.0],
-            [1.0, -t, 0.0],
-            [0.0, -1.0, t],
-            [0.0, 1.0, t],
-            [0.0, -1.0, -t],
-            [0.0, 1.0, -t],
-            [t, 0.0, -1.0],
-            [t, 0.0, 1.0],
-            [-t, 0.0, -1.0],
-            [-t, 0.0, 1.0],
-        ]
-        .map(|p| scale(p, 1.0 / length(p)))
-        .to_vec();
-        let mut faces: Vec<[u32; 3]> = vec![
-            [0, 11, 5],
-            [0, 5, 1],
-            [0, 1, 7],
-            [0, 7, 10],
-            [0, 10, 11],
-            [1, 5, 9],
-            [5, 11, 4],
-            [11, 10, 2],
-            [10, 7, 6],
-            [7, 1, 8],
-            [3, 9, 4],
-            [3, 4, 2],
-            [3, 2, 6],
-            [3, 6, 8],
-            [3, 8, 9],
-            [4, 9, 5],
-            [2, 4, 11],
-            [6, 2, 10],
-            [8, 6, 7],
-            [9, 8, 1],
-        ];
-        for _ in 0..levels {
-            let mut midpoints = HashMap::new();
-            let mut midpoint = |a: u32, b: u32, positions: &mut Vec<Point>| {
-                *midpoints.entry((a.min(b), a.max(b))).or_insert_with(|| {
-                    let (pa, pb) = (positions[a as usize], positions[b as usize]);
-                    let m = [pa[0] + pb[0], pa[1] + pb[1], pa[2] + pb[2]];
-                    positions.push(scale(m, 1.0 / length(m)));
-                    positions.len() as u32 - 1
-                })
-            };
-            let mut split = Vec::with_capacity(4 * faces.len());
-            for [a, b, c] in faces {
-                let ab = midpoint(a, b, &mut positions);
-                let bc = midpoint(b, c, &mut positions);
-                let ca = midpoint(c, a, &mut positions);
-                split.extend([[a, ab, ca], [b, bc, ab], [c, ca, bc], [ab, bc, ca]]);
-            }
-            faces = split;
-        }
-        Mesh::from_triangles(positions, faces.into_iter().flatten().collect())
+        crate::lod::generate::icosphere(levels)
     }
 
     /// A wavy `n` × `n` height field over the unit square, made of quads, with a square hole in

@@ -604,19 +604,10 @@ pub fn scene(mesh: &Mesh, name: &str, format: NumberFormat) -> String {
     )
 }
 
-/// Escapes text for a double-quoted XML attribute.
+/// Escapes text for a double-quoted XML attribute (as the MPD writer does).
 pub(crate) fn escape_attribute(text: &str) -> String {
     let mut out = String::with_capacity(text.len());
-    for c in text.chars() {
-        match c {
-            '&' => out.push_str("&amp;"),
-            '<' => out.push_str("&lt;"),
-            '>' => out.push_str("&gt;"),
-            '"' => out.push_str("&quot;"),
-            '\'' => out.push_str("&apos;"),
-            c => out.push(c),
-        }
-    }
+    super::mpd::push_escaped(&mut out, text, true);
     out
 }
 

@@ -1,0 +1,73 @@
+//! What the wire tests share: an HTTP/1.1 response parsed from the bytes a socket returned, and
+//! xdelta3 (which nobody here wrote) as the decoder of every delta.
+
+#![allow(dead_code)]
+
+/// A response as it came off the socket.
+#[derive(Debug)]
+pub struct Wire {
+    pub status: u16,
+    pub headers: Vec<(String, String)>,
+    pub body: Vec<u8>,
+}
+
+impl Wire {
+    /// Parses a whole response (the connection was read to its end); a chunked body is
+    /// de-chunked.
+    pub fn parse(bytes: &[u8]) -> Wire {
+        let split = bytes.windows(4).position(|w| w == b"\r\n\r\n").expect("end of head");
+        let head = std::str::from_utf8(&bytes[..split]).unwrap();
+        let mut lines = head.split("\r\n");
+        let status = lines.next().unwrap().split(' ').nth(1).unwrap().parse().unwrap();
+        let headers: Vec<(String, String)> =
+            lines.map(|l| l.split_once(':').unwrap()).map(|(n, v)| (n.to_owned(), v.trim().to_owned())).collect();
+        let mut wire = Wire { status, headers, body: bytes[split + 4..].to_vec() };
+        if wire.header("transfer-encoding").is_some_and(|v| v.contains("chunked")) {
+            wire.body = dechunk(&wire.body);
+        }
+        wire
+    }
+
+    /// The first value of header `name`.
+    pub fn header(&self, name: &str) -> Option<&str> {
+        self.headers.iter().find(|(n, _)| n.eq_ignore_ascii_case(name)).map(|(_, v)| v.as_str())
+    }
+
+    /// Every value of header `name`, one per field line.
+    pub fn all(&self, name: &str) -> Vec<&str> {
+        self.headers.iter().filter(|(n, _)| n.eq_ignore_ascii_case(name)).map(|(_, v)| v.as_str()).collect()
+    }
+}
+
+/// The payload of a chunked body.
+pub fn dechunk(mut b: &[u8]) -> Vec<u8> {
+    let mut out = Vec::new();
+    loop {
+        let eol = b.windows(2).position(|w| w == b"\r\n").unwrap();
+        let size = usize::from_str_radix(std::str::from_utf8(&b[..eol]).unwrap().trim(), 16).unwrap();
+        b = &b[eol + 2..];
+        if size == 0 {
+            return out;
+        }
+        out.extend_from_slice(&b[..size]);
+        b = &b[size + 2..];
+    }
+}
+
+/// Applies a VCDIFF delta to `base` with `xdelta3 -d`.
+pub fn xdelta3_apply(base: &[u8], delta: &[u8]) -> Vec<u8> {
+    let dir = std::env::temp_dir().join(format!(
+        "tower-delta-xdelta3-{}-{:?}",
+        std::process::id(),
+        std::thread::current().id()
+    ));
+    std::fs::create_dir_all(&dir).unwrap();
+    let (s, d, o) = (dir.join("base"), dir.join("delta"), dir.join("out"));
+    std::fs::write(&s, base).unwrap();
+    std::fs::write(&d, delta).unwrap();
+    let status = std::process::Command::new("xdelta3").args(["-d", "-f", "-s"]).arg(&s).arg(&d).arg(&o).status();
+    assert!(status.is_ok_and(|s| s.success()), "xdelta3 must be installed and accept the delta");
+    let out = std::fs::read(&o).unwrap();
+    let _ = std::fs::remove_dir_all(&dir);
+    out
+}
