@@ -249,3 +249,27 @@ fn bench_lod_reports_every_step_as_json() {
     let chain = |i: usize| variants[i]["chain_percent"].as_f64().unwrap();
     assert!(chain(1) < chain(0) && chain(2) < chain(1), "{} {} {}", chain(0), chain(1), chain(2));
 }
+
+#[test]
+fn with_no_model_the_server_serves_its_generated_models() {
+    let server = start(&[]);
+    let list = get(&server, "/models", &[]);
+    let json: serde_json::Value = serde_json::from_slice(&list.body).unwrap();
+    let ids: Vec<&str> = json.as_array().unwrap().iter().map(|m| m["id"].as_str().unwrap()).collect();
+    assert_eq!(ids, ["asteroid", "torus-knot"]);
+    for model in json.as_array().unwrap() {
+        assert_eq!(model["kind"], "continuous");
+        assert!(model["faces"].as_u64().unwrap() > 200_000, "a few hundred thousand faces");
+        assert_eq!(model["representations"].as_array().unwrap().len(), 6);
+    }
+    let low = get(&server, "/models/torus-knot/lod/lod030", &[]);
+    let text = String::from_utf8(low.body.clone()).unwrap();
+    // Generated coordinates are printed like Blender's, six decimals.
+    let first = text.split("point=\"").nth(1).unwrap().split(' ').next().unwrap();
+    assert_eq!(first.split('.').nth(1).map(str::len), Some(6), "{first}");
+    let inm = format!("If-None-Match: {}", low.header("etag").unwrap());
+    let delta = get(&server, "/models/torus-knot/lod/lod040", &["A-IM: vcdiff", &inm]);
+    assert_eq!(delta.status, 226);
+    let plain = get(&server, "/models/torus-knot/lod/lod040", &[]);
+    assert_eq!(xdelta3_apply(&low.body, &delta.body), plain.body);
+}
