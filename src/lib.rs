@@ -11,9 +11,13 @@
 pub mod client;
 #[cfg(feature = "layer")]
 pub mod delta;
+#[cfg(feature = "dictionary")]
+pub mod dictionary;
 #[cfg(feature = "lod")]
 pub mod lod;
 pub mod negotiate;
+#[cfg(feature = "proxy")]
+pub mod proxy;
 #[cfg(feature = "layer")]
 pub mod store;
 pub mod vcdiff;

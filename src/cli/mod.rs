@@ -5,7 +5,9 @@ use std::process::ExitCode;
 
 mod bench;
 mod lod;
+mod proxy;
 mod serve;
+mod signal;
 mod vcdiff;
 
 /// Delta-encoded HTTP: RFC 3229 deltas, VCDIFF, shared dictionaries, 3D levels of detail.
@@ -23,6 +25,8 @@ enum Command {
     Vcdiff(vcdiff::VcdiffCommand),
     /// Serve 3D models' levels of detail over HTTP, with RFC 3229 deltas between LODs.
     Serve(serve::ServeArgs),
+    /// Reverse-proxy an origin, adding RFC 3229 deltas to its responses.
+    Proxy(proxy::ProxyArgs),
     /// Build discrete LOD directories and MPDs from meshes.
     #[command(subcommand)]
     Lod(lod::LodCommand),
@@ -36,6 +40,7 @@ pub(crate) fn run() -> ExitCode {
     let result = match cli.command {
         Command::Vcdiff(cmd) => vcdiff::run(cmd),
         Command::Serve(args) => serve::run(args),
+        Command::Proxy(args) => proxy::run(args),
         Command::Lod(cmd) => lod::run(cmd),
         Command::Bench(cmd) => bench::run(cmd),
     };

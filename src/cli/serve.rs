@@ -24,6 +24,8 @@ use tower_delta::lod::generate;
 use tower_delta::lod::model::{LoadOptions, Lod, Model, ModelKind};
 use tower_delta::store::{InstanceStore, MemoryDeltaCache, MemoryStore, ResourceKey, StrongTag};
 
+use super::signal::shutdown_signal;
+
 #[derive(Debug, Args)]
 pub(crate) struct ServeArgs {
     /// Address to listen on.
@@ -190,27 +192,6 @@ async fn serve(args: ServeArgs) -> Result<(), String> {
             tracing::warn!("in-flight requests still running after {}s; exiting", grace.as_secs());
             Ok(())
         }
-    }
-}
-
-async fn shutdown_signal() {
-    let ctrl_c = async {
-        let _ = tokio::signal::ctrl_c().await;
-    };
-    #[cfg(unix)]
-    let terminate = async {
-        match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
-            Ok(mut s) => {
-                s.recv().await;
-            }
-            Err(_) => std::future::pending::<()>().await,
-        }
-    };
-    #[cfg(not(unix))]
-    let terminate = std::future::pending::<()>();
-    tokio::select! {
-        _ = ctrl_c => {},
-        _ = terminate => {},
     }
 }
 

@@ -1,0 +1,400 @@
+//! `tower-delta proxy`: the reverse-proxy sidecar, RFC 3229 deltas in front of any origin.
+//!
+//! Public listener (HTTP/1.1 and h2c) → per-request log and metrics → [`DeltaLayer`] →
+//! [`Proxy`] → upstream. A separate admin listener serves `/healthz`, `/readyz` and
+//! `/metrics`, so probes and scrapes never mix with client traffic.
+
+use std::convert::Infallible;
+use std::fmt::Write as _;
+use std::net::SocketAddr;
+use std::pin::pin;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::time::{Duration, Instant};
+
+use bytes::Bytes;
+use clap::Args;
+use http::header::{CONTENT_TYPE, HOST, HeaderValue};
+use http::{Request, Response, StatusCode};
+use http_body_util::{BodyExt, Full};
+use hyper::body::Incoming;
+use hyper_util::rt::{TokioExecutor, TokioIo};
+use hyper_util::server::conn::auto;
+use hyper_util::server::graceful::GracefulShutdown;
+use tokio::net::TcpListener;
+use tower_delta::delta::{BoxError, DeltaLayer, DeltaStats};
+use tower_delta::proxy::{ClientAddr, Proxy, ProxyStats, UpstreamError, UpstreamLatency};
+use tower_delta::store::{MemoryDeltaCache, MemoryStore, ResourceKey};
+use tower_layer::Layer;
+use tower_service::Service;
+
+use super::signal::shutdown_signal;
+
+#[derive(Debug, Args)]
+pub(crate) struct ProxyArgs {
+    /// The origin to forward to, as an http:// URL with an optional base path (https is not
+    /// supported yet).
+    #[arg(long, env = "TOWER_DELTA_UPSTREAM")]
+    upstream: String,
+    /// Address of the public listener (HTTP/1.1 and h2c).
+    #[arg(long, env = "TOWER_DELTA_LISTEN", default_value = "127.0.0.1:8081")]
+    listen: SocketAddr,
+    /// Address of the admin listener: /healthz, /readyz, /metrics.
+    #[arg(long, env = "TOWER_DELTA_ADMIN", default_value = "127.0.0.1:9091")]
+    admin: SocketAddr,
+    /// Largest upstream response the delta layer buffers and deltas, in bytes; bigger or
+    /// unknown-length ones stream through as they come.
+    #[arg(long, env = "TOWER_DELTA_MAX_BODY", default_value_t = 8 << 20)]
+    max_body: u64,
+    /// Bytes of earlier response instances kept as delta bases.
+    #[arg(long, env = "TOWER_DELTA_STORE_BYTES", default_value_t = 256 << 20)]
+    store_bytes: u64,
+    /// Bytes of computed deltas kept for reuse.
+    #[arg(long, env = "TOWER_DELTA_DELTA_CACHE_BYTES", default_value_t = 64 << 20)]
+    delta_cache_bytes: u64,
+    /// How long the upstream may take to accept a connection and send a response head, e.g.
+    /// 30s, 1500ms, 2m; then the client gets 504. Bodies are not timed.
+    #[arg(long, env = "TOWER_DELTA_UPSTREAM_TIMEOUT", default_value = "30s", value_parser = parse_duration)]
+    upstream_timeout: Duration,
+    /// Send the upstream's host:port as Host instead of the client's.
+    #[arg(long, env = "TOWER_DELTA_REWRITE_HOST")]
+    rewrite_host: bool,
+    /// Seconds in-flight requests get to finish after SIGTERM or ctrl-c.
+    #[arg(long, env = "TOWER_DELTA_SHUTDOWN_GRACE", default_value_t = 10)]
+    shutdown_grace: u64,
+}
+
+/// `30s`, `1500ms`, `2m`, `1h`, or a bare number of seconds.
+fn parse_duration(text: &str) -> Result<Duration, String> {
+    let text = text.trim();
+    let split = text.find(|c: char| !c.is_ascii_digit()).unwrap_or(text.len());
+    let (number, unit) = text.split_at(split);
+    let n: u64 = number.parse().map_err(|_| format!("{text:?}: expected a number with an optional unit"))?;
+    let duration = match unit.trim() {
+        "ms" => Duration::from_millis(n),
+        "" | "s" => Duration::from_secs(n),
+        "m" => Duration::from_secs(n.saturating_mul(60)),
+        "h" => Duration::from_secs(n.saturating_mul(3600)),
+        other => return Err(format!("{text:?}: unknown unit {other:?} (use ms, s, m or h)")),
+    };
+    if duration.is_zero() {
+        return Err("the timeout must be positive".into());
+    }
+    Ok(duration)
+}
+
+pub(crate) fn run(args: ProxyArgs) -> Result<(), String> {
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into());
+    tracing_subscriber::fmt().with_env_filter(filter).with_target(false).init();
+    let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build().map_err(|e| e.to_string())?;
+    runtime.block_on(serve(args))
+}
+
+/// Requests by status class and bytes written to clients, counted outside the delta layer so
+/// they describe what clients actually got.
+#[derive(Debug, Default)]
+struct Traffic {
+    by_class: [AtomicU64; 5],
+    bytes_to_clients: AtomicU64,
+}
+
+/// Everything `/metrics` reports.
+struct Observed {
+    traffic: Traffic,
+    delta: DeltaStats,
+    proxy: ProxyStats,
+    store: MemoryStore,
+    cache: MemoryDeltaCache,
+}
+
+async fn serve(args: ProxyArgs) -> Result<(), String> {
+    let proxy = Proxy::builder(&args.upstream)
+        .map_err(|e| format!("--upstream {}: {e}", args.upstream))?
+        .timeout(args.upstream_timeout)
+        .rewrite_host(args.rewrite_host)
+        .build();
+    let store = MemoryStore::builder().max_bytes(args.store_bytes).build();
+    let cache = MemoryDeltaCache::new(args.delta_cache_bytes);
+    let layer = DeltaLayer::new()
+        .with_store(store.clone())
+        .with_delta_cache(cache.clone())
+        .max_body(args.max_body)
+        // The upstream's tags are not known to change with every byte, nor to be unique across
+        // the scope: the layer hashes the bodies itself.
+        .trust_inner_etag(false)
+        .scope(host_scope);
+    let observed =
+        Arc::new(Observed { traffic: Traffic::default(), delta: layer.stats(), proxy: proxy.stats(), store, cache });
+    let upstream = proxy.upstream_authority().to_owned();
+    let probe_timeout = args.upstream_timeout.min(Duration::from_secs(2));
+    let service = layer.layer(proxy);
+
+    let public = TcpListener::bind(args.listen).await.map_err(|e| format!("{}: {e}", args.listen))?;
+    let admin = TcpListener::bind(args.admin).await.map_err(|e| format!("{}: {e}", args.admin))?;
+    let public_addr = public.local_addr().map_err(|e| e.to_string())?;
+    let admin_addr = admin.local_addr().map_err(|e| e.to_string())?;
+    tracing::info!("proxying http://{public_addr}/ to {}; admin on http://{admin_addr}/", args.upstream);
+    println!("tower-delta proxy: http://{public_addr}/ admin http://{admin_addr}/");
+
+    let server = auto::Builder::new(TokioExecutor::new());
+    let graceful = GracefulShutdown::new();
+    let mut signal = pin!(shutdown_signal());
+    loop {
+        tokio::select! {
+            accepted = public.accept() => {
+                let Some((stream, peer)) = accepted_or_pause(accepted).await else { continue };
+                let service = service.clone();
+                let observed = observed.clone();
+                let handler = hyper::service::service_fn(move |mut request: Request<Incoming>| {
+                    request.extensions_mut().insert(ClientAddr(peer));
+                    handle(service.clone(), observed.clone(), request)
+                });
+                let connection = server.serve_connection(TokioIo::new(stream), handler).into_owned();
+                let connection = graceful.watch(connection);
+                tokio::spawn(async move {
+                    if let Err(error) = connection.await {
+                        tracing::debug!(%peer, %error, "connection ended with an error");
+                    }
+                });
+            }
+            accepted = admin.accept() => {
+                let Some((stream, _)) = accepted_or_pause(accepted).await else { continue };
+                let observed = observed.clone();
+                let upstream = upstream.clone();
+                let handler = hyper::service::service_fn(move |request: Request<Incoming>| {
+                    admin_response(request, observed.clone(), upstream.clone(), probe_timeout)
+                });
+                let connection = graceful.watch(server.serve_connection(TokioIo::new(stream), handler).into_owned());
+                tokio::spawn(async move {
+                    let _ = connection.await;
+                });
+            }
+            () = signal.as_mut() => break,
+        }
+    }
+    // Stop accepting first: a load balancer then sees refused connections and moves on while
+    // the in-flight requests drain.
+    drop(public);
+    drop(admin);
+    let grace = Duration::from_secs(args.shutdown_grace);
+    tracing::info!("shutting down: draining in-flight requests for up to {}s", grace.as_secs());
+    tokio::select! {
+        () = graceful.shutdown() => tracing::info!("all connections closed"),
+        () = tokio::time::sleep(grace) => {
+            tracing::warn!("requests still in flight after {}s; exiting", grace.as_secs());
+        }
+    }
+    Ok(())
+}
+
+/// An accepted connection, or `None` after a pause when accepting failed: errors such as
+/// running out of file descriptors are transient, and retrying at once would spin.
+async fn accepted_or_pause(
+    accepted: std::io::Result<(tokio::net::TcpStream, SocketAddr)>,
+) -> Option<(tokio::net::TcpStream, SocketAddr)> {
+    match accepted {
+        Ok((stream, peer)) => {
+            let _ = stream.set_nodelay(true);
+            Some((stream, peer))
+        }
+        Err(error) => {
+            tracing::warn!(%error, "accept failed; retrying in 100ms");
+            tokio::time::sleep(Duration::from_millis(100)).await;
+            None
+        }
+    }
+}
+
+/// Bases are scoped by host as well as path and query: one upstream may serve several
+/// virtual hosts, whose same-named resources are different resources.
+fn host_scope(parts: &http::request::Parts) -> ResourceKey {
+    let host = parts
+        .headers
+        .get(HOST)
+        .and_then(|v| v.to_str().ok())
+        .or_else(|| parts.uri.authority().map(|a| a.as_str()))
+        .unwrap_or("");
+    let target = parts.uri.path_and_query().map_or("/", |pq| pq.as_str());
+    ResourceKey::new(format!("{host}{target}"))
+}
+
+type Public = tower_delta::delta::Delta<Proxy, MemoryStore, MemoryDeltaCache, tower_delta::delta::DefaultPredicate>;
+type ClientBody = http_body_util::combinators::UnsyncBoxBody<Bytes, BoxError>;
+
+async fn handle(
+    mut service: Public,
+    observed: Arc<Observed>,
+    request: Request<Incoming>,
+) -> Result<Response<ClientBody>, Infallible> {
+    let started = Instant::now();
+    let method = request.method().clone();
+    let path = request.uri().path().to_owned();
+    std::future::poll_fn(|cx| Service::<Request<Incoming>>::poll_ready(&mut service, cx)).await?;
+    let response = service.call(request).await?;
+    let status = response.status();
+    let class = usize::from(status.as_u16() / 100).clamp(1, 5) - 1;
+    observed.traffic.by_class[class].fetch_add(1, Ordering::Relaxed);
+    let headers = response.headers();
+    let im = headers.get("im").and_then(|v| v.to_str().ok()).unwrap_or("-");
+    let upstream_ms = response.extensions().get::<UpstreamLatency>().map(|l| l.0.as_millis());
+    let error = response.extensions().get::<UpstreamError>().map_or("-", |e| e.as_str());
+    tracing::info!(
+        "{method} {path} {} im={im} upstream={} error={error} total={}ms",
+        status.as_u16(),
+        upstream_ms.map_or_else(|| "-".to_owned(), |ms| format!("{ms}ms")),
+        started.elapsed().as_millis()
+    );
+    let counted = observed.clone();
+    // Counted as frames leave for the socket; a client that disconnects early is charged for
+    // what hyper took, which is as close as a body adapter can see.
+    let body = response.map(|body| {
+        body.map_frame(move |frame| {
+            if let Some(data) = frame.data_ref() {
+                counted.traffic.bytes_to_clients.fetch_add(data.len() as u64, Ordering::Relaxed);
+            }
+            frame
+        })
+        .boxed_unsync()
+    });
+    Ok(body)
+}
+
+async fn admin_response(
+    request: Request<Incoming>,
+    observed: Arc<Observed>,
+    upstream: String,
+    probe_timeout: Duration,
+) -> Result<Response<Full<Bytes>>, Infallible> {
+    let (status, content_type, body) = match request.uri().path() {
+        "/healthz" => (StatusCode::OK, "text/plain; charset=utf-8", "ok\n".to_owned()),
+        "/readyz" => {
+            let connect = tokio::time::timeout(probe_timeout, tokio::net::TcpStream::connect(upstream.as_str())).await;
+            match connect {
+                Ok(Ok(_)) => (StatusCode::OK, "text/plain; charset=utf-8", "ready\n".to_owned()),
+                _ => {
+                    (StatusCode::SERVICE_UNAVAILABLE, "text/plain; charset=utf-8", "upstream unreachable\n".to_owned())
+                }
+            }
+        }
+        "/metrics" => (StatusCode::OK, "text/plain; version=0.0.4; charset=utf-8", render_metrics(&observed).await),
+        _ => (StatusCode::NOT_FOUND, "text/plain; charset=utf-8", "not found\n".to_owned()),
+    };
+    let mut response = Response::new(Full::new(Bytes::from(body)));
+    *response.status_mut() = status;
+    response.headers_mut().insert(CONTENT_TYPE, HeaderValue::from_static(content_type));
+    Ok(response)
+}
+
+/// The Prometheus text exposition format, written by hand: a dozen counters read from atomics
+/// need no registry, and the library's counters stay free of a global recorder.
+async fn render_metrics(observed: &Observed) -> String {
+    // moka updates weighted sizes lazily; run its pending work so the gauges are current.
+    observed.store.run_pending_tasks().await;
+    let mut out = String::new();
+    let mut family = |name: &str, kind: &str, help: &str, samples: &[(&str, u64)]| {
+        let _ = writeln!(out, "# HELP {name} {help}\n# TYPE {name} {kind}");
+        for (labels, value) in samples {
+            let _ = writeln!(out, "{name}{labels} {value}");
+        }
+    };
+    let t = &observed.traffic;
+    let class = |i: usize| t.by_class[i].load(Ordering::Relaxed);
+    family(
+        "tower_delta_requests_total",
+        "counter",
+        "Requests answered, by status class.",
+        &[
+            ("{class=\"1xx\"}", class(0)),
+            ("{class=\"2xx\"}", class(1)),
+            ("{class=\"3xx\"}", class(2)),
+            ("{class=\"4xx\"}", class(3)),
+            ("{class=\"5xx\"}", class(4)),
+        ],
+    );
+    let d = observed.delta.snapshot();
+    family(
+        "tower_delta_responses_total",
+        "counter",
+        "Responses by delta-layer outcome: delta (226), not_modified (304), full (200 buffered), passthrough (not eligible), not_acceptable (406).",
+        &[
+            ("{outcome=\"delta\"}", d.delta),
+            ("{outcome=\"not_modified\"}", d.not_modified),
+            ("{outcome=\"full\"}", d.full),
+            ("{outcome=\"passthrough\"}", d.passthrough),
+            ("{outcome=\"not_acceptable\"}", d.not_acceptable),
+        ],
+    );
+    family(
+        "tower_delta_bytes_saved_total",
+        "counter",
+        "Body bytes not sent thanks to 226 responses.",
+        &[("", d.bytes_saved)],
+    );
+    family(
+        "tower_delta_delta_bases_total",
+        "counter",
+        "Delta requests by whether an offered base was held.",
+        &[("{result=\"hit\"}", d.base_hits), ("{result=\"miss\"}", d.base_misses)],
+    );
+    family(
+        "tower_delta_deltas_total",
+        "counter",
+        "Deltas by whether they were computed or taken from the cache.",
+        &[("{source=\"computed\"}", d.deltas_computed), ("{source=\"cache\"}", d.delta_cache_hits)],
+    );
+    let p = observed.proxy.snapshot();
+    family("tower_delta_upstream_requests_total", "counter", "Requests sent to the upstream.", &[("", p.forwarded)]);
+    family(
+        "tower_delta_upstream_errors_total",
+        "counter",
+        "Upstream failures by kind.",
+        &[
+            ("{kind=\"connect\"}", p.connect_errors),
+            ("{kind=\"timeout\"}", p.timeouts),
+            ("{kind=\"reset\"}", p.resets),
+            ("{kind=\"other\"}", p.other_errors),
+        ],
+    );
+    family(
+        "tower_delta_upstream_bytes_total",
+        "counter",
+        "Body bytes received from the upstream.",
+        &[("", p.bytes_from_upstream)],
+    );
+    family(
+        "tower_delta_client_bytes_total",
+        "counter",
+        "Body bytes handed to client connections.",
+        &[("", t.bytes_to_clients.load(Ordering::Relaxed))],
+    );
+    family(
+        "tower_delta_store_bytes",
+        "gauge",
+        "Weighted size of the instance store.",
+        &[("", observed.store.weighted_size())],
+    );
+    family(
+        "tower_delta_delta_cache_bytes",
+        "gauge",
+        "Weighted size of the delta cache.",
+        &[("", observed.cache.weighted_size())],
+    );
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::parse_duration;
+    use std::time::Duration;
+
+    #[test]
+    fn durations_take_a_unit_or_mean_seconds() {
+        assert_eq!(parse_duration("30s"), Ok(Duration::from_secs(30)));
+        assert_eq!(parse_duration("1500ms"), Ok(Duration::from_millis(1500)));
+        assert_eq!(parse_duration("2m"), Ok(Duration::from_secs(120)));
+        assert_eq!(parse_duration("7"), Ok(Duration::from_secs(7)));
+        assert!(parse_duration("0s").is_err());
+        assert!(parse_duration("5 fortnights").is_err());
+        assert!(parse_duration("s").is_err());
+    }
+}

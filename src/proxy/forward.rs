@@ -1,0 +1,114 @@
+//! One request's trip to the upstream and back.
+
+use super::body::ProxyBody;
+use super::headers::{Origin, add_forwarded, append_via, strip_hop_by_hop};
+use super::stats::ProxyCounters;
+use super::{ClientAddr, Shared, UpstreamError, UpstreamLatency};
+use crate::delta::BoxError;
+use bytes::Bytes;
+use http::header::{CACHE_CONTROL, CONTENT_TYPE, EXPECT, HOST, HeaderValue};
+use http::uri::{PathAndQuery, Uri};
+use http::{Request, Response, StatusCode, Version};
+use http_body::Body;
+use http_body_util::BodyExt;
+use std::time::Instant;
+
+pub(crate) async fn forward<B>(shared: &Shared, request: Request<B>) -> Response<ProxyBody>
+where
+    B: Body<Data = Bytes> + Send + 'static,
+    B::Error: Into<BoxError>,
+{
+    let counters = &shared.stats.0;
+    let (mut parts, body) = request.into_parts();
+    let client = parts.extensions.get::<ClientAddr>().map(|c| c.0);
+    let received = parts.version;
+    // The host the client asked for: `Host` in HTTP/1.1, `:authority` (kept in the URI) in
+    // HTTP/2.
+    let host = parts
+        .headers
+        .get(HOST)
+        .and_then(|v| v.to_str().ok())
+        .map(str::to_owned)
+        .or_else(|| parts.uri.authority().map(|a| a.as_str().to_owned()));
+    let Some(uri) = upstream_uri(shared, parts.uri.path_and_query()) else {
+        return local(StatusCode::BAD_REQUEST, "request target cannot be forwarded\n", None);
+    };
+
+    strip_hop_by_hop(&mut parts.headers);
+    // The server in front already answered `100-continue` when the body was first read; the
+    // upstream connection is ours, with its own flow.
+    parts.headers.remove(EXPECT);
+    append_via(&mut parts.headers, received);
+    add_forwarded(&mut parts.headers, &Origin { client, host: host.as_deref(), proto: "http" });
+    let outgoing_host = if shared.rewrite_host { Some(shared.upstream_host.clone()) } else { host };
+    match outgoing_host.and_then(|h| HeaderValue::from_str(&h).ok()) {
+        Some(value) => {
+            parts.headers.insert(HOST, value);
+        }
+        None => {
+            parts.headers.remove(HOST);
+        }
+    }
+    parts.uri = uri;
+    // The upstream connection is HTTP/1.1 whatever the client spoke; the pooled client refuses
+    // an HTTP/2 request on an HTTP/1 connection.
+    parts.version = Version::HTTP_11;
+    let request = Request::from_parts(parts, body.map_err(Into::into).boxed_unsync());
+
+    ProxyCounters::add(&counters.forwarded, 1);
+    let started = Instant::now();
+    // The timeout covers the connection and the response head only: a body may legitimately
+    // take long (an SSE stream, a large file), and once the head is sent a 504 is impossible.
+    let result = tokio::time::timeout(shared.timeout, shared.client.request(request)).await;
+    let latency = UpstreamLatency(started.elapsed());
+    let mut response = match result {
+        Err(_) => {
+            ProxyCounters::add(&counters.timeout, 1);
+            local(StatusCode::GATEWAY_TIMEOUT, "upstream timed out\n", Some(UpstreamError::Timeout))
+        }
+        Ok(Err(error)) if error.is_connect() => {
+            tracing::debug!(%error, "proxy: upstream connect failed");
+            ProxyCounters::add(&counters.connect, 1);
+            local(StatusCode::BAD_GATEWAY, "upstream unreachable\n", Some(UpstreamError::Connect))
+        }
+        Ok(Err(error)) => {
+            tracing::debug!(%error, "proxy: upstream request failed");
+            ProxyCounters::add(&counters.other, 1);
+            local(StatusCode::BAD_GATEWAY, "upstream failed\n", Some(UpstreamError::Other))
+        }
+        Ok(Ok(response)) => {
+            let (mut parts, body) = response.into_parts();
+            strip_hop_by_hop(&mut parts.headers);
+            let version = parts.version;
+            append_via(&mut parts.headers, version);
+            Response::from_parts(parts, ProxyBody::upstream(body, shared.stats.0.clone()))
+        }
+    };
+    response.extensions_mut().insert(latency);
+    response
+}
+
+/// The upstream's scheme and authority, its base path, then the request's path and query.
+fn upstream_uri(shared: &Shared, target: Option<&PathAndQuery>) -> Option<Uri> {
+    let target = target.map_or("/", PathAndQuery::as_str);
+    // An absolute-form or authority-form target was reduced to its path by the URI parser; an
+    // asterisk-form one (`OPTIONS *`) has no path to join.
+    if !target.starts_with('/') {
+        return None;
+    }
+    let path = format!("{}{target}", shared.base_path);
+    Uri::builder().scheme("http").authority(shared.upstream_host.as_str()).path_and_query(path).build().ok()
+}
+
+/// A response the proxy writes itself, never cached downstream.
+fn local(status: StatusCode, text: &'static str, error: Option<UpstreamError>) -> Response<ProxyBody> {
+    let mut response = Response::new(ProxyBody::local(text));
+    *response.status_mut() = status;
+    let headers = response.headers_mut();
+    headers.insert(CONTENT_TYPE, HeaderValue::from_static("text/plain; charset=utf-8"));
+    headers.insert(CACHE_CONTROL, HeaderValue::from_static("no-store"));
+    if let Some(error) = error {
+        response.extensions_mut().insert(error);
+    }
+    response
+}

@@ -1,0 +1,376 @@
+//! A forwarding reverse proxy as a tower service, for putting the [`DeltaLayer`] in front of
+//! an origin that is not written in Rust.
+//!
+//! [`Proxy`] sends every request to one upstream base URL over hyper-util's pooled HTTP/1.1
+//! client, streaming the request body, and streams the upstream's response back. On the way it
+//! does what RFC 9110 asks of a proxy: hop-by-hop fields (§7.6.1: `Connection`, `Keep-Alive`,
+//! `Proxy-Connection`, `TE`, `Trailer`, `Transfer-Encoding`, `Upgrade` and every field named in
+//! `Connection`) are dropped in both directions, and `Via: 1.1 tower-delta` (§7.6.3) is
+//! appended in both. Requests also get `Forwarded` (RFC 7239) and `X-Forwarded-For`, `-Proto`
+//! and `-Host`. `Host` is kept as the client sent it unless [`ProxyBuilder::rewrite_host`]
+//! asks for the upstream's.
+//!
+//! Upstream faults are HTTP responses, never service errors: no connection → `502`, no response
+//! head within the timeout → `504`, any other failure before the head → `502`. A body that
+//! breaks off later makes the [`ProxyBody`] fail, so the server aborts the client connection
+//! instead of presenting a truncated body as complete. The upstream's own statuses (5xx
+//! included) pass through.
+//!
+//! Wrapped in the [`DeltaLayer`], eligible responses are buffered and may become `226` deltas;
+//! everything else (chunked, SSE, already-encoded, `no-transform`, large) streams through.
+//!
+//! ```
+//! use http::{Request, StatusCode};
+//! use tower::{ServiceBuilder, ServiceExt};
+//! use tower_delta::delta::DeltaLayer;
+//! use tower_delta::proxy::Proxy;
+//!
+//! # tokio::runtime::Runtime::new().unwrap().block_on(async {
+//! // Nothing listens on port 9 of the loopback: the proxy answers 502 itself.
+//! let proxy = Proxy::new("http://127.0.0.1:9")?;
+//! let stats = proxy.stats();
+//! let service = ServiceBuilder::new().layer(DeltaLayer::new()).service(proxy);
+//! let request = Request::get("/feed.json").body(http_body_util::Empty::<bytes::Bytes>::new())?;
+//! let response = service.oneshot(request).await?;
+//! assert_eq!(response.status(), StatusCode::BAD_GATEWAY);
+//! assert_eq!(stats.snapshot().connect_errors, 1);
+//! # Ok::<(), Box<dyn std::error::Error + Send + Sync>>(())
+//! # }).unwrap();
+//! ```
+//!
+//! Not in this slice: HTTPS upstreams, protocol upgrades (WebSocket), forwarding trailers.
+//!
+//! [`DeltaLayer`]: crate::delta::DeltaLayer
+
+mod body;
+mod forward;
+mod headers;
+mod stats;
+
+pub use body::ProxyBody;
+pub use stats::{ProxySnapshot, ProxyStats};
+
+use crate::delta::BoxError;
+use bytes::Bytes;
+use http::uri::{Scheme, Uri};
+use http::{Request, Response};
+use http_body::Body;
+use http_body_util::combinators::UnsyncBoxBody;
+use hyper_util::client::legacy::Client;
+use hyper_util::client::legacy::connect::HttpConnector;
+use hyper_util::rt::{TokioExecutor, TokioTimer};
+use std::convert::Infallible;
+use std::future::Future;
+use std::net::SocketAddr;
+use std::pin::Pin;
+use std::sync::Arc;
+use std::task::{Context, Poll};
+use std::time::Duration;
+
+/// Why an upstream URL cannot be proxied to.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+#[non_exhaustive]
+pub enum ProxyError {
+    /// The text is not a URI.
+    #[error("the upstream is not a valid URI")]
+    InvalidUri,
+    /// The scheme is not `http` (HTTPS upstreams are not supported yet).
+    #[error("the upstream must be an http:// URL (https is not supported yet)")]
+    UnsupportedScheme,
+    /// The URI has no host.
+    #[error("the upstream URL has no host")]
+    MissingHost,
+    /// The URI has a query, which has no meaning for a base URL.
+    #[error("the upstream URL must not have a query")]
+    HasQuery,
+}
+
+/// What went wrong with the upstream. Put in the extensions of the 502 and 504 responses the
+/// proxy writes, and yielded by a [`ProxyBody`] that broke off.
+///
+/// ```
+/// use tower_delta::proxy::UpstreamError;
+///
+/// assert_eq!(UpstreamError::Timeout.to_string(), "the upstream did not answer in time");
+/// ```
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+#[non_exhaustive]
+pub enum UpstreamError {
+    /// No connection to the upstream could be made.
+    #[error("could not connect to the upstream")]
+    Connect,
+    /// The upstream's response head did not arrive within the timeout.
+    #[error("the upstream did not answer in time")]
+    Timeout,
+    /// The upstream's body broke off before its declared end.
+    #[error("the upstream body broke off before its end")]
+    Reset,
+    /// The upstream failed otherwise before its response head (closed, malformed).
+    #[error("the upstream failed before its response head")]
+    Other,
+}
+
+impl UpstreamError {
+    /// A short name for logs and metric labels.
+    ///
+    /// ```
+    /// assert_eq!(tower_delta::proxy::UpstreamError::Connect.as_str(), "connect");
+    /// ```
+    pub fn as_str(self) -> &'static str {
+        match self {
+            UpstreamError::Connect => "connect",
+            UpstreamError::Timeout => "timeout",
+            UpstreamError::Reset => "reset",
+            UpstreamError::Other => "other",
+        }
+    }
+}
+
+/// The client's address, put in a request's extensions by the server so the proxy can report
+/// it in `Forwarded` and `X-Forwarded-For`. Without it the proxy says `for=unknown`.
+///
+/// ```
+/// use tower_delta::proxy::ClientAddr;
+///
+/// let mut request = http::Request::new(());
+/// request.extensions_mut().insert(ClientAddr("192.0.2.7:50000".parse().unwrap()));
+/// ```
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ClientAddr(pub SocketAddr);
+
+/// How long the upstream took to send its response head (or to fail), in the extensions of
+/// every [`Proxy`] response.
+///
+/// ```
+/// use std::time::Duration;
+/// use tower_delta::proxy::UpstreamLatency;
+///
+/// let latency = UpstreamLatency(Duration::from_millis(12));
+/// assert_eq!(latency.0.as_millis(), 12);
+/// ```
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct UpstreamLatency(pub Duration);
+
+type OutgoingBody = UnsyncBoxBody<Bytes, BoxError>;
+
+pub(crate) struct Shared {
+    client: Client<HttpConnector, OutgoingBody>,
+    /// `host[:port]` of the upstream, as the URL spelt it.
+    upstream_host: String,
+    /// The URL's path without its trailing slash: prefixed to every request path.
+    base_path: String,
+    timeout: Duration,
+    rewrite_host: bool,
+    stats: ProxyStats,
+}
+
+/// A tower service forwarding every request to one upstream; see the [module docs](self).
+///
+/// Cheap to clone: clones share the connection pool and the counters.
+///
+/// ```
+/// use tower_delta::proxy::Proxy;
+///
+/// let proxy = Proxy::new("http://127.0.0.1:8080/app/")?;
+/// # let _ = proxy;
+/// # Ok::<(), tower_delta::proxy::ProxyError>(())
+/// ```
+#[derive(Clone)]
+pub struct Proxy {
+    shared: Arc<Shared>,
+}
+
+impl std::fmt::Debug for Proxy {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Proxy")
+            .field("upstream", &self.shared.upstream_host)
+            .field("base_path", &self.shared.base_path)
+            .field("timeout", &self.shared.timeout)
+            .field("rewrite_host", &self.shared.rewrite_host)
+            .finish_non_exhaustive()
+    }
+}
+
+impl Proxy {
+    /// A proxy to `upstream` (an `http://` URL, optionally with a base path) with the default
+    /// settings: 30 s timeout, `Host` kept.
+    ///
+    /// ```
+    /// use tower_delta::proxy::{Proxy, ProxyError};
+    ///
+    /// assert!(Proxy::new("http://origin.internal:8080").is_ok());
+    /// assert_eq!(Proxy::new("https://origin.internal").unwrap_err(), ProxyError::UnsupportedScheme);
+    /// ```
+    pub fn new(upstream: &str) -> Result<Proxy, ProxyError> {
+        Ok(Proxy::builder(upstream)?.build())
+    }
+
+    /// A builder for a proxy to `upstream`, to change the defaults.
+    ///
+    /// ```
+    /// use std::time::Duration;
+    /// use tower_delta::proxy::Proxy;
+    ///
+    /// let proxy = Proxy::builder("http://127.0.0.1:3000")?
+    ///     .timeout(Duration::from_secs(5))
+    ///     .rewrite_host(true)
+    ///     .build();
+    /// # let _ = proxy;
+    /// # Ok::<(), tower_delta::proxy::ProxyError>(())
+    /// ```
+    pub fn builder(upstream: &str) -> Result<ProxyBuilder, ProxyError> {
+        let uri: Uri = upstream.parse().map_err(|_| ProxyError::InvalidUri)?;
+        if uri.scheme() != Some(&Scheme::HTTP) {
+            return Err(ProxyError::UnsupportedScheme);
+        }
+        let authority = uri.authority().filter(|a| !a.host().is_empty()).ok_or(ProxyError::MissingHost)?;
+        if uri.query().is_some() {
+            return Err(ProxyError::HasQuery);
+        }
+        Ok(ProxyBuilder {
+            upstream_host: authority.as_str().to_owned(),
+            base_path: uri.path().trim_end_matches('/').to_owned(),
+            timeout: Duration::from_secs(30),
+            rewrite_host: false,
+        })
+    }
+
+    /// Counters of the proxy's upstream traffic.
+    ///
+    /// ```
+    /// let proxy = tower_delta::proxy::Proxy::new("http://127.0.0.1:8080")?;
+    /// assert_eq!(proxy.stats().snapshot().forwarded, 0);
+    /// # Ok::<(), tower_delta::proxy::ProxyError>(())
+    /// ```
+    pub fn stats(&self) -> ProxyStats {
+        self.shared.stats.clone()
+    }
+
+    /// `host[:port]` of the upstream, for a readiness probe.
+    ///
+    /// ```
+    /// let proxy = tower_delta::proxy::Proxy::new("http://127.0.0.1:8080/app")?;
+    /// assert_eq!(proxy.upstream_authority(), "127.0.0.1:8080");
+    /// # Ok::<(), tower_delta::proxy::ProxyError>(())
+    /// ```
+    pub fn upstream_authority(&self) -> &str {
+        &self.shared.upstream_host
+    }
+}
+
+/// Builder of [`Proxy`], from [`Proxy::builder`].
+///
+/// ```
+/// use std::time::Duration;
+///
+/// let builder = tower_delta::proxy::Proxy::builder("http://127.0.0.1:3000")?;
+/// let proxy = builder.timeout(Duration::from_millis(1500)).build();
+/// # let _ = proxy;
+/// # Ok::<(), tower_delta::proxy::ProxyError>(())
+/// ```
+#[derive(Debug, Clone)]
+pub struct ProxyBuilder {
+    upstream_host: String,
+    base_path: String,
+    timeout: Duration,
+    rewrite_host: bool,
+}
+
+impl ProxyBuilder {
+    /// How long the upstream may take to accept the connection and send its response head
+    /// (default 30 s); then the client gets `504`. Bodies are not timed: a stream may run long.
+    ///
+    /// ```
+    /// use std::time::Duration;
+    ///
+    /// let proxy = tower_delta::proxy::Proxy::builder("http://127.0.0.1:3000")?.timeout(Duration::from_secs(2)).build();
+    /// # let _ = proxy;
+    /// # Ok::<(), tower_delta::proxy::ProxyError>(())
+    /// ```
+    pub fn timeout(mut self, timeout: Duration) -> Self {
+        self.timeout = timeout;
+        self
+    }
+
+    /// Send the upstream's `host[:port]` as `Host` instead of the client's (default false).
+    /// For upstreams that serve one virtual host under a name clients do not use.
+    ///
+    /// ```
+    /// let proxy = tower_delta::proxy::Proxy::builder("http://127.0.0.1:3000")?.rewrite_host(true).build();
+    /// # let _ = proxy;
+    /// # Ok::<(), tower_delta::proxy::ProxyError>(())
+    /// ```
+    pub fn rewrite_host(mut self, rewrite: bool) -> Self {
+        self.rewrite_host = rewrite;
+        self
+    }
+
+    /// The proxy. Needs no runtime; its requests need tokio's.
+    ///
+    /// ```
+    /// let proxy = tower_delta::proxy::Proxy::builder("http://127.0.0.1:3000")?.build();
+    /// # let _ = proxy;
+    /// # Ok::<(), tower_delta::proxy::ProxyError>(())
+    /// ```
+    pub fn build(self) -> Proxy {
+        let mut connector = HttpConnector::new();
+        connector.set_nodelay(true);
+        connector.set_connect_timeout(Some(self.timeout));
+        let client = Client::builder(TokioExecutor::new())
+            .pool_timer(TokioTimer::new())
+            .pool_idle_timeout(Duration::from_secs(60))
+            .build(connector);
+        Proxy {
+            shared: Arc::new(Shared {
+                client,
+                upstream_host: self.upstream_host,
+                base_path: self.base_path,
+                timeout: self.timeout,
+                rewrite_host: self.rewrite_host,
+                stats: ProxyStats::default(),
+            }),
+        }
+    }
+}
+
+/// Future of [`Proxy`] responses.
+///
+/// Boxed: it awaits the pooled client, whose future type is not nameable.
+pub struct ResponseFuture {
+    inner: Pin<Box<dyn Future<Output = Result<Response<ProxyBody>, Infallible>> + Send>>,
+}
+
+impl std::fmt::Debug for ResponseFuture {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("ResponseFuture").finish_non_exhaustive()
+    }
+}
+
+impl Future for ResponseFuture {
+    type Output = Result<Response<ProxyBody>, Infallible>;
+
+    fn poll(mut self: Pin<&mut Self>, cx: &mut Context<'_>) -> Poll<Self::Output> {
+        self.inner.as_mut().poll(cx)
+    }
+}
+
+impl<B> tower_service::Service<Request<B>> for Proxy
+where
+    B: Body<Data = Bytes> + Send + 'static,
+    B::Error: Into<BoxError>,
+{
+    type Response = Response<ProxyBody>;
+    type Error = Infallible;
+    type Future = ResponseFuture;
+
+    /// Always ready: the pool opens connections on demand, and a full upstream shows as a
+    /// timeout (504), not as back-pressure on the server.
+    fn poll_ready(&mut self, _cx: &mut Context<'_>) -> Poll<Result<(), Infallible>> {
+        Poll::Ready(Ok(()))
+    }
+
+    fn call(&mut self, request: Request<B>) -> ResponseFuture {
+        let shared = self.shared.clone();
+        ResponseFuture { inner: Box::pin(async move { Ok(forward::forward(&shared, request).await) }) }
+    }
+}

@@ -1,0 +1,494 @@
+//! RFC 9842 `dcz` and `dcb` interoperability with implementations we did not write. Every check
+//! compares bytes; exit codes alone are never trusted.
+//!
+//! - `dcz`: the Debian `zstd` CLI (1.5.4) decodes our payloads with `-D` and with `--patch-from`,
+//!   under an 8 MiB memory limit, RFC 9842's window floor; it reads our whole body too, since the
+//!   `dcz` header is a zstd skippable frame. The CLI loads a decompression dictionary as "auto"
+//!   even with `--patch-from`, so it cannot read a raw dictionary that starts with zstd's
+//!   dictionary magic (it fails on its own output for one): python-zstandard (PyPI, the C
+//!   extension over its own bundled libzstd) loads it as raw content and is the second decoder,
+//!   for every case. In reverse, our decoder reads what the CLI makes.
+//! - `dcb`: Google's brotli C library, which has raw shared dictionaries since 1.1
+//!   (`BrotliDecoderAttachDictionary`, `BrotliEncoderPrepareDictionary`). Debian 12's brotli CLI
+//!   and libbrotli are 1.0.9, too old (no `-D`, no dictionary API), and the PyPI `brotli`
+//!   module exposes no dictionary either; but its wheel bundles the 1.2 C library with those
+//!   symbols exported, so a short Python script calls them through `ctypes`. Both directions
+//!   are checked.
+//!
+//! `.ci/run` installs the oracles: `apt-get install zstd`, `python3 -m pip install brotli==1.2.1
+//! zstandard==0.25.0`.
+//!
+//! Inputs are consecutive LODs of `../shared/models` (bunny `lod030.x3d` as the dictionary of
+//! `lod040.x3d`, and the suzanne steps) and generated edge cases.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+use tower_delta::dictionary::{
+    DCB_HEADER_LEN, DCZ_HEADER_LEN, DcbEncoder, DcbOptions, DczEncoder, DczOptions, DictionaryHash, dcb_header,
+    dcz_header, decode_dcb, decode_dcz, encode_dcb, encode_dcz,
+};
+
+fn models() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/models")
+}
+
+fn lod(model: &str, lod: &str) -> Vec<u8> {
+    std::fs::read(models().join(model).join("dlod").join(format!("{lod}.x3d"))).unwrap()
+}
+
+fn lcg_bytes(seed: u64, len: usize) -> Vec<u8> {
+    let mut s = seed;
+    (0..len)
+        .map(|_| {
+            s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            (s >> 56) as u8
+        })
+        .collect()
+}
+
+/// A dictionary that starts with zstd's dictionary magic (`37 A4 30 EC`) but is raw content.
+fn magic_dictionary() -> Vec<u8> {
+    [&[0x37, 0xa4, 0x30, 0xec][..], &lod("suzanne", "lod030")].concat()
+}
+
+struct Case {
+    name: String,
+    dictionary: Vec<u8>,
+    data: Vec<u8>,
+    /// Whether the dictionary starts with zstd's dictionary magic (so `zstd -D` would misread it).
+    zstd_magic: bool,
+}
+
+fn case(name: &str, dictionary: Vec<u8>, data: Vec<u8>) -> Case {
+    Case { name: name.to_owned(), dictionary, data, zstd_magic: false }
+}
+
+/// The LOD steps and edge cases every codec is checked on.
+fn cases() -> Vec<Case> {
+    let steps = ["lod030", "lod040", "lod060", "lod070", "lod090", "lod100"];
+    let mut out = vec![case("bunny lod030→lod040", lod("bunny", "lod030"), lod("bunny", "lod040"))];
+    for pair in steps.windows(2) {
+        out.push(case(&format!("suzanne {}→{}", pair[0], pair[1]), lod("suzanne", pair[0]), lod("suzanne", pair[1])));
+    }
+    let suzanne = lod("suzanne", "lod040");
+    let mut magic = case("zstd-magic dictionary", magic_dictionary(), suzanne.clone());
+    magic.zstd_magic = true;
+    out.push(magic);
+    out.push(case("identical", suzanne.clone(), suzanne.clone()));
+    out.push(case("empty data", suzanne.clone(), Vec::new()));
+    out.push(case("empty dictionary", Vec::new(), suzanne.clone()));
+    out.push(case("random data", suzanne, lcg_bytes(1, 50_000)));
+    out
+}
+
+struct Scratch(PathBuf);
+
+impl Scratch {
+    fn new(tag: &str) -> Scratch {
+        static NEXT: AtomicUsize = AtomicUsize::new(0);
+        let n = NEXT.fetch_add(1, Ordering::Relaxed);
+        let dir = std::env::temp_dir().join(format!("tower-delta-dict-{tag}-{}-{n}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        Scratch(dir)
+    }
+    fn file(&self, name: &str, bytes: &[u8]) -> PathBuf {
+        let p = self.0.join(name);
+        std::fs::write(&p, bytes).unwrap();
+        p
+    }
+}
+
+impl Drop for Scratch {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
+fn zstd_cli() -> &'static str {
+    let ok = Command::new("zstd").arg("-V").output().is_ok_and(|o| o.status.success());
+    assert!(ok, "the zstd CLI is required for the dcz interop tests: apt-get install -y zstd (.ci/run does)");
+    "zstd"
+}
+
+/// Runs the zstd CLI; returns stdout on success, stderr on failure.
+fn zstd(args: &[&str], files: &[&Path]) -> Result<Vec<u8>, String> {
+    let out = Command::new(zstd_cli()).args(["-q", "-c"]).args(args).args(files).output().unwrap();
+    if out.status.success() { Ok(out.stdout) } else { Err(String::from_utf8_lossy(&out.stderr).into_owned()) }
+}
+
+/// Decodes a zstd payload with the CLI: `-D` (auto loading) unless `prefix`, else
+/// `--patch-from` (raw prefix). `-M8`: 8 MiB, RFC 9842's smallest window a client must accept,
+/// the limit for every dictionary used here.
+fn zstd_decode(dir: &Scratch, dictionary: &[u8], payload: &[u8], prefix: bool) -> Result<Vec<u8>, String> {
+    let dict = dir.file("dictionary", dictionary);
+    let input = dir.file("payload.zst", payload);
+    let reference = if prefix { format!("--patch-from={}", dict.display()) } else { String::new() };
+    let mut args = vec!["-d", "-M8MB"];
+    if prefix {
+        args.push(&reference);
+    } else {
+        args.extend(["-D", dict.to_str().unwrap()]);
+    }
+    zstd(&args, &[&input])
+}
+
+/// python-zstandard: `DICT IN OUT` decodes every frame of IN with DICT loaded as raw content,
+/// refusing windows over 8 MiB.
+const PYTHON_ZSTANDARD: &str = r#"
+import io, sys, zstandard
+dict_path, in_path, out_path = sys.argv[1:4]
+raw = zstandard.ZstdCompressionDict(open(dict_path, "rb").read(), dict_type=zstandard.DICT_TYPE_RAWCONTENT)
+dctx = zstandard.ZstdDecompressor(dict_data=raw, max_window_size=8 << 20)
+out = dctx.stream_reader(io.BytesIO(open(in_path, "rb").read()), read_across_frames=True).read()
+open(out_path, "wb").write(out)
+"#;
+
+fn python_zstandard_decode(dir: &Scratch, dictionary: &[u8], payload: &[u8]) -> Result<Vec<u8>, String> {
+    let dict = dir.file("py-dictionary", dictionary);
+    let input = dir.file("py-payload.zst", payload);
+    let out = dir.0.join("py-out");
+    let run = Command::new("python3").arg("-c").arg(PYTHON_ZSTANDARD).arg(&dict).arg(&input).arg(&out).output();
+    let run = run.unwrap_or_else(|e| panic!("python3 is required for the dcz interop tests: {e}"));
+    let stderr = String::from_utf8_lossy(&run.stderr).into_owned();
+    assert!(
+        !stderr.contains("ModuleNotFoundError"),
+        "python-zstandard is required: python3 -m pip install zstandard==0.25.0 (.ci/run does). {stderr}"
+    );
+    if run.status.success() { Ok(std::fs::read(&out).unwrap()) } else { Err(stderr) }
+}
+
+#[test]
+fn zstd_cli_decodes_our_dcz_payloads() {
+    let dir = Scratch::new("zstd-d");
+    for case in cases() {
+        let hash = DictionaryHash::of(&case.dictionary);
+        for level in [1, 3, 19] {
+            let body = encode_dcz(&case.dictionary, &hash, &case.data, level).unwrap();
+            assert_eq!(body[..DCZ_HEADER_LEN], dcz_header(&hash), "{}", case.name);
+            let payload = &body[DCZ_HEADER_LEN..];
+            let what = format!("{} level {level}", case.name);
+            if !case.zstd_magic {
+                let decoded =
+                    zstd_decode(&dir, &case.dictionary, payload, false).unwrap_or_else(|e| panic!("{what} -D: {e}"));
+                assert_eq!(decoded, case.data, "{what} -D");
+            }
+            if !case.zstd_magic {
+                let decoded = zstd_decode(&dir, &case.dictionary, payload, true)
+                    .unwrap_or_else(|e| panic!("{what} --patch-from: {e}"));
+                assert_eq!(decoded, case.data, "{what} --patch-from");
+            }
+            let decoded =
+                python_zstandard_decode(&dir, &case.dictionary, payload).unwrap_or_else(|e| panic!("{what} raw: {e}"));
+            assert_eq!(decoded, case.data, "{what} python-zstandard");
+        }
+    }
+}
+
+#[test]
+fn zstd_cli_reads_a_whole_dcz_body_as_a_skippable_frame_and_a_frame() {
+    let dir = Scratch::new("zstd-body");
+    let (dictionary, data) = (lod("bunny", "lod030"), lod("bunny", "lod040"));
+    let body = encode_dcz(&dictionary, &DictionaryHash::of(&dictionary), &data, 3).unwrap();
+    assert_eq!(zstd_decode(&dir, &dictionary, &body, false).unwrap(), data);
+}
+
+#[test]
+fn zstd_cli_decodes_streamed_dcz() {
+    let dir = Scratch::new("zstd-stream");
+    for case in cases() {
+        let hash = DictionaryHash::of(&case.dictionary);
+        let declared = DczOptions::new().content_length(case.data.len() as u64);
+        for options in [DczOptions::new(), declared, DczOptions::new().level(12)] {
+            let mut encoder = DczEncoder::new(&case.dictionary, &hash, options).unwrap();
+            let mut body = Vec::new();
+            for (i, piece) in case.data.chunks(10_007).enumerate() {
+                body.extend(encoder.push(piece).unwrap());
+                if i == 3 {
+                    body.extend(encoder.flush().unwrap());
+                }
+            }
+            body.extend(encoder.finish().unwrap());
+            let what = format!("{} {options:?}", case.name);
+            let payload = &body[DCZ_HEADER_LEN..];
+            let decoded = if case.zstd_magic {
+                python_zstandard_decode(&dir, &case.dictionary, payload)
+            } else {
+                zstd_decode(&dir, &case.dictionary, payload, true)
+            };
+            assert_eq!(decoded.unwrap_or_else(|e| panic!("{what}: {e}")), case.data, "{what}");
+            assert_eq!(decode_dcz(&case.dictionary, &body, case.data.len()).unwrap(), case.data, "{what}");
+        }
+    }
+}
+
+#[test]
+fn zstd_cli_needs_the_dictionary_for_our_payloads() {
+    // Negative control: the payload really refers into the dictionary.
+    let dir = Scratch::new("zstd-control");
+    let (dictionary, data) = (lod("bunny", "lod030"), lod("bunny", "lod040"));
+    let body = encode_dcz(&dictionary, &DictionaryHash::of(&dictionary), &data, 3).unwrap();
+    let input = dir.file("payload.zst", &body[DCZ_HEADER_LEN..]);
+    assert!(zstd(&["-d"], &[&input]).is_err());
+    let other = lod("bunny", "lod060");
+    assert!(zstd_decode(&dir, &other, &body[DCZ_HEADER_LEN..], true).is_err(), "the checksum catches a wrong prefix");
+}
+
+#[test]
+fn auto_loading_misreads_a_raw_dictionary_with_the_zstd_magic() {
+    // Why dcz must load the dictionary as raw content (checklist §1.4 rule 29): the CLI's
+    // "auto" loading takes these bytes for a formatted zstd dictionary and fails, while raw
+    // loading decodes our payload.
+    let dir = Scratch::new("zstd-magic");
+    let (dictionary, data) = (magic_dictionary(), lod("suzanne", "lod040"));
+    let body = encode_dcz(&dictionary, &DictionaryHash::of(&dictionary), &data, 3).unwrap();
+    let payload = &body[DCZ_HEADER_LEN..];
+    assert!(zstd_decode(&dir, &dictionary, payload, false).is_err());
+    assert_eq!(python_zstandard_decode(&dir, &dictionary, payload).unwrap(), data);
+}
+
+#[test]
+fn our_decoder_reads_zstd_cli_output() {
+    let dir = Scratch::new("zstd-c");
+    for case in cases() {
+        let hash = DictionaryHash::of(&case.dictionary);
+        let dict = dir.file("dictionary", &case.dictionary);
+        let data = dir.file("data", &case.data);
+        let patch_from = format!("--patch-from={}", dict.display());
+        let d = dict.to_str().unwrap();
+        // zstd 1.5.4 aborts (an assertion in FIO_highbit64) on an empty input with --patch-from.
+        let mut flag_sets = Vec::new();
+        if !case.data.is_empty() {
+            flag_sets.extend([vec!["-3", patch_from.as_str()], vec!["-19", patch_from.as_str()]]);
+        }
+        if !case.zstd_magic && !case.dictionary.is_empty() {
+            flag_sets.extend([vec!["-3", "-D", d], vec!["-19", "-D", d]]);
+        }
+        for flags in flag_sets {
+            let payload = zstd(&flags, &[&data]).unwrap_or_else(|e| panic!("{} {flags:?}: {e}", case.name));
+            let body = [&dcz_header(&hash)[..], &payload].concat();
+            let decoded = decode_dcz(&case.dictionary, &body, case.data.len())
+                .unwrap_or_else(|e| panic!("{} {flags:?}: {e}", case.name));
+            assert_eq!(decoded, case.data, "{} {flags:?}", case.name);
+        }
+    }
+}
+
+/// Google's brotli through `ctypes`: `decode DICT IN OUT` or `encode DICT IN OUT QUALITY LGWIN`.
+/// Prints the library version on stderr; exits non-zero with the decoder's error otherwise.
+const GOOGLE_BROTLI: &str = r#"
+import ctypes, sys, _brotli
+from ctypes import POINTER, byref, c_int, c_size_t, c_uint8, c_uint32, c_void_p
+lib = ctypes.CDLL(_brotli.__file__)
+RAW = 0  # BROTLI_SHARED_DICTIONARY_RAW
+lib.BrotliDecoderVersion.restype = c_uint32
+lib.BrotliDecoderCreateInstance.restype = c_void_p
+lib.BrotliDecoderCreateInstance.argtypes = [c_void_p, c_void_p, c_void_p]
+lib.BrotliDecoderAttachDictionary.argtypes = [c_void_p, c_int, c_size_t, POINTER(c_uint8)]
+lib.BrotliDecoderDecompressStream.argtypes = [c_void_p, POINTER(c_size_t), POINTER(POINTER(c_uint8)),
+                                              POINTER(c_size_t), POINTER(POINTER(c_uint8)), c_void_p]
+lib.BrotliDecoderGetErrorCode.argtypes = [c_void_p]
+lib.BrotliDecoderErrorString.restype = ctypes.c_char_p
+lib.BrotliDecoderDestroyInstance.argtypes = [c_void_p]
+lib.BrotliEncoderCreateInstance.restype = c_void_p
+lib.BrotliEncoderCreateInstance.argtypes = [c_void_p, c_void_p, c_void_p]
+lib.BrotliEncoderSetParameter.argtypes = [c_void_p, c_int, c_uint32]
+lib.BrotliEncoderPrepareDictionary.restype = c_void_p
+lib.BrotliEncoderPrepareDictionary.argtypes = [c_int, c_size_t, POINTER(c_uint8), c_int, c_void_p, c_void_p, c_void_p]
+lib.BrotliEncoderAttachPreparedDictionary.argtypes = [c_void_p, c_void_p]
+lib.BrotliEncoderCompressStream.argtypes = [c_void_p, c_int, POINTER(c_size_t), POINTER(POINTER(c_uint8)),
+                                            POINTER(c_size_t), POINTER(POINTER(c_uint8)), c_void_p]
+lib.BrotliEncoderIsFinished.argtypes = [c_void_p]
+lib.BrotliEncoderDestroyInstance.argtypes = [c_void_p]
+lib.BrotliEncoderDestroyPreparedDictionary.argtypes = [c_void_p]
+
+def buf(data):
+    b = (c_uint8 * max(len(data), 1)).from_buffer_copy(data or b"\0")
+    return b, ctypes.cast(b, POINTER(c_uint8))
+
+mode, dict_path, in_path, out_path = sys.argv[1:5]
+dictionary, data = open(dict_path, "rb").read(), open(in_path, "rb").read()
+dict_buf, dict_ptr = buf(dictionary)
+in_buf, next_in = buf(data)
+avail_in = c_size_t(len(data))
+CHUNK = 1 << 16
+out_buf = (c_uint8 * CHUNK)()
+out = bytearray()
+v = lib.BrotliDecoderVersion()
+sys.stderr.write("google brotli %d.%d.%d\n" % (v >> 24, (v >> 12) & 0xfff, v & 0xfff))
+if mode == "decode":
+    s = lib.BrotliDecoderCreateInstance(None, None, None)
+    if dictionary and not lib.BrotliDecoderAttachDictionary(s, RAW, len(dictionary), dict_ptr):
+        sys.exit("attach failed")
+    while True:
+        avail_out, next_out = c_size_t(CHUNK), ctypes.cast(out_buf, POINTER(c_uint8))
+        r = lib.BrotliDecoderDecompressStream(s, byref(avail_in), byref(next_in), byref(avail_out), byref(next_out), None)
+        out += ctypes.string_at(out_buf, CHUNK - avail_out.value)
+        if r == 1:  # SUCCESS
+            if avail_in.value:
+                sys.exit("trailing bytes")
+            break
+        if r == 2:  # NEEDS_MORE_INPUT
+            sys.exit("truncated")
+        if r != 3:  # not NEEDS_MORE_OUTPUT: an error
+            sys.exit(lib.BrotliDecoderErrorString(lib.BrotliDecoderGetErrorCode(s)).decode())
+    lib.BrotliDecoderDestroyInstance(s)
+else:
+    quality, lgwin = int(sys.argv[5]), int(sys.argv[6])
+    s = lib.BrotliEncoderCreateInstance(None, None, None)
+    lib.BrotliEncoderSetParameter(s, 1, quality)  # BROTLI_PARAM_QUALITY
+    lib.BrotliEncoderSetParameter(s, 2, lgwin)  # BROTLI_PARAM_LGWIN
+    prepared = None
+    if dictionary:
+        prepared = lib.BrotliEncoderPrepareDictionary(RAW, len(dictionary), dict_ptr, quality, None, None, None)
+        if not prepared or not lib.BrotliEncoderAttachPreparedDictionary(s, prepared):
+            sys.exit("prepare/attach failed")
+    while not lib.BrotliEncoderIsFinished(s):
+        avail_out, next_out = c_size_t(CHUNK), ctypes.cast(out_buf, POINTER(c_uint8))
+        if not lib.BrotliEncoderCompressStream(s, 2, byref(avail_in), byref(next_in), byref(avail_out), byref(next_out), None):
+            sys.exit("encoder failed")  # 2: BROTLI_OPERATION_FINISH
+        out += ctypes.string_at(out_buf, CHUNK - avail_out.value)
+    lib.BrotliEncoderDestroyInstance(s)
+    if prepared:
+        lib.BrotliEncoderDestroyPreparedDictionary(prepared)
+open(out_path, "wb").write(out)
+"#;
+
+fn google_brotli(dir: &Scratch, args: &[&str], dictionary: &[u8], input: &[u8]) -> Result<Vec<u8>, String> {
+    let dict = dir.file("brotli-dictionary", dictionary);
+    let input = dir.file("brotli-input", input);
+    let out = dir.0.join("brotli-output");
+    let _ = std::fs::remove_file(&out);
+    let run = Command::new("python3")
+        .arg("-c")
+        .arg(GOOGLE_BROTLI)
+        .arg(args[0])
+        .arg(&dict)
+        .arg(&input)
+        .arg(&out)
+        .args(&args[1..])
+        .output();
+    let run = run.unwrap_or_else(|e| panic!("python3 is required for the dcb interop tests: {e}"));
+    let stderr = String::from_utf8_lossy(&run.stderr).into_owned();
+    assert!(
+        !stderr.contains("ModuleNotFoundError")
+            && !stderr.contains("undefined symbol")
+            && !stderr.contains("AttributeError"),
+        "Google's brotli 1.1+ is required for the dcb interop tests: python3 -m pip install brotli==1.2.1 \
+         (.ci/run does). {stderr}"
+    );
+    if run.status.success() { Ok(std::fs::read(&out).unwrap()) } else { Err(stderr) }
+}
+
+#[test]
+fn google_brotli_is_a_version_with_raw_dictionaries() {
+    let dir = Scratch::new("brotli-version");
+    let out = dir.0.join("out");
+    let run = Command::new("python3")
+        .arg("-c")
+        .arg(GOOGLE_BROTLI)
+        .args(["decode", "/dev/null", "/dev/null"])
+        .arg(&out)
+        .output()
+        .unwrap_or_else(|e| panic!("python3 is required for the dcb interop tests: {e}"));
+    let stderr = String::from_utf8_lossy(&run.stderr);
+    let version = stderr.lines().find_map(|l| l.strip_prefix("google brotli ")).unwrap_or_else(|| panic!("{stderr}"));
+    let parts: Vec<u32> = version.split('.').map(|p| p.parse().unwrap()).collect();
+    assert!(parts[..2] >= [1, 1][..], "BrotliDecoderAttachDictionary needs brotli 1.1, found {version}");
+}
+
+#[test]
+fn google_brotli_decodes_our_dcb_payloads() {
+    let dir = Scratch::new("brotli-d");
+    for case in cases() {
+        let hash = DictionaryHash::of(&case.dictionary);
+        let qualities: &[u32] = if case.data.len() > 500_000 { &[2, 5, 9] } else { &[2, 5, 9, 11] };
+        for &quality in qualities {
+            let body = encode_dcb(&case.dictionary, &hash, &case.data, quality).unwrap();
+            assert_eq!(body[..DCB_HEADER_LEN], dcb_header(&hash), "{}", case.name);
+            let decoded = google_brotli(&dir, &["decode"], &case.dictionary, &body[DCB_HEADER_LEN..])
+                .unwrap_or_else(|e| panic!("{} quality {quality}: {e}", case.name));
+            assert_eq!(decoded, case.data, "{} quality {quality}", case.name);
+        }
+    }
+}
+
+#[test]
+fn google_brotli_decodes_the_bunny_at_quality_11() {
+    let dir = Scratch::new("brotli-q11");
+    let (dictionary, data) = (lod("bunny", "lod030"), lod("bunny", "lod040"));
+    let body = encode_dcb(&dictionary, &DictionaryHash::of(&dictionary), &data, 11).unwrap();
+    assert_eq!(google_brotli(&dir, &["decode"], &dictionary, &body[DCB_HEADER_LEN..]).unwrap(), data);
+}
+
+#[test]
+fn google_brotli_agrees_on_a_dictionary_longer_than_the_window() {
+    // rust-brotli keeps the last 2^24 - 16 bytes of a longer dictionary as its window prefix;
+    // Google's decoder attaches all of it. Distances into the tail must mean the same bytes.
+    let dir = Scratch::new("brotli-long");
+    let dictionary = [lcg_bytes(2, 17 << 20), lod("suzanne", "lod030")].concat();
+    let hash = DictionaryHash::of(&dictionary);
+    for data in [lod("suzanne", "lod040"), dictionary[..50_000].to_vec()] {
+        let body = encode_dcb(&dictionary, &hash, &data, 5).unwrap();
+        assert_eq!(google_brotli(&dir, &["decode"], &dictionary, &body[DCB_HEADER_LEN..]).unwrap(), data);
+    }
+}
+
+#[test]
+fn google_brotli_decodes_streamed_dcb() {
+    let dir = Scratch::new("brotli-stream");
+    for case in cases() {
+        let hash = DictionaryHash::of(&case.dictionary);
+        let declared = DcbOptions::new().content_length(case.data.len() as u64);
+        for options in [DcbOptions::new(), declared, DcbOptions::new().quality(7)] {
+            let mut encoder = DcbEncoder::new(&case.dictionary, &hash, options).unwrap();
+            let mut body = Vec::new();
+            for (i, piece) in case.data.chunks(10_007).enumerate() {
+                body.extend(encoder.push(piece).unwrap());
+                if i == 3 {
+                    body.extend(encoder.flush().unwrap());
+                }
+            }
+            body.extend(encoder.finish().unwrap());
+            let what = format!("{} {options:?}", case.name);
+            let decoded = google_brotli(&dir, &["decode"], &case.dictionary, &body[DCB_HEADER_LEN..])
+                .unwrap_or_else(|e| panic!("{what}: {e}"));
+            assert_eq!(decoded, case.data, "{what}");
+            assert_eq!(decode_dcb(&case.dictionary, &body, case.data.len()).unwrap(), case.data, "{what}");
+        }
+    }
+}
+
+#[test]
+fn google_brotli_needs_the_dictionary_for_our_payloads() {
+    // Negative control: without the dictionary, or with another one, Google's decoder fails or
+    // produces other bytes.
+    let dir = Scratch::new("brotli-control");
+    let (dictionary, data) = (lod("bunny", "lod030"), lod("bunny", "lod040"));
+    let body = encode_dcb(&dictionary, &DictionaryHash::of(&dictionary), &data, 5).unwrap();
+    for other in [Vec::new(), lod("bunny", "lod060")] {
+        let decoded = google_brotli(&dir, &["decode"], &other, &body[DCB_HEADER_LEN..]);
+        assert!(decoded.is_err() || decoded.as_ref().is_ok_and(|d| *d != data));
+    }
+}
+
+#[test]
+fn our_decoder_reads_google_brotli_output() {
+    let dir = Scratch::new("brotli-c");
+    for case in cases() {
+        let hash = DictionaryHash::of(&case.dictionary);
+        for (quality, lgwin) in [("2", "18"), ("5", "22"), ("9", "24"), ("11", "24")] {
+            if quality == "11" && case.data.len() > 500_000 {
+                continue;
+            }
+            let what = format!("{} quality {quality} lgwin {lgwin}", case.name);
+            let payload = google_brotli(&dir, &["encode", quality, lgwin], &case.dictionary, &case.data)
+                .unwrap_or_else(|e| panic!("{what}: {e}"));
+            let body = [&dcb_header(&hash)[..], &payload].concat();
+            let decoded =
+                decode_dcb(&case.dictionary, &body, case.data.len()).unwrap_or_else(|e| panic!("{what}: {e}"));
+            assert_eq!(decoded, case.data, "{what}");
+        }
+    }
+}

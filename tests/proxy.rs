@@ -1,0 +1,558 @@
+//! `tower-delta proxy` as a process between raw HTTP/1.1 clients and an in-process hyper
+//! upstream: header hygiene, streaming, upstream faults, the admin port, 226 deltas that an
+//! independent decoder (xdelta3) turns into exactly what the upstream serves, and SIGTERM.
+
+use std::convert::Infallible;
+use std::io::{BufRead, BufReader, Read, Write};
+use std::net::{SocketAddr, TcpStream};
+use std::pin::Pin;
+use std::process::{Child, Command, Stdio};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::task::{Context, Poll};
+use std::time::{Duration, Instant};
+
+mod common;
+use common::xdelta3_apply;
+
+use bytes::Bytes;
+use http::{Request, Response, StatusCode};
+use http_body::{Body, Frame};
+use http_body_util::BodyExt;
+use http_body_util::combinators::BoxBody;
+use hyper::body::Incoming;
+use tokio::sync::{Notify, mpsc};
+
+type BoxError = Box<dyn std::error::Error + Send + Sync>;
+type UpBody = BoxBody<Bytes, BoxError>;
+
+/// A body fed from a channel, so a route can send part of it, wait, and send more or fail.
+struct ChanBody(mpsc::Receiver<Result<Frame<Bytes>, BoxError>>);
+
+impl Body for ChanBody {
+    type Data = Bytes;
+    type Error = BoxError;
+
+    fn poll_frame(mut self: Pin<&mut Self>, cx: &mut Context<'_>) -> Poll<Option<Result<Frame<Bytes>, BoxError>>> {
+        self.0.poll_recv(cx)
+    }
+}
+
+struct State {
+    version: AtomicU64,
+    /// Lets a streaming route send its second part once the test saw the first one arrive.
+    release: Notify,
+}
+
+fn feed(version: u64) -> Vec<u8> {
+    let mut s = String::from("{\"items\":[\n");
+    for i in 0..version * 40 {
+        s.push_str(&format!("  {{\"id\":{i},\"title\":\"item number {i} of the growing feed\"}},\n"));
+    }
+    s.push_str("]}\n");
+    s.into_bytes()
+}
+
+fn gzipped() -> Vec<u8> {
+    let mut encoder = flate2::write::GzEncoder::new(Vec::new(), flate2::Compression::default());
+    encoder.write_all(&b"already compressed by the origin. ".repeat(50)).unwrap();
+    encoder.finish().unwrap()
+}
+
+fn full(body: impl Into<Bytes>) -> UpBody {
+    http_body_util::Full::new(body.into()).map_err(|never| match never {}).boxed()
+}
+
+/// A body that sends `parts` in order; `None` between parts waits for `release`; a trailing
+/// `Err` marks a body that breaks off.
+fn streamed(state: Arc<State>, parts: Vec<Option<&'static str>>, fail: bool) -> UpBody {
+    let (tx, rx) = mpsc::channel(4);
+    tokio::spawn(async move {
+        for part in parts {
+            match part {
+                Some(text) => {
+                    let _ = tx.send(Ok(Frame::data(Bytes::from_static(text.as_bytes())))).await;
+                }
+                None => state.release.notified().await,
+            }
+        }
+        if fail {
+            // Give the bytes time to reach the socket before the abort.
+            tokio::time::sleep(Duration::from_millis(100)).await;
+            let _ = tx.send(Err("upstream gives up".into())).await;
+        }
+    });
+    ChanBody(rx).boxed()
+}
+
+async fn route(request: Request<Incoming>, state: Arc<State>) -> Result<Response<UpBody>, Infallible> {
+    let mut builder = Response::builder();
+    let body = match request.uri().path() {
+        "/feed" => full(feed(state.version.load(Ordering::SeqCst))),
+        "/echo" => {
+            let mut text = String::new();
+            for (name, value) in request.headers() {
+                text.push_str(&format!("{name}: {}\n", value.to_str().unwrap_or("?")));
+            }
+            builder = builder
+                .header("connection", "x-hop-resp")
+                .header("x-hop-resp", "secret")
+                .header("keep-alive", "timeout=5")
+                .header("proxy-connection", "keep-alive")
+                .header("x-end-to-end", "kept");
+            full(text)
+        }
+        "/chunked" => streamed(state, vec![Some("first chunk\n"), None, Some("second chunk\n")], false),
+        "/sse" => {
+            builder = builder.header("content-type", "text/event-stream").header("cache-control", "no-cache");
+            streamed(state, vec![Some("data: one\n\n"), None, Some("data: two\n\n")], false)
+        }
+        "/no-transform" => {
+            builder = builder.header("cache-control", "no-transform").header("etag", "\"up-1\"");
+            full("an origin that forbids transformations. ".repeat(40))
+        }
+        "/gzip" => {
+            builder = builder.header("content-encoding", "gzip").header("etag", "\"gz-1\"");
+            full(gzipped())
+        }
+        "/slow" => {
+            tokio::time::sleep(Duration::from_secs(3)).await;
+            full("late\n")
+        }
+        "/reset" => {
+            builder = builder.header("content-length", "1000");
+            streamed(state, vec![Some(&*Box::leak("x".repeat(100).into_boxed_str()))], true)
+        }
+        "/reset-chunked" => streamed(state, vec![Some("the only chunk\n")], true),
+        "/500" => {
+            builder = builder.status(StatusCode::INTERNAL_SERVER_ERROR);
+            full("boom\n")
+        }
+        _ => {
+            builder = builder.status(StatusCode::NOT_FOUND);
+            full("")
+        }
+    };
+    Ok(builder.body(body).unwrap())
+}
+
+struct Upstream {
+    addr: SocketAddr,
+    state: Arc<State>,
+    _runtime: tokio::runtime::Runtime,
+}
+
+fn upstream() -> Upstream {
+    let runtime = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().unwrap();
+    let state = Arc::new(State { version: AtomicU64::new(1), release: Notify::new() });
+    let listener = runtime.block_on(tokio::net::TcpListener::bind("127.0.0.1:0")).unwrap();
+    let addr = listener.local_addr().unwrap();
+    let shared = state.clone();
+    runtime.spawn(async move {
+        loop {
+            let Ok((stream, _)) = listener.accept().await else { continue };
+            let state = shared.clone();
+            tokio::spawn(async move {
+                let service = hyper::service::service_fn(move |r| route(r, state.clone()));
+                let _ = hyper::server::conn::http1::Builder::new()
+                    .serve_connection(hyper_util::rt::TokioIo::new(stream), service)
+                    .await;
+            });
+        }
+    });
+    Upstream { addr, state, _runtime: runtime }
+}
+
+struct ProxyProcess {
+    child: Child,
+    addr: String,
+    admin: String,
+}
+
+impl Drop for ProxyProcess {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+fn proxy(upstream: &str, extra: &[&str]) -> ProxyProcess {
+    let mut child = Command::new(env!("CARGO_BIN_EXE_tower-delta"))
+        .args(["proxy", "--upstream", upstream, "--listen", "127.0.0.1:0", "--admin", "127.0.0.1:0"])
+        .args(extra)
+        .env("RUST_LOG", "warn")
+        .stdout(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut line = String::new();
+    BufReader::new(child.stdout.take().unwrap()).read_line(&mut line).unwrap();
+    let rest = line.trim().strip_prefix("tower-delta proxy: http://").unwrap_or_else(|| panic!("first line {line:?}"));
+    let (addr, admin) = rest.split_once("/ admin http://").unwrap_or_else(|| panic!("first line {line:?}"));
+    ProxyProcess { child, addr: addr.to_owned(), admin: admin.trim_end_matches('/').to_owned() }
+}
+
+struct Wire {
+    status: u16,
+    headers: Vec<(String, String)>,
+    /// The body as it crossed the wire (still chunked, if it was).
+    raw: Vec<u8>,
+}
+
+impl Wire {
+    fn header(&self, name: &str) -> Option<&str> {
+        self.headers.iter().find(|(n, _)| n.eq_ignore_ascii_case(name)).map(|(_, v)| v.as_str())
+    }
+
+    fn all(&self, name: &str) -> Vec<&str> {
+        self.headers.iter().filter(|(n, _)| n.eq_ignore_ascii_case(name)).map(|(_, v)| v.as_str()).collect()
+    }
+
+    fn chunked(&self) -> bool {
+        self.header("transfer-encoding").is_some_and(|v| v.contains("chunked"))
+    }
+
+    /// The complete body: dechunked, and checked against Content-Length.
+    fn body(&self) -> Vec<u8> {
+        if self.chunked() {
+            return dechunk(&self.raw).expect("a complete chunked body");
+        }
+        if let Some(length) = self.header("content-length") {
+            assert_eq!(self.raw.len(), length.parse::<usize>().unwrap(), "Content-Length matches the body");
+        }
+        self.raw.clone()
+    }
+}
+
+fn send(addr: &str, request: &str) -> Wire {
+    parse(&exchange(addr, request))
+}
+
+/// Everything the server sends in answer to `request` until it closes or resets the connection.
+fn exchange(addr: &str, request: &str) -> Vec<u8> {
+    let mut stream = TcpStream::connect(addr).unwrap();
+    stream.set_read_timeout(Some(Duration::from_secs(10))).unwrap();
+    stream.write_all(request.as_bytes()).unwrap();
+    let mut bytes = Vec::new();
+    let mut buf = [0u8; 8192];
+    loop {
+        match stream.read(&mut buf) {
+            Ok(0) => break,
+            Ok(n) => bytes.extend_from_slice(&buf[..n]),
+            Err(e) if e.kind() == std::io::ErrorKind::WouldBlock || e.kind() == std::io::ErrorKind::TimedOut => {
+                panic!("no end of response within 10s; got {:?}", String::from_utf8_lossy(&bytes))
+            }
+            // A reset is an end too: the tests that provoke one look at what arrived before it.
+            Err(_) => break,
+        }
+    }
+    bytes
+}
+
+fn parse(bytes: &[u8]) -> Wire {
+    let split = bytes.windows(4).position(|w| w == b"\r\n\r\n").expect("end of head");
+    let head = std::str::from_utf8(&bytes[..split]).unwrap();
+    let mut lines = head.split("\r\n");
+    let status = lines.next().unwrap().split(' ').nth(1).unwrap().parse().unwrap();
+    let headers = lines.map(|l| l.split_once(':').unwrap()).map(|(n, v)| (n.to_owned(), v.trim().to_owned())).collect();
+    Wire { status, headers, raw: bytes[split + 4..].to_vec() }
+}
+
+fn get(addr: &str, path: &str, extra: &[&str]) -> Wire {
+    let mut request = format!("GET {path} HTTP/1.1\r\nHost: test\r\nConnection: close\r\n");
+    for h in extra {
+        request.push_str(h);
+        request.push_str("\r\n");
+    }
+    request.push_str("\r\n");
+    send(addr, &request)
+}
+
+/// The chunks' payload, or `None` when the body ends before its last chunk.
+fn dechunk(mut b: &[u8]) -> Option<Vec<u8>> {
+    let mut out = Vec::new();
+    loop {
+        let eol = b.windows(2).position(|w| w == b"\r\n")?;
+        let size = usize::from_str_radix(std::str::from_utf8(&b[..eol]).ok()?.trim(), 16).ok()?;
+        b = &b[eol + 2..];
+        if size == 0 {
+            return Some(out);
+        }
+        out.extend_from_slice(b.get(..size)?);
+        b = b.get(size + 2..)?;
+    }
+}
+
+fn url(up: &Upstream) -> String {
+    format!("http://{}", up.addr)
+}
+
+/// A port nothing listens on: bound, then released.
+fn closed_port() -> String {
+    let listener = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let addr = listener.local_addr().unwrap();
+    drop(listener);
+    format!("http://{addr}")
+}
+
+#[test]
+fn hop_by_hop_fields_stay_on_their_hop_and_forwarding_fields_arrive() {
+    let up = upstream();
+    let p = proxy(&url(&up), &[]);
+    let r = get(
+        &p.addr,
+        "/echo",
+        &[
+            "Connection: x-hop-req, keep-alive",
+            "X-Hop-Req: secret",
+            "Keep-Alive: 300",
+            "Proxy-Connection: keep-alive",
+            "TE: trailers",
+            "Trailer: x-checksum",
+            "Upgrade: websocket",
+            "X-Forwarded-For: 203.0.113.9",
+            "X-End-To-End: kept",
+        ],
+    );
+    assert_eq!(r.status, 200);
+    let seen = String::from_utf8(r.body()).unwrap();
+    let seen: Vec<(&str, &str)> = seen.lines().filter_map(|l| l.split_once(": ")).collect();
+    let value = |name: &str| seen.iter().find(|(n, _)| *n == name).map(|(_, v)| *v);
+    for hop in ["x-hop-req", "keep-alive", "proxy-connection", "te", "trailer", "upgrade", "transfer-encoding"] {
+        assert_eq!(value(hop), None, "{hop} must not reach the upstream: {seen:?}");
+    }
+    // hyper's client sends its own `connection` only to close; ours must not be forwarded.
+    assert!(value("connection").is_none_or(|v| !v.contains("x-hop-req")), "{seen:?}");
+    assert_eq!(value("x-end-to-end"), Some("kept"));
+    assert_eq!(value("host"), Some("test"), "Host is kept by default");
+    assert_eq!(value("via"), Some("1.1 tower-delta"));
+    assert_eq!(value("x-forwarded-for"), Some("203.0.113.9, 127.0.0.1"));
+    assert_eq!(value("x-forwarded-proto"), Some("http"));
+    assert_eq!(value("x-forwarded-host"), Some("test"));
+    assert_eq!(value("forwarded"), Some("for=127.0.0.1;host=test;proto=http"));
+
+    // And on the way back.
+    assert_eq!(r.header("x-hop-resp"), None);
+    assert_eq!(r.header("keep-alive"), None);
+    assert_eq!(r.header("proxy-connection"), None);
+    assert!(r.all("connection").iter().all(|v| !v.contains("x-hop-resp")));
+    assert_eq!(r.header("x-end-to-end"), Some("kept"));
+    assert_eq!(r.header("via"), Some("1.1 tower-delta"));
+}
+
+#[test]
+fn rewrite_host_sends_the_upstreams_authority() {
+    let up = upstream();
+    let p = proxy(&url(&up), &["--rewrite-host"]);
+    let r = get(&p.addr, "/echo", &[]);
+    let seen = String::from_utf8(r.body()).unwrap();
+    assert!(seen.contains(&format!("host: {}\n", up.addr)), "{seen}");
+    assert!(seen.contains("x-forwarded-host: test\n"), "the original host is still reported: {seen}");
+}
+
+#[test]
+fn a_changed_resource_comes_back_as_a_226_that_xdelta3_decodes_to_what_the_upstream_serves_now() {
+    let up = upstream();
+    let p = proxy(&url(&up), &[]);
+    let v1 = get(&p.addr, "/feed", &[]);
+    assert_eq!(v1.status, 200);
+    assert_eq!(v1.body(), feed(1));
+    let etag = v1.header("etag").expect("the layer tags eligible responses").to_owned();
+
+    up.state.version.store(2, Ordering::SeqCst);
+    let inm = format!("If-None-Match: {etag}");
+    let r = get(&p.addr, "/feed", &["A-IM: vcdiff", &inm]);
+    assert_eq!(r.status, 226, "headers {:?}", r.headers);
+    assert_eq!(r.header("im"), Some("vcdiff"));
+    assert_eq!(r.header("delta-base"), Some(etag.as_str()));
+    let direct = get(&up.addr.to_string(), "/feed", &[]);
+    let delta = r.body();
+    assert!(delta.len() < direct.body().len() / 4, "a small change gives a small delta");
+    assert_eq!(xdelta3_apply(&v1.body(), &delta), direct.body());
+
+    // Unchanged since: 304 from the layer.
+    let current = r.header("etag").unwrap().to_owned();
+    let r = get(&p.addr, "/feed", &["A-IM: vcdiff", &format!("If-None-Match: {current}")]);
+    assert_eq!(r.status, 304);
+
+    let metrics = get(&p.admin, "/metrics", &[]);
+    let text = String::from_utf8(metrics.body()).unwrap();
+    for line in [
+        "tower_delta_responses_total{outcome=\"delta\"} 1",
+        "tower_delta_responses_total{outcome=\"not_modified\"} 1",
+        "tower_delta_responses_total{outcome=\"full\"} 1",
+        "tower_delta_requests_total{class=\"2xx\"} 2",
+        "tower_delta_requests_total{class=\"3xx\"} 1",
+        "tower_delta_upstream_requests_total 3",
+    ] {
+        assert!(text.lines().any(|l| l == line), "{line} in\n{text}");
+    }
+    let value = |name: &str| -> u64 {
+        text.lines().find_map(|l| l.strip_prefix(name)?.strip_prefix(' ')?.parse().ok()).unwrap()
+    };
+    assert_eq!(value("tower_delta_upstream_bytes_total"), (feed(1).len() + 2 * feed(2).len()) as u64);
+    assert_eq!(value("tower_delta_client_bytes_total"), (feed(1).len() + delta.len()) as u64);
+    assert!(value("tower_delta_store_bytes") > 0);
+    // moka weighs the delta cache lazily: the gauge is there, its value may lag.
+    assert!(text.contains("\ntower_delta_delta_cache_bytes "), "{text}");
+    assert!(value("tower_delta_bytes_saved_total") > 0);
+}
+
+#[test]
+fn no_transform_and_gzip_responses_pass_through_untouched() {
+    let up = upstream();
+    let p = proxy(&url(&up), &[]);
+    for (path, etag) in [("/no-transform", "\"up-1\""), ("/gzip", "\"gz-1\"")] {
+        let direct = get(&up.addr.to_string(), path, &["Accept-Encoding: gzip"]);
+        let inm = format!("If-None-Match: {etag}");
+        for extra in [vec![], vec!["A-IM: vcdiff, gzip", inm.as_str()]] {
+            let mut headers = vec!["Accept-Encoding: gzip"];
+            headers.extend(extra);
+            let r = get(&p.addr, path, &headers);
+            assert_eq!(r.status, 200, "{path}");
+            assert_eq!(r.header("etag"), Some(etag), "{path}: the upstream's tag, not one of ours");
+            assert_eq!(r.header("im"), None);
+            assert_eq!(r.header("content-encoding"), direct.header("content-encoding"));
+            assert_eq!(r.header("cache-control"), direct.header("cache-control"));
+            assert_eq!(r.body(), direct.body(), "{path}: byte for byte");
+        }
+    }
+    assert_eq!(get(&up.addr.to_string(), "/gzip", &[]).body(), gzipped());
+}
+
+/// Reads from `stream` until `needle` has arrived, failing if it takes over 5 s.
+fn read_until(stream: &mut TcpStream, seen: &mut Vec<u8>, needle: &[u8]) {
+    stream.set_read_timeout(Some(Duration::from_secs(5))).unwrap();
+    let mut buf = [0u8; 4096];
+    while !seen.windows(needle.len()).any(|w| w == needle) {
+        match stream.read(&mut buf) {
+            Ok(0) => panic!("closed before {:?}", String::from_utf8_lossy(needle)),
+            Ok(n) => seen.extend_from_slice(&buf[..n]),
+            Err(e) => panic!("{:?} did not arrive before the upstream finished: {e}", String::from_utf8_lossy(needle)),
+        }
+    }
+}
+
+#[test]
+fn chunked_and_sse_responses_stream_before_the_upstream_finishes() {
+    let up = upstream();
+    let p = proxy(&url(&up), &[]);
+    for (path, first, whole) in [
+        ("/chunked", "first chunk\n", "first chunk\nsecond chunk\n"),
+        ("/sse", "data: one\n\n", "data: one\n\ndata: two\n\n"),
+    ] {
+        let mut stream = TcpStream::connect(&p.addr).unwrap();
+        write!(stream, "GET {path} HTTP/1.1\r\nHost: test\r\nConnection: close\r\n\r\n").unwrap();
+        let mut seen = Vec::new();
+        // The upstream holds its second part back until we have the first: a proxy that
+        // buffered would never deliver it.
+        read_until(&mut stream, &mut seen, first.as_bytes());
+        up.state.release.notify_one();
+        stream.read_to_end(&mut seen).unwrap();
+        let r = parse(&seen);
+        assert_eq!(r.status, 200);
+        assert!(r.chunked(), "{path}: no length known, so chunked to the client");
+        assert_eq!(r.body(), whole.as_bytes());
+        if path == "/sse" {
+            assert_eq!(r.header("content-type"), Some("text/event-stream"));
+        }
+    }
+}
+
+#[test]
+fn a_refused_upstream_is_502_quickly_and_not_ready() {
+    let p = proxy(&closed_port(), &[]);
+    let started = Instant::now();
+    let r = get(&p.addr, "/anything", &[]);
+    assert_eq!(r.status, 502);
+    assert!(started.elapsed() < Duration::from_secs(2), "took {:?}", started.elapsed());
+    assert_eq!(get(&p.admin, "/healthz", &[]).status, 200, "alive even so");
+    assert_eq!(get(&p.admin, "/readyz", &[]).status, 503);
+    let text = String::from_utf8(get(&p.admin, "/metrics", &[]).body()).unwrap();
+    assert!(text.contains("tower_delta_upstream_errors_total{kind=\"connect\"} 1\n"), "{text}");
+    assert!(text.contains("tower_delta_requests_total{class=\"5xx\"} 1\n"), "{text}");
+}
+
+#[test]
+fn a_slow_upstream_is_504_after_the_timeout() {
+    let up = upstream();
+    let p = proxy(&url(&up), &["--upstream-timeout", "1s"]);
+    let started = Instant::now();
+    let r = get(&p.addr, "/slow", &[]);
+    assert_eq!(r.status, 504);
+    let took = started.elapsed();
+    assert!(took >= Duration::from_millis(900) && took < Duration::from_millis(2500), "took {took:?}");
+    let text = String::from_utf8(get(&p.admin, "/metrics", &[]).body()).unwrap();
+    assert!(text.contains("tower_delta_upstream_errors_total{kind=\"timeout\"} 1\n"), "{text}");
+}
+
+#[test]
+fn an_upstream_reset_mid_body_aborts_the_client_connection() {
+    let up = upstream();
+    let p = proxy(&url(&up), &[]);
+    // Content-Length 1000, 100 bytes, then the upstream aborts. The delta layer buffers such a
+    // response (it is eligible), so the break shows before any byte went out: hyper then closes
+    // the connection without a response. Should the head have gone out, the body must be short.
+    let bytes = exchange(&p.addr, "GET /reset HTTP/1.1\r\nHost: test\r\nConnection: close\r\n\r\n");
+    if bytes.windows(4).any(|w| w == b"\r\n\r\n") {
+        let r = parse(&bytes);
+        assert_eq!(r.header("content-length"), Some("1000"));
+        assert!(r.raw.len() < 1000, "the body must end short of its declared length");
+    } else {
+        assert!(!bytes.starts_with(b"HTTP/1.1 2"), "no success without a complete head: {bytes:?}");
+    }
+    // Chunked: streamed through, and the last chunk never comes.
+    let r = get(&p.addr, "/reset-chunked", &[]);
+    assert_eq!(r.status, 200);
+    assert!(r.chunked());
+    assert!(String::from_utf8_lossy(&r.raw).contains("the only chunk"), "what did arrive was streamed");
+    assert_eq!(dechunk(&r.raw), None, "no last chunk: the client can tell the body is incomplete");
+    let text = String::from_utf8(get(&p.admin, "/metrics", &[]).body()).unwrap();
+    assert!(text.contains("tower_delta_upstream_errors_total{kind=\"reset\"} 2\n"), "{text}");
+}
+
+#[test]
+fn an_upstream_500_passes_through() {
+    let up = upstream();
+    let p = proxy(&url(&up), &[]);
+    let r = get(&p.addr, "/500", &[]);
+    assert_eq!(r.status, 500);
+    assert_eq!(r.body(), b"boom\n");
+    assert_eq!(r.header("via"), Some("1.1 tower-delta"));
+}
+
+#[test]
+fn the_admin_port_answers_health_and_readiness() {
+    let up = upstream();
+    let p = proxy(&url(&up), &[]);
+    let r = get(&p.admin, "/healthz", &[]);
+    assert_eq!((r.status, r.body()), (200, b"ok\n".to_vec()));
+    assert_eq!(get(&p.admin, "/readyz", &[]).status, 200);
+    let m = get(&p.admin, "/metrics", &[]);
+    assert!(m.header("content-type").is_some_and(|v| v.starts_with("text/plain; version=0.0.4")));
+    let text = String::from_utf8(m.body()).unwrap();
+    assert!(text.contains("# TYPE tower_delta_requests_total counter\n"), "{text}");
+    assert_eq!(get(&p.admin, "/feed", &[]).status, 404, "the admin port does not proxy");
+}
+
+#[test]
+fn sigterm_drains_in_flight_requests_then_exits_zero() {
+    let up = upstream();
+    let mut p = proxy(&url(&up), &[]);
+    let addr = p.addr.clone();
+    let in_flight = std::thread::spawn(move || get(&addr, "/slow", &[]));
+    std::thread::sleep(Duration::from_millis(500));
+    let pid = p.child.id().to_string();
+    assert!(Command::new("kill").args(["-TERM", &pid]).status().unwrap().success());
+    let r = in_flight.join().unwrap();
+    assert_eq!((r.status, r.body()), (200, b"late\n".to_vec()), "the in-flight request finished");
+    let started = Instant::now();
+    let status = loop {
+        if let Some(status) = p.child.try_wait().unwrap() {
+            break status;
+        }
+        assert!(started.elapsed() < Duration::from_secs(5), "still running after SIGTERM");
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    assert!(status.success(), "{status:?}");
+    assert!(TcpStream::connect(&p.addr).is_err(), "no longer accepting");
+}
