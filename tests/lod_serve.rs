@@ -143,6 +143,12 @@ fn continuous_models_cut_any_ratio_and_delta_it_against_a_listed_lod() {
     let delta = get(&server, "/models/bunny/lod?faces=0.37", &["A-IM: vcdiff", &inm]);
     assert_eq!(delta.status, 226);
     assert_eq!(xdelta3_apply(&low.body, &delta.body), cut.body);
+    // The cut's ETag is remembered, not recomputed, and is the SHA-256 of what is served.
+    let again = get(&server, "/models/bunny/lod?faces=0.37", &[]);
+    let tag = tower_delta::store::StrongTag::of(&cut.body).header_value();
+    assert_eq!(cut.header("etag"), Some(tag.as_str()));
+    assert_eq!(again.header("etag"), Some(tag.as_str()));
+    assert_eq!(delta.header("etag"), Some(tag.as_str()));
     // The lower LOD's points are a prefix of the higher one's, so the delta is mostly new data.
     assert!(delta.body.len() < cut.body.len() / 2);
     assert_eq!(get(&server, "/models/bunny/lod?faces=abc", &[]).status, 400);

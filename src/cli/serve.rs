@@ -101,7 +101,13 @@ struct Entry {
     model: Model,
     served: Vec<Served>,
     scene: Bytes,
+    /// ETags of LODs cut on request, by face and vertex count: a cut is deterministic, so its tag is
+    /// computed once, not hashed again on every request.
+    cut_tags: std::sync::Mutex<std::collections::HashMap<(usize, usize), HeaderValue>>,
 }
+
+/// How many cut ETags a model remembers before it starts over.
+const MAX_CUT_TAGS: usize = 256;
 
 struct Catalog {
     models: BTreeMap<String, Entry>,
@@ -143,7 +149,7 @@ async fn serve(args: ServeArgs) -> Result<(), String> {
             store.insert(&scope, &StrongTag::of(&s.body), s.body.clone()).await;
         }
         let scene = Bytes::from(scene_stub(&model));
-        catalog.models.insert(model.id().to_owned(), Entry { model, served, scene });
+        catalog.models.insert(model.id().to_owned(), Entry { model, served, scene, cut_tags: Default::default() });
     }
     let catalog = Arc::new(catalog);
 
@@ -301,7 +307,22 @@ async fn cut(State(catalog): State<Arc<Catalog>>, Path(id): Path<String>, reques
     let catalog = catalog.clone();
     // Cutting and hashing a LOD of a large model takes milliseconds: off the async threads.
     let cut = tokio::task::spawn_blocking(move || {
-        catalog.models.get(&id).and_then(|e| e.model.at_ratio(ratio)).map(Served::new)
+        let entry = catalog.models.get(&id)?;
+        let lod = entry.model.at_ratio(ratio)?;
+        let known = entry.cut_tags.lock().ok().and_then(|tags| tags.get(&(lod.faces, lod.vertices)).cloned());
+        match known {
+            Some(etag) => Some(Served { body: Bytes::from_owner(ArcText(lod.x3d.clone())), etag, lod }),
+            None => {
+                let served = Served::new(lod);
+                if let Ok(mut tags) = entry.cut_tags.lock() {
+                    if tags.len() >= MAX_CUT_TAGS {
+                        tags.clear();
+                    }
+                    tags.insert((served.lod.faces, served.lod.vertices), served.etag.clone());
+                }
+                Some(served)
+            }
+        }
     })
     .await;
     match cut {
