@@ -124,6 +124,19 @@ async fn route(request: Request<Incoming>, state: Arc<State>) -> Result<Response
             streamed(state, vec![Some(&*Box::leak("x".repeat(100).into_boxed_str()))], true)
         }
         "/reset-chunked" => streamed(state, vec![Some("the only chunk\n")], true),
+        // Version 1 breaks off after 100 of its 1000 bytes; later versions are whole.
+        "/flaky" => {
+            builder = builder.header("content-length", "1000");
+            if state.version.load(Ordering::SeqCst) == 1 {
+                streamed(state, vec![Some(&*Box::leak("x".repeat(100).into_boxed_str()))], true)
+            } else {
+                full("x".repeat(1000))
+            }
+        }
+        "/weak" => {
+            builder = builder.header("etag", format!("W/\"v{}\"", state.version.load(Ordering::SeqCst)));
+            full(feed(state.version.load(Ordering::SeqCst)))
+        }
         "/500" => {
             builder = builder.status(StatusCode::INTERNAL_SERVER_ERROR);
             full("boom\n")
@@ -555,4 +568,40 @@ fn sigterm_drains_in_flight_requests_then_exits_zero() {
     };
     assert!(status.success(), "{status:?}");
     assert!(TcpStream::connect(&p.addr).is_err(), "no longer accepting");
+}
+
+#[test]
+fn a_weak_upstream_etag_is_replaced_by_a_strong_one_that_deltas_work_from() {
+    let up = upstream();
+    let p = proxy(&url(&up), &[]);
+    let v1 = get(&p.addr, "/weak", &[]);
+    let etag = v1.header("etag").unwrap().to_owned();
+    assert!(!etag.starts_with("W/"), "a weak tag cannot name a delta base: {etag}");
+    assert_eq!(etag, tower_delta::store::StrongTag::of(&v1.body()).header_value());
+    up.state.version.store(2, Ordering::SeqCst);
+    let r = get(&p.addr, "/weak", &["A-IM: vcdiff", &format!("If-None-Match: {etag}")]);
+    assert_eq!(r.status, 226);
+    assert_eq!(xdelta3_apply(&v1.body(), &r.body()), feed(2));
+    // The upstream's own weak tag is no base either.
+    let r = get(&p.addr, "/weak", &["A-IM: vcdiff", "If-None-Match: W/\"v1\""]);
+    assert_eq!(r.status, 200);
+}
+
+#[test]
+fn a_body_cut_off_by_the_upstream_is_never_kept_as_a_delta_base() {
+    let up = upstream();
+    let p = proxy(&url(&up), &[]);
+    let cut = exchange(&p.addr, "GET /flaky HTTP/1.1\r\nHost: test\r\nConnection: close\r\n\r\n");
+    assert!(!String::from_utf8_lossy(&cut).contains(&"x".repeat(1000)), "the client never got a whole body");
+    up.state.version.store(2, Ordering::SeqCst);
+    // Had the 100 bytes that arrived been stored, this client's tag for them would be a base
+    // and the whole body a tiny 226 against it.
+    let partial = tower_delta::store::StrongTag::of("x".repeat(100).as_bytes()).header_value();
+    let r = get(&p.addr, "/flaky", &["A-IM: vcdiff", &format!("If-None-Match: {partial}")]);
+    assert_eq!(r.status, 200, "headers {:?}", r.headers);
+    assert_eq!(r.body(), "x".repeat(1000).into_bytes());
+    // The whole instance is a base from now on.
+    let whole = r.header("etag").unwrap().to_owned();
+    let r = get(&p.addr, "/flaky", &["A-IM: vcdiff", &format!("If-None-Match: {whole}")]);
+    assert_eq!(r.status, 304);
 }
