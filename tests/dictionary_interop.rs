@@ -23,7 +23,9 @@
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
-use std::sync::atomic::{AtomicUsize, Ordering};
+
+mod common;
+use common::{Scratch, lcg_bytes};
 
 use tower_delta::dictionary::{
     DCB_HEADER_LEN, DCZ_HEADER_LEN, DcbEncoder, DcbOptions, DczEncoder, DczOptions, DictionaryHash, dcb_header,
@@ -36,16 +38,6 @@ fn models() -> PathBuf {
 
 fn lod(model: &str, lod: &str) -> Vec<u8> {
     std::fs::read(models().join(model).join("dlod").join(format!("{lod}.x3d"))).unwrap()
-}
-
-fn lcg_bytes(seed: u64, len: usize) -> Vec<u8> {
-    let mut s = seed;
-    (0..len)
-        .map(|_| {
-            s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-            (s >> 56) as u8
-        })
-        .collect()
 }
 
 /// A dictionary that starts with zstd's dictionary magic (`37 A4 30 EC`) but is raw content.
@@ -81,29 +73,6 @@ fn cases() -> Vec<Case> {
     out.push(case("empty dictionary", Vec::new(), suzanne.clone()));
     out.push(case("random data", suzanne, lcg_bytes(1, 50_000)));
     out
-}
-
-struct Scratch(PathBuf);
-
-impl Scratch {
-    fn new(tag: &str) -> Scratch {
-        static NEXT: AtomicUsize = AtomicUsize::new(0);
-        let n = NEXT.fetch_add(1, Ordering::Relaxed);
-        let dir = std::env::temp_dir().join(format!("tower-delta-dict-{tag}-{}-{n}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
-        Scratch(dir)
-    }
-    fn file(&self, name: &str, bytes: &[u8]) -> PathBuf {
-        let p = self.0.join(name);
-        std::fs::write(&p, bytes).unwrap();
-        p
-    }
-}
-
-impl Drop for Scratch {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.0);
-    }
 }
 
 fn zstd_cli() -> &'static str {

@@ -12,6 +12,9 @@
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
+
+mod common;
+use common::{Scratch, lcg_bytes};
 use tower_delta::vcdiff::{DecodeError, DecoderConfig, Encoder, Format, decode, decode_with_config};
 
 const LODS: [&str; 6] = ["lod030", "lod040", "lod060", "lod070", "lod090", "lod100"];
@@ -47,16 +50,6 @@ fn lod_pairs() -> Vec<(String, Vec<u8>, Vec<u8>)> {
     out
 }
 
-fn lcg_bytes(seed: u64, len: usize) -> Vec<u8> {
-    let mut s = seed;
-    (0..len)
-        .map(|_| {
-            s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-            (s >> 56) as u8
-        })
-        .collect()
-}
-
 /// Generated cases: empty source, empty target, identical, random, runs, periodic data.
 fn edge_pairs() -> Vec<(String, Vec<u8>, Vec<u8>)> {
     let random = lcg_bytes(1, 300_000);
@@ -77,27 +70,6 @@ fn edge_pairs() -> Vec<(String, Vec<u8>, Vec<u8>)> {
         ("periodic".into(), Vec::new(), b"abc".repeat(40_000)),
         ("tiny".into(), b"a".to_vec(), b"b".to_vec()),
     ]
-}
-
-struct Scratch(PathBuf);
-
-impl Scratch {
-    fn new(tag: &str) -> Scratch {
-        let dir = std::env::temp_dir().join(format!("tower-delta-{tag}-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
-        Scratch(dir)
-    }
-    fn file(&self, name: &str, bytes: &[u8]) -> PathBuf {
-        let p = self.0.join(name);
-        std::fs::write(&p, bytes).unwrap();
-        p
-    }
-}
-
-impl Drop for Scratch {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.0);
-    }
 }
 
 fn xdelta3() -> &'static str {

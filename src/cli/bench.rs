@@ -10,6 +10,7 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use clap::{Args, Subcommand};
+use tower_delta::dictionary::{self, DictionaryHash};
 use tower_delta::lod::distance;
 use tower_delta::lod::model::{LoadOptions, Lod, Model};
 use tower_delta::lod::x3d::{self, GeometryKind};
@@ -55,8 +56,7 @@ struct Step {
     vcdiff: Option<usize>,
     vcdiff_gzip: Option<usize>,
     attributes_vcdiff_gzip: Option<usize>,
-    /// Brotli with the previous LOD as a custom dictionary, plus RFC 9842's 36-byte `dcb` header:
-    /// what a browser holding the previous LOD as a dictionary would receive.
+    /// `dcb` against the previous LOD: what a browser holding it as a dictionary would receive.
     dcb: Option<usize>,
 }
 
@@ -200,10 +200,10 @@ fn variant(name: &str, model: &Model, args: &LodArgs, build_ms: Option<u128>) ->
         100.0 * chain.iter().map(|s| f(s)).sum::<usize>() as f64 / target_bytes.max(1) as f64
     };
     let first = steps.first().map_or(0, Step::sent);
-    let progressive_overhead = (first + chain.iter().map(|s| s.sent()).sum::<usize>()) as f64
-        / highest.map_or(1, |h| brotli(h.x3d.as_bytes()).len().max(1)) as f64;
-    let progressive_overhead_dcb = (first + chain.iter().map(|s| s.dcb.unwrap_or(s.brotli)).sum::<usize>()) as f64
-        / highest.map_or(1, |h| brotli(h.x3d.as_bytes()).len().max(1)) as f64;
+    let highest_brotli = highest.map_or(1, |h| brotli(h.x3d.as_bytes()).len().max(1)) as f64;
+    let progressive_overhead = (first + chain.iter().map(|s| s.sent()).sum::<usize>()) as f64 / highest_brotli;
+    let progressive_overhead_dcb =
+        (first + chain.iter().map(|s| s.dcb.unwrap_or(s.brotli)).sum::<usize>()) as f64 / highest_brotli;
     Variant {
         name: name.to_owned(),
         progressive_overhead_dcb,
@@ -236,7 +236,7 @@ fn concat(lod: &Lod) -> tower_delta::lod::Mesh {
 
 fn step(from: Option<&std::sync::Arc<Lod>>, to: &Lod, encoder: &Encoder) -> Step {
     let target = to.x3d.as_bytes();
-    let dcb = from.map(|from| brotli_with_dictionary(from.x3d.as_bytes(), target)).map(|payload| payload + 36);
+    let dcb = from.and_then(|from| dcb(from.x3d.as_bytes(), target));
     let (vcdiff, vcdiff_gzip, attributes) = match from {
         Some(from) => {
             let delta = encoder.encode(from.x3d.as_bytes(), target);
@@ -287,45 +287,12 @@ fn brotli(data: &[u8]) -> Vec<u8> {
     out
 }
 
-/// The size of brotli (quality 11, 16 MiB window) of `data` with `dictionary` as its custom
-/// dictionary, checked by decoding it back.
-fn brotli_with_dictionary(dictionary: &[u8], data: &[u8]) -> usize {
-    use brotli::enc::StandardAlloc;
-    let params = brotli::enc::BrotliEncoderParams { quality: 11, lgwin: 24, ..Default::default() };
-    let mut out = Vec::new();
-    let (mut inb, mut outb) = ([0u8; 4096], [0u8; 4096]);
-    let mut nop = |_: &mut brotli::interface::PredictionModeContextMap<brotli::InputReferenceMut>,
-                   _: &mut [brotli::interface::StaticCommand],
-                   _: brotli::InputPair,
-                   _: &mut StandardAlloc| ();
-    let eof = || std::io::Error::new(std::io::ErrorKind::UnexpectedEof, "unexpected end");
-    let encoded = brotli::BrotliCompressCustomIoCustomDict(
-        &mut brotli::IoReaderWrapper(&mut &data[..]),
-        &mut brotli::IoWriterWrapper(&mut out),
-        &mut inb,
-        &mut outb,
-        &params,
-        StandardAlloc::default(),
-        &mut nop,
-        dictionary,
-        eof(),
-    );
-    let mut back = Vec::new();
-    let decoded = brotli::BrotliDecompressCustomIoCustomDict(
-        &mut brotli::IoReaderWrapper(&mut &out[..]),
-        &mut brotli::IoWriterWrapper(&mut back),
-        &mut inb,
-        &mut outb,
-        StandardAlloc::default(),
-        StandardAlloc::default(),
-        StandardAlloc::default(),
-        dictionary.to_vec().into(),
-        eof(),
-    );
-    if encoded.is_err() || decoded.is_err() || back != data {
-        eprintln!("tower-delta bench: brotli with a dictionary did not round-trip");
-    }
-    out.len()
+/// The bytes of a `dcb` response (RFC 9842: 36-byte header, then brotli at quality 11 with
+/// `dictionary` as its custom dictionary), checked by decoding it back; `None` if either fails.
+fn dcb(dictionary: &[u8], data: &[u8]) -> Option<usize> {
+    let body = dictionary::encode_dcb(dictionary, &DictionaryHash::of(dictionary), data, 11).ok()?;
+    let back = dictionary::decode_dcb(dictionary, &body, data.len()).ok()?;
+    (back == data).then_some(body.len())
 }
 
 fn print_markdown(report: &Report) {
