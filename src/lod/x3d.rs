@@ -696,8 +696,19 @@ mod tests {
 
     #[test]
     fn missing_attributes_are_inserted() {
-        let text = r#"<X3D><IndexedFaceSet><Coordinate/></IndexedFaceSet></X3D>"#;
+        let empty = r#"<X3D><IndexedFaceSet><Coordinate/></IndexedFaceSet></X3D>"#;
         // No faces anywhere: nothing to serve.
-        assert!(matches!(Document::parse(text, &LIMITS), Err(LodError::NoGeometry)));
+        assert!(matches!(Document::parse(empty, &LIMITS), Err(LodError::NoGeometry)));
+        // Beside a geometry with faces, an empty one can be given a mesh: its attributes are added.
+        let text = r#"<X3D><IndexedFaceSet coordIndex="0 1 2"><Coordinate point="0 0 0 1 0 0 0 1 0"/></IndexedFaceSet>
+<IndexedFaceSet solid="false"><Coordinate DEF="c2"/></IndexedFaceSet></X3D>"#;
+        let doc = Document::parse(text, &LIMITS).unwrap();
+        assert_eq!(doc.geometry_count(), 2);
+        assert!(doc.mesh(1).unwrap().is_empty());
+        let triangle = Mesh::from_triangles(vec![[5.0; 3], [6.0, 5.0, 5.0], [5.0, 6.0, 5.0]], vec![0, 1, 2]);
+        let written = doc.write(&[doc.mesh(0).unwrap(), triangle.clone()]).unwrap();
+        assert!(written.contains(r#"<IndexedFaceSet coordIndex="0 1 2 -1" solid="false">"#), "{written}");
+        assert!(written.contains(r#"<Coordinate point="5 5 5 6 5 5 5 6 5" DEF="c2"/>"#), "{written}");
+        assert_eq!(Document::parse(&written, &LIMITS).unwrap().mesh(1).unwrap(), triangle);
     }
 }
