@@ -41,6 +41,8 @@ mod dcb;
 mod dcz;
 mod error;
 mod hash;
+#[cfg(feature = "layer")]
+mod transport;
 mod use_as_dictionary;
 
 pub use dcb::{
@@ -53,6 +55,8 @@ pub use dcz::{
 };
 pub use error::{AvailableDictionaryError, DictionaryError, UseAsDictionaryError};
 pub use hash::{DictionaryHash, parse_available_dictionary};
+#[cfg(feature = "layer")]
+pub use transport::{SecureContext, SecureTransport};
 pub use use_as_dictionary::{
     DictionaryType, MAX_ID_LEN, UseAsDictionary, dictionary_id_header_value, parse_dictionary_id,
 };

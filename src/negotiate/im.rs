@@ -108,7 +108,7 @@ fn is_tchar(c: u8) -> bool {
     c.is_ascii_alphanumeric() || b"!#$%&'*+-.^_`|~".contains(&c)
 }
 
-fn parse_element(e: &[u8]) -> Option<InstanceManipulation<'_>> {
+pub(super) fn parse_element(e: &[u8]) -> Option<InstanceManipulation<'_>> {
     let name_len = e.iter().take_while(|&&c| is_tchar(c)).count();
     if name_len == 0 {
         return None;

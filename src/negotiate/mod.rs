@@ -1,5 +1,6 @@
 //! Header parsing for RFC 3229 negotiation: entity tags and `If-None-Match` (RFC 9110 §8.8.3,
-//! §13.1.2) and `A-IM` instance-manipulation lists (RFC 3229 §10.5.3).
+//! §13.1.2), `A-IM` instance-manipulation lists (RFC 3229 §10.5.3) and `Accept-Encoding`
+//! (RFC 9110 §12.5.3) as the dictionary codings read it.
 //!
 //! The parsers work on raw field values, so they need no HTTP crate: pass every field line of
 //! a header, in order (`HeaderMap::get_all(..).iter().map(|v| v.as_bytes())`). They are
@@ -19,10 +20,12 @@
 //! assert!(!aim.identity_acceptable());
 //! ```
 
+mod accept_encoding;
 mod etag;
 mod im;
 mod list;
 
+pub use accept_encoding::AcceptEncoding;
 pub use etag::{EntityTag, IfNoneMatch};
 pub use im::{AcceptIm, InstanceManipulation};
 pub use list::ListLimits;
