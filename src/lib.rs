@@ -13,6 +13,8 @@ pub mod client;
 pub mod delta;
 #[cfg(feature = "dictionary")]
 pub mod dictionary;
+#[cfg(feature = "layer")]
+mod headers;
 #[cfg(feature = "lod")]
 pub mod lod;
 pub mod negotiate;

@@ -5,14 +5,14 @@ use super::body::{BoxError, DeltaBody};
 use super::layer::DeltaLayer;
 use super::predicate::Predicate;
 use super::stats::Counters;
+use crate::headers::{add_vary, has_token, known_length, set, set_append, set_length};
 use crate::negotiate::{AcceptIm, EntityTag, IfNoneMatch};
 use crate::store::{DeltaCache, DeltaKey, InstanceStore, ResourceKey, StrongTag};
 use crate::vcdiff::Encoder;
 use bytes::Bytes;
 use http::header::{
     ACCEPT_RANGES, CACHE_CONTROL, CONTENT_ENCODING, CONTENT_LENGTH, CONTENT_LOCATION, CONTENT_RANGE, DATE, ETAG,
-    EXPIRES, HeaderName, HeaderValue, IF_MATCH, IF_NONE_MATCH, IF_RANGE, IF_UNMODIFIED_SINCE, RANGE, TRANSFER_ENCODING,
-    VARY,
+    EXPIRES, HeaderName, HeaderValue, IF_MATCH, IF_NONE_MATCH, IF_RANGE, IF_UNMODIFIED_SINCE, RANGE, VARY,
 };
 use http::{HeaderMap, Method, Response, StatusCode};
 use http_body::Body;
@@ -94,12 +94,6 @@ impl RequestContext {
     }
 }
 
-fn has_token(headers: &HeaderMap, name: &HeaderName, token: &str) -> bool {
-    headers.get_all(name).iter().flat_map(|v| v.as_bytes().split(|&b| b == b',')).any(|t| {
-        crate::negotiate::trim(t).split(|&b| b == b'=').next().is_some_and(|t| t.eq_ignore_ascii_case(token.as_bytes()))
-    })
-}
-
 /// Why the layer may not buffer, keep and diff this response (it then streams untouched), or
 /// `None` when it may.
 fn ineligible<P: Predicate>(
@@ -128,13 +122,6 @@ fn ineligible<P: Predicate>(
     } else {
         None
     }
-}
-
-fn known_length<B: Body>(parts: &http::response::Parts, body: &B) -> Option<u64> {
-    body.size_hint().exact().or_else(|| {
-        let v = parts.headers.get(CONTENT_LENGTH)?.to_str().ok()?;
-        v.trim().parse().ok()
-    })
 }
 
 pub(crate) async fn respond<B, S, C, P>(
@@ -200,7 +187,7 @@ where
         (None, None) => hash(body.clone()).await,
     };
     set(&mut parts.headers, ETAG, &tag.header_value());
-    add_vary(&mut parts.headers);
+    add_vary(&mut parts.headers, &["A-IM", "If-None-Match"]);
     // `no-store` must stay unstorable: a 226 would say `no-store, im`, which IM-aware caches
     // read as storable (RFC 3229 §10.8.2), so such resources never get deltas or retain hints.
     let no_store = has_token(&parts.headers, &CACHE_CONTROL, "no-store");
@@ -523,34 +510,6 @@ async fn hash(body: Bytes) -> StrongTag {
     StrongTag::of(&body)
 }
 
-/// Sets Content-Length for a body the layer built; a Transfer-Encoding left from the inner
-/// response would contradict it (hyper refuses to send such a head).
-fn set_length(headers: &mut HeaderMap, len: usize) {
-    headers.remove(TRANSFER_ENCODING);
-    headers.insert(CONTENT_LENGTH, HeaderValue::from(len));
-}
-
-fn set(headers: &mut HeaderMap, name: HeaderName, value: &str) {
-    if let Ok(v) = HeaderValue::from_str(value) {
-        headers.insert(name, v);
-    }
-}
-
-/// Appends `A-IM, If-None-Match` to Vary unless already listed (or `*`).
-fn add_vary(headers: &mut HeaderMap) {
-    let listed = |token: &str| has_token(headers, &VARY, token) || has_token(headers, &VARY, "*");
-    let missing: Vec<&str> = ["A-IM", "If-None-Match"].into_iter().filter(|t| !listed(t)).collect();
-    if !missing.is_empty() {
-        set_append(headers, VARY, &missing.join(", "));
-    }
-}
-
 fn append_cache_directive(headers: &mut HeaderMap, directive: &str) {
     set_append(headers, CACHE_CONTROL, directive);
-}
-
-fn set_append(headers: &mut HeaderMap, name: HeaderName, value: &str) {
-    if let Ok(v) = HeaderValue::from_str(value) {
-        headers.append(name, v);
-    }
 }

@@ -56,7 +56,10 @@ pub use dcz::{
 pub use error::{AvailableDictionaryError, DictionaryError, UseAsDictionaryError};
 pub use hash::{DictionaryHash, parse_available_dictionary};
 #[cfg(feature = "layer")]
-pub use transport::{SecureContext, SecureTransport};
+pub use transport::{
+    DictionaryCoding, DictionaryCompression, DictionaryLayer, DictionarySnapshot, DictionaryStats, ResponseFuture,
+    SecureContext, SecureTransport,
+};
 pub use use_as_dictionary::{
     DictionaryType, MAX_ID_LEN, UseAsDictionary, dictionary_id_header_value, parse_dictionary_id,
 };

@@ -3,9 +3,11 @@
 //!
 //! Everything a store holds is addressed by strong entity tag, and instances additionally by
 //! the resource they belong to (RFC 3229 §10.3 only allows deltas between instances of the
-//! same resource). Both stores are traits so that replicas can later share them (for example
-//! through Redis); [`MemoryStore`] and [`MemoryDeltaCache`] are the embedded defaults, bounded
-//! by bytes.
+//! same resource). The RFC 9842 layer keeps the dictionaries clients may hold in a
+//! [`DictionaryStore`], keyed by the same tag of their bytes (the SHA-256 clients name them
+//! by). The stores are traits so that replicas can later share them (for example through
+//! Redis); [`MemoryStore`], [`MemoryDeltaCache`] and [`MemoryDictionaryStore`] are the
+//! embedded defaults, bounded by bytes.
 //!
 //! ```
 //! use bytes::Bytes;
@@ -24,10 +26,12 @@
 //! ```
 
 mod delta_cache;
+mod dictionary;
 mod memory;
 mod tag;
 
 pub use delta_cache::{DeltaCache, DeltaKey, MemoryDeltaCache};
+pub use dictionary::{DictionaryStore, MemoryDictionaryStore};
 pub use memory::{MemoryStore, MemoryStoreBuilder};
 pub use tag::{ResourceKey, StrongTag};
 

@@ -1,0 +1,463 @@
+//! The response side: eligibility, dictionary registration, and the choice between a
+//! dictionary-compressed body and the identity one.
+
+use super::DictionaryCoding;
+use super::cors::FetchMetadata;
+use super::layer::DictionaryLayer;
+use super::stats::Counters;
+use crate::delta::{BoxError, DeltaBody, Predicate};
+use crate::dictionary::{DictionaryHash, UseAsDictionary, encode_dcb, encode_dcz, parse_available_dictionary};
+use crate::headers::{add_vary, has_token, known_length, set, set_append, set_length};
+use crate::negotiate::AcceptEncoding;
+use crate::store::{DeltaCache, DeltaKey, DictionaryStore, ResourceKey, StrongTag};
+use bytes::Bytes;
+use http::header::{
+    ACCEPT_ENCODING, ACCEPT_RANGES, CACHE_CONTROL, CONTENT_ENCODING, CONTENT_RANGE, ETAG, EXPIRES, HeaderName,
+    HeaderValue,
+};
+use http::{HeaderMap, Method, Response, StatusCode};
+use http_body::Body;
+use http_body_util::{BodyExt, Limited};
+use std::future::Future;
+use std::pin::Pin;
+use std::task::{Context, Poll};
+
+static USE_AS_DICTIONARY: HeaderName = HeaderName::from_static("use-as-dictionary");
+static AVAILABLE_DICTIONARY: HeaderName = HeaderName::from_static("available-dictionary");
+/// RFC 9842 §6.2, on every variant of an eligible response.
+const VARY_FIELDS: [&str; 2] = ["accept-encoding", "available-dictionary"];
+
+type Boxed<B, E> = Pin<Box<dyn Future<Output = Result<Response<DeltaBody<B>>, E>> + Send>>;
+
+/// Future of [`DictionaryCompression`](super::DictionaryCompression) responses.
+///
+/// Boxed: the response side awaits the inner future, the body, the store and possibly a
+/// compression; a hand-written state machine would buy little next to those.
+pub struct ResponseFuture<B, E> {
+    inner: Boxed<B, E>,
+}
+
+impl<B, E> ResponseFuture<B, E> {
+    pub(crate) fn new(f: impl Future<Output = Result<Response<DeltaBody<B>>, E>> + Send + 'static) -> Self {
+        ResponseFuture { inner: Box::pin(f) }
+    }
+}
+
+impl<B, E> std::fmt::Debug for ResponseFuture<B, E> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("ResponseFuture").finish_non_exhaustive()
+    }
+}
+
+impl<B, E> Future for ResponseFuture<B, E> {
+    type Output = Result<Response<DeltaBody<B>>, E>;
+
+    fn poll(mut self: Pin<&mut Self>, cx: &mut Context<'_>) -> Poll<Self::Output> {
+        self.inner.as_mut().poll(cx)
+    }
+}
+
+/// What the request offered, captured before it is handed to the inner service.
+pub(crate) struct RequestContext {
+    pub(crate) head: bool,
+    get: bool,
+    path: String,
+    /// The dictionary the client named and the codings it accepts for it, best first. Empty
+    /// codings or no valid hash: nothing to compress with.
+    offer: Option<(DictionaryHash, Vec<DictionaryCoding>)>,
+    /// RFC 9842 §8: false when the request did not come from a secure context.
+    secure: bool,
+    fetch: FetchMetadata,
+    use_as: Option<UseAsDictionary>,
+}
+
+impl RequestContext {
+    pub(crate) fn capture<D, C, P>(parts: &http::request::Parts, layer: &DictionaryLayer<D, C, P>) -> Self {
+        Counters::add(&layer.stats.0.requests, 1);
+        let config = &layer.config;
+        let get = parts.method == Method::GET || parts.method == Method::HEAD;
+        let offer = get.then(|| offer(&parts.headers, config.preference, config.limits)).flatten();
+        RequestContext {
+            head: parts.method == Method::HEAD,
+            get,
+            path: parts.uri.path().to_owned(),
+            offer,
+            secure: config.secure.allows(parts),
+            fetch: FetchMetadata::capture(&parts.headers),
+            use_as: if get { config.rule.as_ref().and_then(|rule| rule(parts)) } else { None },
+        }
+    }
+}
+
+/// The hash of `Available-Dictionary` and the dictionary codings of `Accept-Encoding`, in the
+/// order to try. A hash without a coding, a coding without a hash, a field that is not one
+/// 32-byte byte sequence: `None`, and the response goes out as the inner service made it.
+/// `Dictionary-ID` is never consulted: the hash alone says which bytes the client holds.
+fn offer(
+    headers: &HeaderMap,
+    preference: [DictionaryCoding; 2],
+    limits: crate::negotiate::ListLimits,
+) -> Option<(DictionaryHash, Vec<DictionaryCoding>)> {
+    let mut values = headers.get_all(&AVAILABLE_DICTIONARY).iter();
+    let (Some(value), None) = (values.next(), values.next()) else {
+        // RFC 9842 §2.2: one field, one hash. Two lines would be a list, which is malformed.
+        return None;
+    };
+    let hash = parse_available_dictionary(value.as_bytes()).ok()?;
+    let ae = AcceptEncoding::parse(headers.get_all(ACCEPT_ENCODING).iter().map(|v| v.as_bytes()), limits);
+    let mut codings: Vec<_> = preference.into_iter().filter(|c| ae.explicitly_accepts(c.as_str())).collect();
+    // Higher q first; the sort is stable, so equal q-values keep the configured preference.
+    codings.sort_by_key(|c| std::cmp::Reverse(ae.quality(c.as_str())));
+    (!codings.is_empty()).then_some((hash, codings))
+}
+
+/// Why the layer leaves this response alone (it then streams untouched), or `None`.
+fn ineligible<P: Predicate>(
+    ctx: &RequestContext,
+    parts: &http::response::Parts,
+    len: Option<u64>,
+    max: u64,
+    predicate: &P,
+) -> Option<&'static str> {
+    let identity =
+        parts.headers.get_all(CONTENT_ENCODING).iter().all(|v| v.as_bytes().eq_ignore_ascii_case(b"identity"));
+    if !ctx.get {
+        Some("method is not GET or HEAD")
+    } else if parts.status != StatusCode::OK {
+        Some("status is not 200")
+    } else if !identity {
+        Some("already content-coded")
+    } else if parts.headers.contains_key(CONTENT_RANGE) {
+        Some("partial content")
+    } else if has_token(&parts.headers, &CACHE_CONTROL, "no-transform") {
+        Some("no-transform")
+    } else if len.is_none_or(|l| l > max) {
+        Some("length unknown or over the cap")
+    } else if !predicate.should_delta(parts) {
+        Some("excluded by the predicate")
+    } else {
+        None
+    }
+}
+
+pub(crate) async fn respond<B, D, C, P>(
+    ctx: RequestContext,
+    layer: DictionaryLayer<D, C, P>,
+    response: Response<B>,
+) -> Response<DeltaBody<B>>
+where
+    B: Body<Data = Bytes> + Send + 'static,
+    B::Error: Into<BoxError>,
+    D: DictionaryStore,
+    C: DeltaCache,
+    P: Predicate,
+{
+    let stats = &layer.stats.0;
+    let config = &layer.config;
+    let (mut parts, body) = response.into_parts();
+    let len = known_length(&parts, &body);
+    if let Some(reason) = ineligible(&ctx, &parts, len, config.max_body, &layer.predicate) {
+        tracing::debug!(path = ctx.path, status = parts.status.as_u16(), reason, "dictionary: pass through");
+        Counters::add(&stats.passthrough, 1);
+        // A 304 stands for the 200 it validates, and must carry the Vary that one would.
+        if ctx.get && parts.status == StatusCode::NOT_MODIFIED {
+            add_vary(&mut parts.headers, &VARY_FIELDS);
+        }
+        if ctx.head {
+            if let Some(exact) = body.size_hint().exact()
+                && !parts.headers.contains_key(http::header::CONTENT_LENGTH)
+            {
+                set_length(&mut parts.headers, exact as usize);
+            }
+            return Response::from_parts(parts, DeltaBody::empty());
+        }
+        return Response::from_parts(parts, DeltaBody::passthrough(body));
+    }
+    let collected = match Limited::new(body, config.max_body as usize).collect().await {
+        Ok(c) => c,
+        Err(e) => {
+            // The inner body broke: the client must see the failure, and nothing is kept.
+            tracing::debug!(path = ctx.path, error = %e, "dictionary: inner body failed");
+            if let Some(len) = len {
+                set_length(&mut parts.headers, len as usize);
+            }
+            return Response::from_parts(parts, DeltaBody::failed(e));
+        }
+    };
+    let trailers = collected.trailers().cloned();
+    let body = collected.to_bytes();
+    add_vary(&mut parts.headers, &VARY_FIELDS);
+
+    let mut body_tag = None;
+    if let Some(tag) = register(&ctx, &layer, &mut parts.headers, &body).await {
+        body_tag = Some(tag);
+    }
+
+    if !ctx.head
+        && let Some((hash, codings)) = &ctx.offer
+    {
+        if !ctx.secure {
+            tracing::debug!(path = ctx.path, "dictionary: offered outside a secure context");
+            Counters::add(&stats.refused, 1);
+        } else if !ctx.fetch.allows(&parts.headers) {
+            tracing::debug!(path = ctx.path, "dictionary: §9.3.3 refused (cross-origin, not readable)");
+            Counters::add(&stats.refused, 1);
+        } else {
+            let dict_tag = tag_of(hash);
+            match layer.store.get(&dict_tag).await {
+                None => {
+                    tracing::debug!(path = ctx.path, dictionary = %dict_tag, "dictionary: not held");
+                    Counters::add(&stats.dictionary_misses, 1);
+                }
+                Some(dictionary) => {
+                    let body_tag = match body_tag {
+                        Some(t) => t,
+                        None => tag_in_pool(body.clone()).await,
+                    };
+                    let coding = codings[0];
+                    let encoded = encoded(&layer, coding, *hash, dict_tag, dictionary, body_tag, body.clone()).await;
+                    if let Some(encoded) = encoded {
+                        return compressed(&ctx, &layer, parts, coding, encoded, body.len());
+                    }
+                    tracing::debug!(path = ctx.path, coding = coding.as_str(), "dictionary: declined, not smaller");
+                    Counters::add(&stats.declined, 1);
+                }
+            }
+        }
+    }
+    set_length(&mut parts.headers, body.len());
+    let body = if ctx.head { DeltaBody::empty() } else { DeltaBody::full(body, trailers) };
+    Response::from_parts(parts, body)
+}
+
+/// Announces and keeps the response as a dictionary when the rule or the inner service says
+/// it is one; returns its tag when it computed it.
+async fn register<D: DictionaryStore, C, P>(
+    ctx: &RequestContext,
+    layer: &DictionaryLayer<D, C, P>,
+    headers: &mut HeaderMap,
+    body: &Bytes,
+) -> Option<StrongTag> {
+    if !headers.contains_key(&USE_AS_DICTIONARY) {
+        let value = ctx.use_as.as_ref()?.to_header_value();
+        match value.ok().and_then(|v| HeaderValue::from_str(&v).ok()) {
+            Some(v) => {
+                headers.insert(USE_AS_DICTIONARY.clone(), v);
+            }
+            None => {
+                tracing::warn!(path = ctx.path, "dictionary: the rule's Use-As-Dictionary is invalid; not sent");
+                return None;
+            }
+        }
+    }
+    // A value the client would ignore makes no dictionary: do not keep bytes nobody can name.
+    let value = headers.get(&USE_AS_DICTIONARY)?;
+    let valid = UseAsDictionary::parse(value.as_bytes())
+        .is_ok_and(|u| *u.dictionary_type() == crate::dictionary::DictionaryType::Raw);
+    if !valid || has_token(headers, &CACHE_CONTROL, "no-store") {
+        return None;
+    }
+    // §2.2.1: only a fresh dictionary is used, so it needs explicit freshness.
+    let fresh = has_token(headers, &CACHE_CONTROL, "max-age")
+        || has_token(headers, &CACHE_CONTROL, "s-maxage")
+        || headers.contains_key(EXPIRES);
+    if !fresh {
+        set_append(headers, CACHE_CONTROL, &format!("max-age={}", layer.config.dictionary_max_age));
+    }
+    if body.len() as u64 > layer.config.max_dictionary {
+        return None;
+    }
+    let tag = tag_in_pool(body.clone()).await;
+    layer.store.insert(tag.clone(), body.clone()).await;
+    Counters::add(&layer.stats.0.registered, 1);
+    Some(tag)
+}
+
+/// The compressed body (cached), or `None` when it is no smaller than the body.
+async fn encoded<D, C: DeltaCache, P>(
+    layer: &DictionaryLayer<D, C, P>,
+    coding: DictionaryCoding,
+    hash: DictionaryHash,
+    dict_tag: StrongTag,
+    dictionary: Bytes,
+    body_tag: StrongTag,
+    body: Bytes,
+) -> Option<Bytes> {
+    // Both tags are SHA-256 of bytes, so one namespace serves every resource.
+    let key = DeltaKey::new(ResourceKey::new("rfc9842"), dict_tag, body_tag, coding.as_str());
+    if let Some(cached) = layer.cache.get(&key).await {
+        return cached;
+    }
+    let (level, quality) = (layer.config.dcz_level, layer.config.dcb_quality);
+    let permits = layer.config.encoders.clone();
+    let cache = layer.cache.clone();
+    let computed = layer.stats.clone();
+    let fill = async move {
+        cache
+            .get_or_compute(key, async move {
+                let _permit = permits.acquire_owned().await.ok();
+                Counters::add(&computed.0.encodings_computed, 1);
+                let work = move || {
+                    let out = match coding {
+                        DictionaryCoding::Dcz => encode_dcz(&dictionary, &hash, &body, level),
+                        DictionaryCoding::Dcb => encode_dcb(&dictionary, &hash, &body, quality),
+                    };
+                    match out {
+                        Ok(out) => (out.len() < body.len()).then(|| Bytes::from(out)),
+                        Err(e) => {
+                            tracing::warn!(error = %e, "dictionary: compression failed");
+                            None
+                        }
+                    }
+                };
+                match tokio::runtime::Handle::try_current() {
+                    Ok(handle) => handle.spawn_blocking(work).await.ok().flatten(),
+                    Err(_) => work(),
+                }
+            })
+            .await
+    };
+    // Detached, as in the delta layer: a client that goes away must not abort the work, or
+    // the next request would start it again.
+    match tokio::runtime::Handle::try_current() {
+        Ok(handle) => handle.spawn(fill).await.ok().flatten(),
+        Err(_) => fill.await,
+    }
+}
+
+fn compressed<B>(
+    ctx: &RequestContext,
+    layer: &DictionaryLayer<impl Sized, impl Sized, impl Sized>,
+    mut parts: http::response::Parts,
+    coding: DictionaryCoding,
+    encoded: Bytes,
+    identity_len: usize,
+) -> Response<DeltaBody<B>> {
+    let stats = &layer.stats.0;
+    tracing::debug!(
+        path = ctx.path,
+        coding = coding.as_str(),
+        bytes = identity_len,
+        sent = encoded.len(),
+        "dictionary: compressed"
+    );
+    Counters::add(if coding == DictionaryCoding::Dcz { &stats.dcz } else { &stats.dcb }, 1);
+    Counters::add(&stats.bytes_saved, identity_len.saturating_sub(encoded.len()) as u64);
+    let headers = &mut parts.headers;
+    headers.remove(CONTENT_ENCODING);
+    headers.insert(CONTENT_ENCODING, HeaderValue::from_static(coding.as_str()));
+    set_length(headers, encoded.len());
+    // Ranges and digests describe the identity bytes, not these.
+    headers.remove(ACCEPT_RANGES);
+    for name in ["content-digest", "content-md5", "digest"] {
+        headers.remove(name);
+    }
+    weaken_etag(headers);
+    if layer.config.private && !has_token(headers, &CACHE_CONTROL, "private") {
+        let public = has_token(headers, &CACHE_CONTROL, "public");
+        if public {
+            let kept: Vec<String> =
+                cache_directives(headers).into_iter().filter(|d| !d.eq_ignore_ascii_case("public")).collect();
+            headers.remove(CACHE_CONTROL);
+            if !kept.is_empty() {
+                set(headers, CACHE_CONTROL, &kept.join(", "));
+            }
+        }
+        set_append(headers, CACHE_CONTROL, "private");
+    }
+    Response::from_parts(parts, DeltaBody::full(encoded, None))
+}
+
+/// RFC 9110 §8.8.3: a strong tag names exact bytes, and these are other bytes. Weak, it still
+/// validates (`If-None-Match` compares weakly) without claiming byte identity.
+fn weaken_etag(headers: &mut HeaderMap) {
+    if let Some(v) = headers.get(ETAG)
+        && v.as_bytes().first() == Some(&b'"')
+        && let Ok(weak) = HeaderValue::from_bytes(&[b"W/", v.as_bytes()].concat())
+    {
+        headers.insert(ETAG, weak);
+    }
+}
+
+fn cache_directives(headers: &HeaderMap) -> Vec<String> {
+    headers
+        .get_all(CACHE_CONTROL)
+        .iter()
+        .filter_map(|v| v.to_str().ok())
+        .flat_map(|v| v.split(','))
+        .map(|d| d.trim().to_owned())
+        .filter(|d| !d.is_empty())
+        .collect()
+}
+
+fn tag_of(hash: &DictionaryHash) -> StrongTag {
+    use base64::Engine;
+    let opaque = base64::engine::general_purpose::URL_SAFE_NO_PAD.encode(hash.as_bytes());
+    // Base64url is always valid etagc.
+    StrongTag::from_opaque(&opaque).unwrap_or_else(|| StrongTag::of(hash.as_bytes()))
+}
+
+/// SHA-256 off the async threads for large bodies.
+async fn tag_in_pool(body: Bytes) -> StrongTag {
+    const INLINE: usize = 64 * 1024;
+    if body.len() > INLINE
+        && let Ok(handle) = tokio::runtime::Handle::try_current()
+    {
+        let b = body.clone();
+        if let Ok(tag) = handle.spawn_blocking(move || StrongTag::of(&b)).await {
+            return tag;
+        }
+    }
+    StrongTag::of(&body)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_dictionary_hash_and_the_store_tag_agree() {
+        let d = b"This is a test dictionary.\n";
+        assert_eq!(tag_of(&DictionaryHash::of(d)), StrongTag::of(d));
+    }
+
+    fn headers(pairs: &[(&str, &str)]) -> HeaderMap {
+        let mut h = HeaderMap::new();
+        for (k, v) in pairs {
+            h.append(HeaderName::from_bytes(k.as_bytes()).unwrap(), v.parse().unwrap());
+        }
+        h
+    }
+
+    #[test]
+    fn offers_need_one_valid_hash_and_an_explicit_coding() {
+        let hash = DictionaryHash::of(b"d").to_header_value();
+        let pref = [DictionaryCoding::Dcz, DictionaryCoding::Dcb];
+        let limits = crate::negotiate::ListLimits::default();
+        let got = |pairs: &[(&str, &str)]| offer(&headers(pairs), pref, limits).map(|(_, c)| c);
+        use DictionaryCoding::{Dcb, Dcz};
+        assert_eq!(got(&[("available-dictionary", &hash), ("accept-encoding", "br, dcb, dcz")]), Some(vec![Dcz, Dcb]));
+        assert_eq!(
+            got(&[("available-dictionary", &hash), ("accept-encoding", "dcb, dcz;q=0.5")]),
+            Some(vec![Dcb, Dcz])
+        );
+        assert_eq!(got(&[("available-dictionary", &hash), ("accept-encoding", "dcz;q=0, dcb")]), Some(vec![Dcb]));
+        assert_eq!(got(&[("available-dictionary", &hash), ("accept-encoding", "*")]), None);
+        assert_eq!(got(&[("available-dictionary", &hash), ("accept-encoding", "gzip")]), None);
+        assert_eq!(got(&[("accept-encoding", "dcb, dcz")]), None);
+        assert_eq!(got(&[("available-dictionary", ":AAAA:"), ("accept-encoding", "dcz")]), None);
+        assert_eq!(
+            got(&[("available-dictionary", &hash), ("available-dictionary", &hash), ("accept-encoding", "dcz")]),
+            None
+        );
+    }
+
+    #[test]
+    fn weakening_keeps_weak_tags_and_prefixes_strong_ones() {
+        let mut h = headers(&[("etag", "\"abc\"")]);
+        weaken_etag(&mut h);
+        assert_eq!(h["etag"], "W/\"abc\"");
+        weaken_etag(&mut h);
+        assert_eq!(h["etag"], "W/\"abc\"");
+    }
+}
