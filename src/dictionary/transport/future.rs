@@ -193,9 +193,7 @@ where
         body_tag = Some(tag);
     }
 
-    if !ctx.head
-        && let Some((hash, codings)) = &ctx.offer
-    {
+    if let Some((hash, codings)) = &ctx.offer {
         if !ctx.secure {
             tracing::debug!(path = ctx.path, "dictionary: offered outside a secure context");
             Counters::add(&stats.refused, 1);
@@ -365,7 +363,8 @@ fn compressed<B>(
         }
         set_append(headers, CACHE_CONTROL, "private");
     }
-    Response::from_parts(parts, DeltaBody::full(encoded, None))
+    let body = if ctx.head { DeltaBody::empty() } else { DeltaBody::full(encoded, None) };
+    Response::from_parts(parts, body)
 }
 
 /// RFC 9110 §8.8.3: a strong tag names exact bytes, and these are other bytes. Weak, it still

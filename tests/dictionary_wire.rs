@@ -1,0 +1,458 @@
+//! RFC 9842 on the wire: a hyper server with `DictionaryLayer` on a loopback port, requests
+//! written as raw bytes, responses parsed from the socket. Every `dcz` body is decoded by the
+//! zstd CLI and every `dcb` body by Google's brotli library, and compared byte for byte with
+//! the identity body a plain GET returns.
+
+use bytes::Bytes;
+use http::{Request, Response, StatusCode};
+use http_body_util::Full;
+use hyper::body::Incoming;
+use hyper_util::rt::TokioIo;
+use hyper_util::service::TowerToHyperService;
+use std::convert::Infallible;
+use tokio::io::{AsyncReadExt, AsyncWriteExt};
+use tokio::net::{TcpListener, TcpStream};
+use tower::ServiceBuilder;
+use tower_delta::delta::DeltaLayer;
+use tower_delta::dictionary::{
+    DictionaryCoding, DictionaryHash, DictionaryLayer, SecureContext, SecureTransport, UseAsDictionary,
+};
+
+mod common;
+use common::dictionary_peers::{google_brotli_decode_dcb, zstd_cli_decode_dcz};
+use common::{Scratch, Wire, lcg_bytes};
+
+/// LOD `n` of a made-up model: LOD n+1 repeats most of LOD n, as aligned LODs do.
+fn lod(n: u32) -> Vec<u8> {
+    let mut body = String::from("<X3D><Scene><Shape><IndexedFaceSet coordIndex=\"");
+    for i in 0..1500 + n * 300 {
+        body.push_str(&format!("{} {} {} -1 ", i, i + 1, (i * 7) % 3000));
+    }
+    body.push_str("\"><Coordinate point=\"");
+    for i in 0..1000 + n * 200 {
+        body.push_str(&format!("{:.4} {:.4} {:.4} ", (i as f64).sin(), (i as f64).cos(), i as f64 * 0.001));
+    }
+    body.push_str("\"/></IndexedFaceSet></Shape></Scene></X3D>");
+    body.into_bytes()
+}
+
+async fn origin(req: Request<Incoming>) -> Result<Response<Full<Bytes>>, Infallible> {
+    let path = req.uri().path().to_owned();
+    let body = match path.as_str() {
+        p if p.starts_with("/lod/") => p[5..].parse().ok().map(lod),
+        "/big" => Some(lod(40)),
+        "/noise" => Some(lcg_bytes(7, 20_000)),
+        "/own-dictionary" | "/public" | "/partial" | "/no-transform" | "/gzipped" => Some(lod(1)),
+        "/no-store" => Some([&lod(1)[..], b"<!-- not for keeping -->"].concat()),
+        _ => None,
+    };
+    let mut response = Response::new(Full::new(Bytes::from(body.clone().unwrap_or_default())));
+    let h = response.headers_mut();
+    h.insert("content-type", "model/x3d+xml".parse().unwrap());
+    h.insert("accept-ranges", "bytes".parse().unwrap());
+    match path.as_str() {
+        "/own-dictionary" => {
+            h.insert("use-as-dictionary", r#"match="/own/*", id="upstream""#.parse().unwrap());
+            h.insert("cache-control", "max-age=60".parse().unwrap());
+        }
+        "/public" => {
+            h.insert("cache-control", "public, max-age=60".parse().unwrap());
+        }
+        "/partial" => {
+            *response.status_mut() = StatusCode::PARTIAL_CONTENT;
+            response.headers_mut().insert("content-range", "bytes 0-9/100".parse().unwrap());
+        }
+        "/no-transform" => {
+            h.insert("cache-control", "no-transform".parse().unwrap());
+        }
+        "/gzipped" => {
+            h.insert("content-encoding", "gzip".parse().unwrap());
+        }
+        "/no-store" => {
+            h.insert("cache-control", "no-store".parse().unwrap());
+        }
+        "/cors" => {}
+        _ => {}
+    }
+    if req.headers().get("origin").is_some_and(|o| o == "https://friend.example") {
+        response.headers_mut().insert("access-control-allow-origin", "https://friend.example".parse().unwrap());
+    }
+    if body.is_none() {
+        *response.status_mut() = StatusCode::NOT_FOUND;
+    }
+    if req.method() == http::Method::POST {
+        *response.body_mut() = Full::new(Bytes::from_static(b"posted"));
+    }
+    Ok(response)
+}
+
+/// The layer every test starts from: LODs (and /big, /noise) are dictionaries for `/lod/*`,
+/// and loopback requests count as secure, as browsers treat them.
+fn layer() -> DictionaryLayer {
+    DictionaryLayer::new().secure_context(SecureContext::TlsOrLoopback).use_as_dictionary(
+        |req: &http::request::Parts| {
+            let p = req.uri.path();
+            (p.starts_with("/lod/") || p == "/big" || p == "/noise").then(|| UseAsDictionary::new("/lod/*"))
+        },
+    )
+}
+
+/// Serves `svc` on a loopback port; `tls` marks every request as a TLS accept loop would.
+async fn serve<S, B>(svc: S, tls: bool) -> std::net::SocketAddr
+where
+    S: tower::Service<Request<Incoming>, Response = Response<B>> + Clone + Send + 'static,
+    B: http_body::Body<Data = Bytes> + Send + 'static,
+    B::Error: Into<Box<dyn std::error::Error + Send + Sync>>,
+    S::Future: Send + 'static,
+    S::Error: std::error::Error + Send + Sync + 'static,
+{
+    let listener = TcpListener::bind("127.0.0.1:0").await.unwrap();
+    let addr = listener.local_addr().unwrap();
+    tokio::spawn(async move {
+        loop {
+            let Ok((stream, _)) = listener.accept().await else { continue };
+            let svc = svc.clone();
+            let svc = tower::ServiceExt::map_request(svc, move |mut req: Request<Incoming>| {
+                if tls {
+                    req.extensions_mut().insert(SecureTransport);
+                }
+                req
+            });
+            let svc = TowerToHyperService::new(svc);
+            tokio::spawn(async move {
+                let _ = hyper::server::conn::http1::Builder::new().serve_connection(TokioIo::new(stream), svc).await;
+            });
+        }
+    });
+    addr
+}
+
+async fn start(layer: DictionaryLayer) -> std::net::SocketAddr {
+    serve(ServiceBuilder::new().layer(layer).service(tower::service_fn(origin)), false).await
+}
+
+/// Sends `head` (request line and headers, no Host, no final blank line) with `Host: host`
+/// and reads the response until the server closes the connection.
+async fn raw_to(addr: std::net::SocketAddr, host: &str, head: &str) -> Wire {
+    let mut stream = TcpStream::connect(addr).await.unwrap();
+    let request = format!("{head}\r\nHost: {host}\r\nConnection: close\r\n\r\n");
+    stream.write_all(request.as_bytes()).await.unwrap();
+    let mut bytes = Vec::new();
+    stream.read_to_end(&mut bytes).await.unwrap();
+    Wire::parse(&bytes)
+}
+
+async fn raw(addr: std::net::SocketAddr, head: &str) -> Wire {
+    raw_to(addr, "localhost", head).await
+}
+
+fn get(path: &str, extra: &[&str]) -> String {
+    let mut s = format!("GET {path} HTTP/1.1");
+    for h in extra {
+        s.push_str("\r\n");
+        s.push_str(h);
+    }
+    s
+}
+
+fn available(body: &[u8]) -> String {
+    format!("Available-Dictionary: {}", DictionaryHash::of(body).to_header_value())
+}
+
+const BROWSER: &str = "Accept-Encoding: gzip, deflate, br, zstd, dcb, dcz";
+
+fn vary_has_both(w: &Wire) -> bool {
+    let vary: Vec<String> = w.all("vary").iter().map(|v| v.to_ascii_lowercase()).collect();
+    let listed = |t: &str| vary.iter().flat_map(|v| v.split(',')).any(|x| x.trim() == t);
+    listed("accept-encoding") && listed("available-dictionary")
+}
+
+/// The response is the identity body of `path`, varied on both request fields.
+async fn assert_identity(addr: std::net::SocketAddr, w: &Wire, path: &str) {
+    let plain = raw(addr, &get(path, &[])).await;
+    assert_eq!(w.status, 200);
+    assert_eq!(w.header("content-encoding"), None, "{:?}", w.headers);
+    assert_eq!(w.body, plain.body);
+    assert!(vary_has_both(w), "{:?}", w.headers);
+}
+
+/// Fetches LOD 1 (so the layer holds it), then asks for `path` offering LOD 1 with `extra`.
+async fn next_lod(addr: std::net::SocketAddr, path: &str, extra: &[&str]) -> Wire {
+    let first = raw(addr, &get("/lod/1", &[])).await;
+    assert_eq!(first.status, 200);
+    let offer = available(&first.body);
+    let mut headers = vec![offer.as_str()];
+    headers.extend_from_slice(extra);
+    raw(addr, &get(path, &headers)).await
+}
+
+#[tokio::test]
+async fn a_dictionary_response_announces_itself_with_freshness_and_vary() {
+    let addr = start(layer()).await;
+    let w = raw(addr, &get("/lod/1", &[])).await;
+    assert_eq!(w.status, 200);
+    assert_eq!(w.header("use-as-dictionary"), Some(r#"match="/lod/*""#));
+    assert_eq!(w.header("cache-control"), Some("max-age=3600"));
+    assert!(vary_has_both(&w));
+    assert_eq!(w.body, lod(1));
+    assert_eq!(w.header("content-length"), Some(lod(1).len().to_string().as_str()));
+}
+
+#[tokio::test]
+async fn the_next_lod_arrives_dcz_and_the_zstd_cli_decodes_it() {
+    let addr = start(layer()).await;
+    let w = next_lod(addr, "/lod/2", &[BROWSER]).await;
+    assert_eq!(w.status, 200);
+    assert_eq!(w.header("content-encoding"), Some("dcz"));
+    assert!(vary_has_both(&w));
+    assert_eq!(w.header("content-length"), Some(w.body.len().to_string().as_str()));
+    assert_eq!(w.header("accept-ranges"), None, "ranges of the identity bytes do not apply");
+    assert!(w.all("cache-control").join(", ").contains("private"));
+    // It is a dictionary in its turn, for the LOD after it.
+    assert_eq!(w.header("use-as-dictionary"), Some(r#"match="/lod/*""#));
+    assert!(w.body.len() * 5 < lod(2).len(), "{} of {}", w.body.len(), lod(2).len());
+    let dir = Scratch::new("dict-wire-dcz");
+    assert_eq!(zstd_cli_decode_dcz(&dir, &lod(1), &w.body).unwrap(), lod(2));
+}
+
+#[tokio::test]
+async fn dcb_by_preference_or_q_value_and_googles_brotli_decodes_it() {
+    let dir = Scratch::new("dict-wire-dcb");
+    let addr = start(layer().prefer(DictionaryCoding::Dcb)).await;
+    let w = next_lod(addr, "/lod/3", &[BROWSER]).await;
+    assert_eq!(w.header("content-encoding"), Some("dcb"));
+    assert_eq!(google_brotli_decode_dcb(&dir, &lod(1), &w.body).unwrap(), lod(3));
+
+    let addr = start(layer()).await;
+    let w = next_lod(addr, "/lod/3", &["Accept-Encoding: dcz;q=0.5, dcb;q=0.9"]).await;
+    assert_eq!(w.header("content-encoding"), Some("dcb"));
+    assert_eq!(google_brotli_decode_dcb(&dir, &lod(1), &w.body).unwrap(), lod(3));
+    let w = next_lod(addr, "/lod/3", &["Accept-Encoding: dcb;q=0.5, dcz;q=0.9"]).await;
+    assert_eq!(w.header("content-encoding"), Some("dcz"));
+    assert_eq!(zstd_cli_decode_dcz(&dir, &lod(1), &w.body).unwrap(), lod(3));
+}
+
+#[tokio::test]
+async fn a_resource_matching_itself_compresses_against_itself() {
+    let addr = start(layer()).await;
+    let w = next_lod(addr, "/lod/1", &[BROWSER]).await;
+    assert_eq!(w.header("content-encoding"), Some("dcz"));
+    assert!(w.body.len() < 100, "{}", w.body.len());
+    let dir = Scratch::new("dict-wire-self");
+    assert_eq!(zstd_cli_decode_dcz(&dir, &lod(1), &w.body).unwrap(), lod(1));
+}
+
+#[tokio::test]
+async fn unusable_available_dictionary_values_get_the_identity_body() {
+    let addr = start(layer()).await;
+    raw(addr, &get("/lod/1", &[])).await;
+    let good = DictionaryHash::of(&lod(1)).to_header_value();
+    let b64 = &good[1..good.len() - 1];
+    assert!(b64.contains(['+', '/']), "the URL-safe case below needs a hash that differs in that alphabet");
+    let cases = [
+        // Unknown hash: a dictionary this server never served.
+        format!("Available-Dictionary: {}", DictionaryHash::of(b"other").to_header_value()),
+        // Wrong length (31 bytes).
+        "Available-Dictionary: :AAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAA==:".to_owned(),
+        // Not a byte sequence: a string, a token, bare base64.
+        format!("Available-Dictionary: \"{b64}\""),
+        "Available-Dictionary: abc".to_owned(),
+        format!("Available-Dictionary: {b64}"),
+        // URL-safe alphabet is not RFC 8941 base64.
+        format!("Available-Dictionary: :{}:", b64.replace('+', "-").replace('/', "_")),
+        // A list of two hashes is not one byte sequence.
+        format!("Available-Dictionary: {good}, {good}"),
+        "Available-Dictionary: :::".to_owned(),
+    ];
+    for case in &cases {
+        let w = raw(addr, &get("/lod/2", &[case, BROWSER])).await;
+        assert_identity(addr, &w, "/lod/2").await;
+    }
+    // Two field lines are a list too.
+    let line = format!("Available-Dictionary: {good}");
+    let w = raw(addr, &get("/lod/2", &[&line, &line, BROWSER])).await;
+    assert_identity(addr, &w, "/lod/2").await;
+}
+
+#[tokio::test]
+async fn refusals_wildcards_and_half_offers_enable_nothing() {
+    let addr = start(layer()).await;
+    for ae in [
+        "Accept-Encoding: dcz;q=0, dcb;q=0",
+        "Accept-Encoding: *",
+        "Accept-Encoding: gzip, br, zstd",
+        "Accept-Encoding: xdcz, dcz-1, dcbx",
+    ] {
+        let w = next_lod(addr, "/lod/2", &[ae]).await;
+        assert_identity(addr, &w, "/lod/2").await;
+    }
+    // A hash without a coding.
+    let w = next_lod(addr, "/lod/2", &[]).await;
+    assert_identity(addr, &w, "/lod/2").await;
+    // A coding without a hash.
+    let w = raw(addr, &get("/lod/2", &[BROWSER])).await;
+    assert_identity(addr, &w, "/lod/2").await;
+    // One refused, the other taken.
+    let w = next_lod(addr, "/lod/2", &["Accept-Encoding: dcz;q=0, dcb"]).await;
+    assert_eq!(w.header("content-encoding"), Some("dcb"));
+}
+
+#[tokio::test]
+async fn dictionary_id_is_never_trusted_without_the_hash() {
+    let addr = start(layer()).await;
+    // A lying id next to the right hash: the hash decides, and the body decodes.
+    let w = next_lod(addr, "/lod/2", &[BROWSER, "Dictionary-ID: \"lod-9\""]).await;
+    assert_eq!(w.header("content-encoding"), Some("dcz"));
+    let dir = Scratch::new("dict-wire-id");
+    assert_eq!(zstd_cli_decode_dcz(&dir, &lod(1), &w.body).unwrap(), lod(2));
+    // An id alone names nothing.
+    let w = raw(addr, &get("/lod/2", &[BROWSER, "Dictionary-ID: \"lod-1\""])).await;
+    assert_identity(addr, &w, "/lod/2").await;
+}
+
+#[tokio::test]
+async fn cross_site_fetches_need_a_readable_response() {
+    let addr = start(layer()).await;
+    let site = "Sec-Fetch-Site: cross-site";
+    // Not readable by the page: no-cors, or cors without a matching Allow-Origin.
+    for extra in [
+        vec![site, "Sec-Fetch-Mode: no-cors"],
+        vec![site, "Sec-Fetch-Mode: cors", "Origin: https://stranger.example"],
+        vec![site, "Sec-Fetch-Mode: cors"],
+    ] {
+        let mut headers = vec![BROWSER];
+        headers.extend(extra);
+        let w = next_lod(addr, "/lod/2", &headers).await;
+        assert_identity(addr, &w, "/lod/2").await;
+    }
+    // The origin allows the page to read it: compressed.
+    let w = next_lod(addr, "/lod/2", &[BROWSER, site, "Sec-Fetch-Mode: cors", "Origin: https://friend.example"]).await;
+    assert_eq!(w.header("content-encoding"), Some("dcz"));
+    // Same-origin and navigations pass without CORS.
+    for extra in [["Sec-Fetch-Site: same-origin", "Sec-Fetch-Mode: cors"], [site, "Sec-Fetch-Mode: navigate"]] {
+        let mut headers = vec![BROWSER];
+        headers.extend(extra);
+        let w = next_lod(addr, "/lod/2", &headers).await;
+        assert_eq!(w.header("content-encoding"), Some("dcz"), "{extra:?}");
+    }
+}
+
+#[tokio::test]
+async fn only_secure_contexts_get_dictionary_compression() {
+    // Loopback names count as secure under TlsOrLoopback; other hosts over plain TCP do not.
+    let addr = start(layer()).await;
+    let first = raw_to(addr, "tower-delta.example", &get("/lod/1", &[])).await;
+    let offer = available(&first.body);
+    let w = raw_to(addr, "tower-delta.example", &get("/lod/2", &[&offer, BROWSER])).await;
+    assert_eq!(w.header("content-encoding"), None);
+    assert!(vary_has_both(&w));
+    for host in ["127.0.0.1", "localhost:8080", "[::1]:1"] {
+        let w = raw_to(addr, host, &get("/lod/2", &[&offer, BROWSER])).await;
+        assert_eq!(w.header("content-encoding"), Some("dcz"), "{host}");
+    }
+    // The default, TLS only: plain TCP to localhost is refused...
+    let plain =
+        DictionaryLayer::new().use_as_dictionary(|_: &http::request::Parts| Some(UseAsDictionary::new("/lod/*")));
+    let addr = start(plain.clone()).await;
+    let w = next_lod(addr, "/lod/2", &[BROWSER]).await;
+    assert_eq!(w.header("content-encoding"), None);
+    // ...and requests marked by a TLS accept loop are served.
+    let tls = serve(ServiceBuilder::new().layer(plain).service(tower::service_fn(origin)), true).await;
+    let w = next_lod(tls, "/lod/2", &[BROWSER]).await;
+    assert_eq!(w.header("content-encoding"), Some("dcz"));
+}
+
+#[tokio::test]
+async fn head_gets_the_headers_get_would_and_no_body() {
+    let addr = start(layer()).await;
+    let first = raw(addr, &get("/lod/1", &[])).await;
+    let offer = available(&first.body);
+    let got = raw(addr, &get("/lod/2", &[&offer, BROWSER])).await;
+    let head = raw(addr, &format!("HEAD /lod/2 HTTP/1.1\r\n{offer}\r\n{BROWSER}")).await;
+    assert_eq!(head.status, 200);
+    assert!(head.body.is_empty());
+    for name in ["content-encoding", "content-length", "vary", "etag", "use-as-dictionary", "cache-control"] {
+        assert_eq!(head.header(name), got.header(name), "{name}");
+    }
+}
+
+#[tokio::test]
+async fn ineligible_responses_pass_through_untouched() {
+    let addr = start(layer().use_as_dictionary(|_: &http::request::Parts| Some(UseAsDictionary::new("/*")))).await;
+    let dict = raw(addr, &get("/lod/1", &[])).await;
+    let offer = available(&dict.body);
+    for path in ["/partial", "/no-transform", "/gzipped", "/missing"] {
+        let w = raw(addr, &get(path, &[&offer, BROWSER])).await;
+        assert_ne!(w.header("content-encoding"), Some("dcz"), "{path}");
+        assert_eq!(w.header("use-as-dictionary"), None, "{path}");
+        assert!(!vary_has_both(&w), "{path}: not eligible, so not varied");
+    }
+    let post = raw(addr, &format!("POST /lod/2 HTTP/1.1\r\n{offer}\r\n{BROWSER}\r\nContent-Length: 0")).await;
+    assert_eq!(post.body, b"posted");
+    assert_eq!(post.header("content-encoding"), None);
+    // no-store: still compressed on request (it is the client's dictionary that counts), but
+    // never kept as one, since a client would not store it either.
+    let w = raw(addr, &get("/no-store", &[])).await;
+    assert_eq!(w.header("cache-control"), Some("no-store"));
+    let w = raw(addr, &get("/lod/2", &[&available(&w.body), BROWSER])).await;
+    assert_eq!(w.header("content-encoding"), None);
+}
+
+#[tokio::test]
+async fn a_response_announcing_its_own_dictionary_is_kept() {
+    // What a proxy sees: the upstream sends Use-As-Dictionary itself.
+    let addr = start(DictionaryLayer::new().secure_context(SecureContext::TlsOrLoopback)).await;
+    let own = raw(addr, &get("/own-dictionary", &[])).await;
+    assert_eq!(own.header("use-as-dictionary"), Some(r#"match="/own/*", id="upstream""#));
+    assert_eq!(own.header("cache-control"), Some("max-age=60"), "its own freshness is kept");
+    let w = raw(addr, &get("/lod/2", &[&available(&own.body), BROWSER])).await;
+    assert_eq!(w.header("content-encoding"), Some("dcz"));
+    let dir = Scratch::new("dict-wire-own");
+    assert_eq!(zstd_cli_decode_dcz(&dir, &own.body, &w.body).unwrap(), lod(2));
+}
+
+#[tokio::test]
+async fn dictionaries_over_the_cap_are_announced_but_not_kept() {
+    let addr = start(layer().max_dictionary(lod(40).len() as u64 - 1)).await;
+    let big = raw(addr, &get("/big", &[])).await;
+    assert_eq!(big.header("use-as-dictionary"), Some(r#"match="/lod/*""#));
+    let w = raw(addr, &get("/lod/2", &[&available(&big.body), BROWSER])).await;
+    assert_identity(addr, &w, "/lod/2").await;
+}
+
+#[tokio::test]
+async fn a_compression_no_smaller_than_the_body_is_declined() {
+    let addr = start(layer()).await;
+    let first = raw(addr, &get("/lod/1", &[])).await;
+    let w = raw(addr, &get("/noise", &[&available(&first.body), BROWSER])).await;
+    assert_identity(addr, &w, "/noise").await;
+}
+
+#[tokio::test]
+async fn compressed_responses_are_private_and_tags_weak() {
+    let addr = start(layer().use_as_dictionary(|_: &http::request::Parts| Some(UseAsDictionary::new("/*")))).await;
+    let first = raw(addr, &get("/lod/1", &[])).await;
+    let w = raw(addr, &get("/public", &[&available(&first.body), BROWSER])).await;
+    assert_eq!(w.header("content-encoding"), Some("dcz"));
+    let cc = w.all("cache-control").join(", ");
+    assert!(cc.contains("max-age=60") && cc.contains("private") && !cc.contains("public"), "{cc}");
+
+    // Stacked on the delta layer, which tags instances: the dcz variant's tag is the weak form
+    // of the identity's, and revalidating with it gets a 304 that varies like the 200.
+    let svc = ServiceBuilder::new().layer(layer()).layer(DeltaLayer::new()).service(tower::service_fn(origin));
+    let addr = serve(svc, false).await;
+    let plain = raw(addr, &get("/lod/2", &[])).await;
+    let strong = plain.header("etag").unwrap().to_owned();
+    let w = next_lod(addr, "/lod/2", &[BROWSER]).await;
+    assert_eq!(w.header("content-encoding"), Some("dcz"));
+    assert_eq!(w.header("etag"), Some(format!("W/{strong}").as_str()));
+    let inm = format!("If-None-Match: W/{strong}");
+    let w = next_lod(addr, "/lod/2", &[BROWSER, &inm]).await;
+    assert_eq!(w.status, 304);
+    assert!(vary_has_both(&w), "{:?}", w.headers);
+    // And RFC 3229 answers pass through the dictionary layer untouched.
+    let first = raw(addr, &get("/lod/1", &[])).await;
+    let w = raw(addr, &get("/lod/1", &["A-IM: vcdiff", &format!("If-None-Match: {}", first.header("etag").unwrap())]))
+        .await;
+    assert_eq!(w.status, 304);
+}
