@@ -8,7 +8,8 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 
 mod common;
-use common::{Wire, xdelta3_apply};
+use common::dictionary_peers::{google_brotli_decode_dcb, zstd_cli_decode_dcz};
+use common::{Scratch, Wire, xdelta3_apply};
 
 struct Server {
     child: Child,
@@ -42,8 +43,14 @@ fn start(args: &[String]) -> Server {
 }
 
 fn get(server: &Server, path: &str, extra: &[&str]) -> Wire {
+    get_from(server, "test", path, extra)
+}
+
+/// A GET with `Host: host`: `localhost` makes the request a secure context for RFC 9842, as
+/// browsers see plain HTTP to loopback.
+fn get_from(server: &Server, host: &str, path: &str, extra: &[&str]) -> Wire {
     let mut stream = TcpStream::connect(&server.addr).unwrap();
-    let mut request = format!("GET {path} HTTP/1.1\r\nHost: test\r\nConnection: close\r\n");
+    let mut request = format!("GET {path} HTTP/1.1\r\nHost: {host}\r\nConnection: close\r\n");
     for h in extra {
         request.push_str(h);
         request.push_str("\r\n");
@@ -130,6 +137,40 @@ fn a_client_holding_one_lod_gets_the_next_as_a_226_it_can_apply() {
     // Holding the LOD asked for: 304.
     let inm = format!("If-None-Match: {}", high.header("etag").unwrap());
     assert_eq!(get(&server, "/models/suzanne/lod/lod070", &["A-IM: vcdiff", &inm]).status, 304);
+}
+
+#[test]
+fn every_lod_is_a_dictionary_for_the_next_one_over_rfc_9842() {
+    let server = start(&model_args());
+    let dir = Scratch::new("serve-dictionaries");
+    let low = get_from(&server, "localhost", "/models/suzanne/lod/lod030", &[]);
+    assert_eq!(low.header("use-as-dictionary"), Some(r#"match="/models/suzanne/lod/*""#));
+    assert!(low.all("vary").join(",").to_ascii_lowercase().contains("available-dictionary"));
+    let high = get_from(&server, "localhost", "/models/suzanne/lod/lod070", &[]);
+    let offer =
+        format!("Available-Dictionary: {}", tower_delta::dictionary::DictionaryHash::of(&low.body).to_header_value());
+    let dcz = get_from(&server, "localhost", "/models/suzanne/lod/lod070", &[&offer, "Accept-Encoding: br, dcb, dcz"]);
+    assert_eq!(dcz.status, 200);
+    assert_eq!(dcz.header("content-encoding"), Some("dcz"));
+    assert!(dcz.body.len() * 3 < high.body.len(), "{} vs {}", dcz.body.len(), high.body.len());
+    assert_eq!(zstd_cli_decode_dcz(&dir, &low.body, &dcz.body).unwrap(), high.body);
+    let dcb = get_from(&server, "localhost", "/models/suzanne/lod/lod070", &[&offer, "Accept-Encoding: dcb"]);
+    assert_eq!(dcb.header("content-encoding"), Some("dcb"));
+    assert_eq!(google_brotli_decode_dcb(&dir, &low.body, &dcb.body).unwrap(), high.body);
+    // A LOD cut from the continuous model is compressed against a listed one too.
+    let listed = get_from(&server, "localhost", "/models/bunny/lod/lod030", &[]);
+    let offer = format!(
+        "Available-Dictionary: {}",
+        tower_delta::dictionary::DictionaryHash::of(&listed.body).to_header_value()
+    );
+    let cut = get_from(&server, "localhost", "/models/bunny/lod?faces=0.35", &[]);
+    let cut_dcz = get_from(&server, "localhost", "/models/bunny/lod?faces=0.35", &[&offer, "Accept-Encoding: dcz"]);
+    assert_eq!(cut_dcz.header("content-encoding"), Some("dcz"));
+    assert_eq!(zstd_cli_decode_dcz(&dir, &listed.body, &cut_dcz.body).unwrap(), cut.body);
+    // Not a secure context (plain HTTP to a non-loopback name): identity.
+    let plain = get(&server, "/models/suzanne/lod/lod070", &[&offer, "Accept-Encoding: dcz"]);
+    assert_eq!(plain.header("content-encoding"), None);
+    assert_eq!(plain.body, high.body);
 }
 
 #[test]

@@ -20,9 +20,12 @@ use bytes::Bytes;
 use clap::Args;
 use http::{HeaderValue, StatusCode, header};
 use tower_delta::delta::DeltaLayer;
+use tower_delta::dictionary::{DictionaryLayer, SecureContext, UseAsDictionary};
 use tower_delta::lod::generate;
 use tower_delta::lod::model::{LoadOptions, Lod, Model, ModelKind};
-use tower_delta::store::{InstanceStore, MemoryDeltaCache, MemoryStore, ResourceKey, StrongTag};
+use tower_delta::store::{
+    DictionaryStore, InstanceStore, MemoryDeltaCache, MemoryDictionaryStore, MemoryStore, ResourceKey, StrongTag,
+};
 
 use super::signal::shutdown_signal;
 
@@ -56,12 +59,50 @@ pub(crate) struct ServeArgs {
     /// LODs and cached, so a higher level costs the first client only.
     #[arg(long, default_value_t = 3, value_parser = clap::value_parser!(u8).range(1..=9))]
     level: u8,
+    /// Where RFC 9842 dictionary compression may be used: `tls` (requests over HTTPS only),
+    /// `loopback` (also plain HTTP to localhost / 127.0.0.1 / [::1], which browsers treat as
+    /// secure), `always` (behind a TLS terminator that accepts nothing else), or `off`.
+    #[arg(long, env = "TOWER_DELTA_DICTIONARIES", value_enum, default_value_t = Dictionaries::Loopback)]
+    dictionaries: Dictionaries,
+    /// Bytes of LODs kept as RFC 9842 dictionaries (every listed LOD is seeded at start-up).
+    #[arg(long, env = "TOWER_DELTA_DICTIONARY_BYTES", default_value_t = 512 << 20)]
+    dictionary_bytes: u64,
+    /// zstd level of `dcz` responses (1–22). Computed once per pair of LODs and cached.
+    #[arg(long, default_value_t = 9, value_parser = clap::value_parser!(i32).range(1..=22))]
+    dcz_level: i32,
+    /// Brotli quality of `dcb` responses (2–11). Computed once per pair of LODs and cached.
+    #[arg(long, default_value_t = 5, value_parser = clap::value_parser!(u32).range(2..=11))]
+    dcb_quality: u32,
     /// Largest mesh file read, in bytes.
     #[arg(long, default_value_t = 256 << 20)]
     max_file_bytes: u64,
     /// Seconds in-flight requests get to finish after SIGTERM or ctrl-c.
     #[arg(long, default_value_t = 10)]
     shutdown_grace: u64,
+}
+
+/// Where `serve` uses RFC 9842 dictionary compression.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum Dictionaries {
+    /// Requests over HTTPS only.
+    Tls,
+    /// HTTPS, and plain HTTP to a loopback host.
+    Loopback,
+    /// Every request (behind a TLS terminator).
+    Always,
+    /// Never.
+    Off,
+}
+
+impl Dictionaries {
+    fn secure_context(self) -> Option<SecureContext> {
+        match self {
+            Dictionaries::Tls => Some(SecureContext::Tls),
+            Dictionaries::Loopback => Some(SecureContext::TlsOrLoopback),
+            Dictionaries::Always => Some(SecureContext::Always),
+            Dictionaries::Off => None,
+        }
+    }
 }
 
 fn parse_model(text: &str) -> Result<(String, PathBuf), String> {
@@ -139,6 +180,7 @@ async fn serve(args: ServeArgs) -> Result<(), String> {
 
     let store =
         MemoryStore::builder().max_bytes(args.store_bytes).max_instances_per_resource(64).no_time_to_live().build();
+    let dictionaries = MemoryDictionaryStore::new(args.dictionary_bytes);
     let mut catalog = Catalog { models: BTreeMap::new() };
     for model in models {
         let served: Vec<Served> = model.lods().iter().cloned().map(Served::new).collect();
@@ -146,7 +188,9 @@ async fn serve(args: ServeArgs) -> Result<(), String> {
         // restart still gets deltas.
         let scope = ResourceKey::new(model_scope(model.id()));
         for s in &served {
-            store.insert(&scope, &StrongTag::of(&s.body), s.body.clone()).await;
+            let tag = StrongTag::of(&s.body);
+            store.insert(&scope, &tag, s.body.clone()).await;
+            dictionaries.insert(tag, s.body.clone()).await;
         }
         let scene = Bytes::from(scene_stub(&model));
         catalog.models.insert(model.id().to_owned(), Entry { model, served, scene, cut_tags: Default::default() });
@@ -174,8 +218,26 @@ async fn serve(args: ServeArgs) -> Result<(), String> {
         .route("/models/{id}/lod", get(cut))
         .route("/models/{id}/lod/{representation}", get(lod))
         .with_state(catalog)
-        .layer(delta)
-        .layer(middleware::from_fn(log));
+        .layer(delta);
+    // Outside the delta layer: 226 answers pass through it, and it compresses the 200s.
+    let app = match args.dictionaries.secure_context() {
+        Some(secure) => app.layer(
+            DictionaryLayer::new()
+                .with_dictionary_store(dictionaries)
+                .with_encoded_cache(MemoryDeltaCache::new(args.delta_cache_bytes))
+                .secure_context(secure)
+                .max_body(args.max_body)
+                .max_dictionary(args.max_body)
+                .dcz_level(args.dcz_level)
+                .dcb_quality(args.dcb_quality)
+                .use_as_dictionary(|parts: &http::request::Parts| {
+                    // Any LOD of a model, listed or cut, is a dictionary for the listed ones.
+                    lod_model(parts.uri.path()).map(|id| UseAsDictionary::new(format!("/models/{id}/lod/*")))
+                }),
+        ),
+        None => app,
+    };
+    let app = app.layer(middleware::from_fn(log));
 
     let listener = tokio::net::TcpListener::bind(args.listen).await.map_err(|e| format!("{}: {e}", args.listen))?;
     let local = listener.local_addr().map_err(|e| e.to_string())?;
@@ -254,9 +316,10 @@ async fn log(request: Request, next: Next) -> Response {
     let response = next.run(request).await;
     let headers = response.headers();
     let im = headers.get("im").and_then(|v| v.to_str().ok()).unwrap_or("-");
+    let coding = headers.get(header::CONTENT_ENCODING).and_then(|v| v.to_str().ok()).unwrap_or("-");
     let length = headers.get(header::CONTENT_LENGTH).and_then(|v| v.to_str().ok()).unwrap_or("-");
     tracing::info!(
-        "{method} {uri} {} bytes={length} a-im={} im={im} {}ms",
+        "{method} {uri} {} bytes={length} a-im={} im={im} content-encoding={coding} {}ms",
         response.status().as_u16(),
         a_im.as_deref().unwrap_or("-"),
         started.elapsed().as_millis()
