@@ -8,6 +8,7 @@ mod lod;
 mod proxy;
 mod serve;
 mod signal;
+mod tls;
 mod vcdiff;
 
 /// Delta-encoded HTTP: RFC 3229 deltas, VCDIFF, shared dictionaries, 3D levels of detail.

@@ -25,6 +25,7 @@ use tower_delta::lod::model::{LoadOptions, Lod, Model, ModelKind};
 use tower_delta::store::{InstanceStore, MemoryDeltaCache, MemoryStore, ResourceKey, StrongTag};
 
 use super::signal::shutdown_signal;
+use super::tls::{self, TlsArgs};
 
 #[derive(Debug, Args)]
 pub(crate) struct ServeArgs {
@@ -62,6 +63,8 @@ pub(crate) struct ServeArgs {
     /// Seconds in-flight requests get to finish after SIGTERM or ctrl-c.
     #[arg(long, default_value_t = 10)]
     shutdown_grace: u64,
+    #[command(flatten)]
+    tls: TlsArgs,
 }
 
 fn parse_model(text: &str) -> Result<(String, PathBuf), String> {
@@ -126,6 +129,8 @@ pub(crate) fn run(args: ServeArgs) -> Result<(), String> {
 }
 
 async fn serve(args: ServeArgs) -> Result<(), String> {
+    // Before the models: a wrong certificate path should not wait for a progressive mesh.
+    let tls = args.tls.load().map_err(|e| e.to_string())?;
     let options = LoadOptions {
         limits: tower_delta::lod::x3d::Limits { max_bytes: args.max_file_bytes, ..Default::default() },
         align: !args.no_align,
@@ -179,9 +184,16 @@ async fn serve(args: ServeArgs) -> Result<(), String> {
 
     let listener = tokio::net::TcpListener::bind(args.listen).await.map_err(|e| format!("{}: {e}", args.listen))?;
     let local = listener.local_addr().map_err(|e| e.to_string())?;
+    let grace = Duration::from_secs(args.shutdown_grace);
+    if let Some(tls) = tls {
+        tracing::info!("listening on https://{local}/");
+        tracing::info!("chromium: --ignore-certificate-errors-spki-list={}", tls.spki_sha256());
+        println!("tower-delta serve: https://{local}/");
+        println!("tower-delta serve: spki-sha256 {}", tls.spki_sha256());
+        return tls::serve(listener, tls, app, grace).await;
+    }
     tracing::info!("listening on http://{local}/");
     println!("tower-delta serve: http://{local}/");
-    let grace = Duration::from_secs(args.shutdown_grace);
     let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
     let server = axum::serve(listener, app).with_graceful_shutdown(async move {
         shutdown_signal().await;

@@ -1,0 +1,282 @@
+//! HTTPS for `tower-delta serve`: rustls on the ring provider, ALPN `h2` and `http/1.1`.
+//!
+//! Browsers use RFC 9842 dictionaries only in a secure context, which for any name but
+//! `localhost` means TLS. The certificate comes from PEM files or is generated at start-up
+//! (`--tls-self-signed`); either way the server prints the SHA-256 of its SubjectPublicKeyInfo,
+//! which Chromium's `--ignore-certificate-errors-spki-list` takes to trust it. Every request read
+//! over TLS carries [`SecureTransport`], the marker the dictionary layer trusts.
+
+use std::path::{Path, PathBuf};
+use std::pin::pin;
+use std::sync::Arc;
+use std::time::Duration;
+
+use axum::Router;
+use base64::Engine as _;
+use clap::Args;
+use http::Request;
+use hyper::body::Incoming;
+use hyper_util::rt::{TokioExecutor, TokioIo};
+use hyper_util::server::conn::auto;
+use hyper_util::server::graceful::GracefulShutdown;
+use rustls::ServerConfig;
+use rustls_pki_types::pem::{self, PemObject};
+use rustls_pki_types::{CertificateDer, PrivateKeyDer, PrivatePkcs8KeyDer};
+use sha2::{Digest, Sha256};
+use tokio::net::TcpListener;
+use tokio_rustls::TlsAcceptor;
+use tower_delta::dictionary::SecureTransport;
+use tower_service::Service;
+
+use super::signal::shutdown_signal;
+
+/// The names a `--tls-self-signed` certificate is valid for: what a browser on the same machine
+/// types.
+const SELF_SIGNED_NAMES: [&str; 3] = ["localhost", "127.0.0.1", "::1"];
+
+/// The TLS flags of `serve`; without any of them it speaks plain HTTP.
+#[derive(Debug, Args)]
+pub(crate) struct TlsArgs {
+    /// Serve HTTPS with the certificate chain in this PEM file (leaf first). Needs --tls-key.
+    #[arg(long, env = "TOWER_DELTA_TLS_CERT", value_name = "FILE", requires = "tls_key")]
+    tls_cert: Option<PathBuf>,
+    /// The private key of --tls-cert, a PEM file: PKCS#8, PKCS#1 (RSA) or SEC1 (EC).
+    #[arg(long, env = "TOWER_DELTA_TLS_KEY", value_name = "FILE", requires = "tls_cert")]
+    tls_key: Option<PathBuf>,
+    /// Serve HTTPS with a certificate for localhost, 127.0.0.1 and ::1 generated at start-up
+    /// and kept in memory only. Its SPKI hash is printed for Chromium's
+    /// --ignore-certificate-errors-spki-list.
+    #[arg(long, conflicts_with_all = ["tls_cert", "tls_key"])]
+    tls_self_signed: bool,
+    /// Seconds a client gets to complete the TLS handshake before its connection is closed, so
+    /// idle connections cannot pile up.
+    #[arg(long, value_name = "SECONDS", default_value_t = 10, value_parser = clap::value_parser!(u64).range(1..))]
+    tls_handshake_timeout: u64,
+}
+
+impl TlsArgs {
+    /// The TLS set-up the flags ask for, or `None` for plain HTTP.
+    pub(crate) fn load(&self) -> Result<Option<Tls>, TlsError> {
+        let (config, spki_sha256) = match (&self.tls_cert, &self.tls_key) {
+            (Some(cert), Some(key)) => from_pem_files(cert, key)?,
+            _ if self.tls_self_signed => self_signed()?,
+            // clap's `requires` rules out one of the two files alone.
+            _ => return Ok(None),
+        };
+        let handshake_timeout = Duration::from_secs(self.tls_handshake_timeout);
+        Ok(Some(Tls { config, spki_sha256, handshake_timeout }))
+    }
+}
+
+/// Why the TLS configuration could not be set up.
+#[derive(Debug, thiserror::Error)]
+pub(crate) enum TlsError {
+    /// A certificate or key file is unreadable or does not hold what it should.
+    #[error("{flag} {}: {reason}", path.display())]
+    File { flag: &'static str, path: PathBuf, reason: String },
+    /// rustls refused the certificate and key together: they do not match, or the key type is
+    /// not supported.
+    #[error("--tls-cert {} with --tls-key {}: {source}", cert.display(), key.display())]
+    Pair { cert: PathBuf, key: PathBuf, source: rustls::Error },
+    /// Generating or installing the self-signed certificate failed.
+    #[error("--tls-self-signed: {0}")]
+    SelfSigned(String),
+}
+
+/// A server configuration and what the start-up lines tell about it.
+#[derive(Debug)]
+pub(crate) struct Tls {
+    config: Arc<ServerConfig>,
+    spki_sha256: String,
+    handshake_timeout: Duration,
+}
+
+impl Tls {
+    /// Base64 of the SHA-256 of the leaf certificate's SubjectPublicKeyInfo: the form Chromium's
+    /// `--ignore-certificate-errors-spki-list` and curl's `--pinnedpubkey sha256//` take.
+    pub(crate) fn spki_sha256(&self) -> &str {
+        &self.spki_sha256
+    }
+}
+
+/// A server configuration and its leaf's SPKI hash.
+type Loaded = (Arc<ServerConfig>, String);
+
+fn from_pem_files(cert_path: &Path, key_path: &Path) -> Result<Loaded, TlsError> {
+    let file_error = |flag, path: &Path, reason: String| TlsError::File { flag, path: path.to_owned(), reason };
+    let read = |flag, path: &Path| std::fs::read(path).map_err(|e| file_error(flag, path, e.to_string()));
+
+    let cert_pem = read("--tls-cert", cert_path)?;
+    let chain = CertificateDer::pem_slice_iter(&cert_pem)
+        .collect::<Result<Vec<_>, _>>()
+        .map_err(|e| file_error("--tls-cert", cert_path, pem_reason(e, "CERTIFICATE")))?;
+    if chain.is_empty() {
+        return Err(file_error("--tls-cert", cert_path, "no PEM CERTIFICATE section found".into()));
+    }
+    let spki_sha256 = spki_sha256(&chain[0])
+        .map_err(|e| file_error("--tls-cert", cert_path, format!("the first certificate is not X.509: {e}")))?;
+
+    let key_pem = read("--tls-key", key_path)?;
+    let key = PrivateKeyDer::from_pem_slice(&key_pem).map_err(|e| {
+        file_error("--tls-key", key_path, pem_reason(e, "PRIVATE KEY, RSA PRIVATE KEY or EC PRIVATE KEY"))
+    })?;
+
+    let config = server_config(chain, key).map_err(|source| TlsError::Pair {
+        cert: cert_path.to_owned(),
+        key: key_path.to_owned(),
+        source,
+    })?;
+    Ok((config, spki_sha256))
+}
+
+fn self_signed() -> Result<Loaded, TlsError> {
+    let failed = |e: &dyn std::fmt::Display| TlsError::SelfSigned(e.to_string());
+    let mut params =
+        rcgen::CertificateParams::new(SELF_SIGNED_NAMES.map(String::from).to_vec()).map_err(|e| failed(&e))?;
+    params.distinguished_name.push(rcgen::DnType::CommonName, "tower-delta serve (self-signed)");
+    let key_pair = rcgen::KeyPair::generate().map_err(|e| failed(&e))?;
+    let cert = params.self_signed(&key_pair).map_err(|e| failed(&e))?;
+    let cert = cert.der().clone();
+    let spki_sha256 = spki_sha256(&cert).map_err(|e| failed(&e))?;
+    let key = PrivateKeyDer::Pkcs8(PrivatePkcs8KeyDer::from(key_pair.serialize_der()));
+    let config = server_config(vec![cert], key).map_err(|e| failed(&e))?;
+    Ok((config, spki_sha256))
+}
+
+/// What a PEM error means to someone who passed the wrong file.
+fn pem_reason(error: pem::Error, wanted: &str) -> String {
+    match error {
+        pem::Error::NoItemsFound => format!("no PEM {wanted} section found"),
+        other => format!("not valid PEM: {other}"),
+    }
+}
+
+fn spki_sha256(cert: &CertificateDer<'_>) -> Result<String, webpki::Error> {
+    let parsed = webpki::EndEntityCert::try_from(cert)?;
+    let digest = Sha256::digest(parsed.subject_public_key_info().as_ref());
+    Ok(base64::engine::general_purpose::STANDARD.encode(digest))
+}
+
+fn server_config(
+    chain: Vec<CertificateDer<'static>>,
+    key: PrivateKeyDer<'static>,
+) -> Result<Arc<ServerConfig>, rustls::Error> {
+    // The provider is named rather than taken from the process default, which would depend on
+    // which rustls features other crates in the build switch on. rustls 0.23.48 deprecates ring
+    // for lacking post-quantum key exchange; aws-lc-rs has it but builds C with cmake, and the
+    // classical groups (X25519, P-256, P-384) are what this loopback-and-LAN server needs.
+    #[allow(deprecated)]
+    let provider = Arc::new(rustls::crypto::ring::default_provider());
+    let mut config = ServerConfig::builder_with_provider(provider)
+        .with_safe_default_protocol_versions()?
+        .with_no_client_auth()
+        .with_single_cert(chain, key)?;
+    config.alpn_protocols = vec![b"h2".to_vec(), b"http/1.1".to_vec()];
+    Ok(Arc::new(config))
+}
+
+/// Serves `app` over TLS on `listener` until SIGTERM or ctrl-c, then lets in-flight requests
+/// finish for up to `grace`.
+pub(crate) async fn serve(listener: TcpListener, tls: Tls, app: Router, grace: Duration) -> Result<(), String> {
+    let acceptor = TlsAcceptor::from(tls.config);
+    let server = auto::Builder::new(TokioExecutor::new());
+    let graceful = GracefulShutdown::new();
+    // Handshakes still under way when shutdown starts are dropped at once rather than waited
+    // for: they have no request in flight yet.
+    let (stopping, stop) = tokio::sync::watch::channel(false);
+    let mut signal = pin!(shutdown_signal());
+    loop {
+        tokio::select! {
+            accepted = listener.accept() => {
+                let (stream, peer) = match accepted {
+                    Ok(accepted) => accepted,
+                    Err(error) => {
+                        // Running out of file descriptors is transient; retrying at once would spin.
+                        tracing::warn!(%error, "accept failed; retrying in 100ms");
+                        tokio::time::sleep(Duration::from_millis(100)).await;
+                        continue;
+                    }
+                };
+                let _ = stream.set_nodelay(true);
+                let acceptor = acceptor.clone();
+                let server = server.clone();
+                let app = app.clone();
+                // Taken before the handshake: a handshake that completes just as shutdown starts
+                // still gets its connection closed gracefully.
+                let watcher = graceful.watcher();
+                let mut stop = stop.clone();
+                tokio::spawn(async move {
+                    let handshake = tokio::time::timeout(tls.handshake_timeout, acceptor.accept(stream));
+                    let stream = tokio::select! {
+                        result = handshake => match result {
+                            Ok(Ok(stream)) => stream,
+                            Ok(Err(error)) => {
+                                tracing::debug!(%peer, %error, "TLS handshake failed");
+                                return;
+                            }
+                            Err(_) => {
+                                tracing::debug!(%peer, "TLS handshake timed out");
+                                return;
+                            }
+                        },
+                        _ = stop.wait_for(|stopping| *stopping) => return,
+                    };
+                    let service = hyper::service::service_fn(move |mut request: Request<Incoming>| {
+                        request.extensions_mut().insert(SecureTransport);
+                        let mut app = app.clone();
+                        async move {
+                            std::future::poll_fn(|cx| Service::<Request<Incoming>>::poll_ready(&mut app, cx)).await?;
+                            app.call(request).await
+                        }
+                    });
+                    let connection = server.serve_connection(TokioIo::new(stream), service);
+                    if let Err(error) = watcher.watch(connection).await {
+                        tracing::debug!(%peer, %error, "connection ended with an error");
+                    }
+                });
+            }
+            () = signal.as_mut() => break,
+        }
+    }
+    // Stop accepting first, then drain.
+    drop(listener);
+    let _ = stopping.send(true);
+    tracing::info!("shutting down: draining in-flight requests");
+    tokio::select! {
+        () = graceful.shutdown() => {}
+        () = tokio::time::sleep(grace) => {
+            tracing::warn!("in-flight requests still running after {}s; exiting", grace.as_secs());
+        }
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_self_signed_certificate_names_the_loopback_hosts_and_hashes_its_spki() {
+        let (config, spki_sha256) = self_signed().unwrap();
+        let hash = base64::engine::general_purpose::STANDARD.decode(&spki_sha256).unwrap();
+        assert_eq!(hash.len(), 32);
+        assert_eq!(config.alpn_protocols, [b"h2".to_vec(), b"http/1.1".to_vec()]);
+        // Each start makes a new key.
+        assert_ne!(self_signed().unwrap().1, spki_sha256);
+    }
+
+    #[test]
+    fn the_spki_hash_is_of_the_certificates_public_key() {
+        let key = rcgen::KeyPair::generate().unwrap();
+        let cert = rcgen::CertificateParams::new(vec!["localhost".to_owned()]).unwrap().self_signed(&key).unwrap();
+        let expected = base64::engine::general_purpose::STANDARD
+            .encode(Sha256::digest(rcgen::PublicKeyData::subject_public_key_info(&key)));
+        assert_eq!(spki_sha256(cert.der()).unwrap(), expected);
+    }
+
+    #[test]
+    fn pem_errors_say_what_was_wanted() {
+        assert_eq!(pem_reason(pem::Error::NoItemsFound, "CERTIFICATE"), "no PEM CERTIFICATE section found");
+        assert!(pem_reason(pem::Error::Base64Decode("bad".into()), "CERTIFICATE").starts_with("not valid PEM"));
+    }
+}
