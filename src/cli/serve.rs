@@ -190,7 +190,8 @@ async fn serve(args: ServeArgs) -> Result<(), String> {
         tracing::info!("chromium: --ignore-certificate-errors-spki-list={}", tls.spki_sha256());
         println!("tower-delta serve: https://{local}/");
         println!("tower-delta serve: spki-sha256 {}", tls.spki_sha256());
-        return tls::serve(listener, tls, app, grace).await;
+        tls::serve(listener, tls, app, grace).await;
+        return Ok(());
     }
     tracing::info!("listening on http://{local}/");
     println!("tower-delta serve: http://{local}/");

@@ -177,14 +177,19 @@ fn server_config(
 
 /// Serves `app` over TLS on `listener` until SIGTERM or ctrl-c, then lets in-flight requests
 /// finish for up to `grace`.
-pub(crate) async fn serve(listener: TcpListener, tls: Tls, app: Router, grace: Duration) -> Result<(), String> {
+pub(crate) async fn serve(listener: TcpListener, tls: Tls, app: Router, grace: Duration) {
+    serve_until(listener, tls, app, grace, shutdown_signal()).await;
+}
+
+/// [`serve`] until `signal` resolves.
+async fn serve_until(listener: TcpListener, tls: Tls, app: Router, grace: Duration, signal: impl Future<Output = ()>) {
     let acceptor = TlsAcceptor::from(tls.config);
     let server = auto::Builder::new(TokioExecutor::new());
     let graceful = GracefulShutdown::new();
     // Handshakes still under way when shutdown starts are dropped at once rather than waited
     // for: they have no request in flight yet.
     let (stopping, stop) = tokio::sync::watch::channel(false);
-    let mut signal = pin!(shutdown_signal());
+    let mut signal = pin!(signal);
     loop {
         tokio::select! {
             accepted = listener.accept() => {
@@ -248,15 +253,87 @@ pub(crate) async fn serve(listener: TcpListener, tls: Tls, app: Router, grace: D
             tracing::warn!("in-flight requests still running after {}s; exiting", grace.as_secs());
         }
     }
-    Ok(())
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use axum::routing::get;
+    use http_body_util::{BodyExt, Empty};
+    use std::net::SocketAddr;
+
+    /// A GET of `/` over TLS offering one ALPN protocol: the protocol the server picked, the
+    /// HTTP version the response came in, and its body.
+    async fn get_over_tls(
+        addr: SocketAddr,
+        trusted: CertificateDer<'static>,
+        alpn: &[u8],
+    ) -> (Vec<u8>, http::Version, String) {
+        let mut roots = rustls::RootCertStore::empty();
+        roots.add(trusted).unwrap();
+        #[allow(deprecated)]
+        let provider = Arc::new(rustls::crypto::ring::default_provider());
+        let mut config = rustls::ClientConfig::builder_with_provider(provider)
+            .with_safe_default_protocol_versions()
+            .unwrap()
+            .with_root_certificates(roots)
+            .with_no_client_auth();
+        config.alpn_protocols = vec![alpn.to_vec()];
+        let tcp = tokio::net::TcpStream::connect(addr).await.unwrap();
+        let name = rustls_pki_types::ServerName::try_from("localhost").unwrap();
+        let stream = tokio_rustls::TlsConnector::from(Arc::new(config)).connect(name, tcp).await.unwrap();
+        let negotiated = stream.get_ref().1.alpn_protocol().unwrap_or_default().to_vec();
+        let io = TokioIo::new(stream);
+        let request = || Request::get("https://localhost/").body(Empty::<bytes::Bytes>::new()).unwrap();
+        let response = if negotiated == b"h2" {
+            let (mut sender, connection) =
+                hyper::client::conn::http2::handshake(TokioExecutor::new(), io).await.unwrap();
+            tokio::spawn(connection);
+            sender.send_request(request()).await.unwrap()
+        } else {
+            let (mut sender, connection) = hyper::client::conn::http1::handshake(io).await.unwrap();
+            tokio::spawn(connection);
+            let mut request = request();
+            request.headers_mut().insert(http::header::HOST, http::HeaderValue::from_static("localhost"));
+            *request.uri_mut() = "/".parse().unwrap();
+            sender.send_request(request).await.unwrap()
+        };
+        let version = response.version();
+        let body = response.into_body().collect().await.unwrap().to_bytes();
+        (negotiated, version, String::from_utf8(body.to_vec()).unwrap())
+    }
+
+    #[tokio::test]
+    async fn every_request_read_over_tls_carries_secure_transport_over_http1_and_h2() {
+        let key = rcgen::KeyPair::generate().unwrap();
+        let cert = rcgen::CertificateParams::new(vec!["localhost".to_owned()]).unwrap().self_signed(&key).unwrap();
+        let key_der = PrivateKeyDer::Pkcs8(PrivatePkcs8KeyDer::from(key.serialize_der()));
+        let config = server_config(vec![cert.der().clone()], key_der).unwrap();
+        let tls = Tls { config, spki_sha256: String::new(), handshake_timeout: Duration::from_secs(5) };
+        let app = Router::new().route(
+            "/",
+            get(|request: axum::extract::Request| async move {
+                if request.extensions().get::<SecureTransport>().is_some() { "secure" } else { "plain" }
+            }),
+        );
+        let listener = TcpListener::bind("127.0.0.1:0").await.unwrap();
+        let addr = listener.local_addr().unwrap();
+        let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
+        let server = tokio::spawn(serve_until(listener, tls, app, Duration::from_secs(5), async move {
+            let _ = stopped.await;
+        }));
+
+        let (alpn, version, body) = get_over_tls(addr, cert.der().clone(), b"http/1.1").await;
+        assert_eq!((alpn.as_slice(), version, body.as_str()), (&b"http/1.1"[..], http::Version::HTTP_11, "secure"));
+        let (alpn, version, body) = get_over_tls(addr, cert.der().clone(), b"h2").await;
+        assert_eq!((alpn.as_slice(), version, body.as_str()), (&b"h2"[..], http::Version::HTTP_2, "secure"));
+
+        stop.send(()).unwrap();
+        tokio::time::timeout(Duration::from_secs(5), server).await.unwrap().unwrap();
+    }
 
     #[test]
-    fn a_self_signed_certificate_names_the_loopback_hosts_and_hashes_its_spki() {
+    fn a_self_signed_config_offers_h2_and_http11_with_a_fresh_key_each_start() {
         let (config, spki_sha256) = self_signed().unwrap();
         let hash = base64::engine::general_purpose::STANDARD.decode(&spki_sha256).unwrap();
         assert_eq!(hash.len(), 32);
