@@ -76,8 +76,8 @@ pub(crate) enum TlsError {
     File { flag: &'static str, path: PathBuf, reason: String },
     /// rustls refused the certificate and key together: they do not match, or the key type is
     /// not supported.
-    #[error("--tls-cert {} with --tls-key {}: {source}", cert.display(), key.display())]
-    Pair { cert: PathBuf, key: PathBuf, source: rustls::Error },
+    #[error("--tls-cert {} with --tls-key {}: {reason}", cert.display(), key.display())]
+    Pair { cert: PathBuf, key: PathBuf, reason: String },
     /// Generating or installing the self-signed certificate failed.
     #[error("--tls-self-signed: {0}")]
     SelfSigned(String),
@@ -121,10 +121,15 @@ fn from_pem_files(cert_path: &Path, key_path: &Path) -> Result<Loaded, TlsError>
         file_error("--tls-key", key_path, pem_reason(e, "PRIVATE KEY, RSA PRIVATE KEY or EC PRIVATE KEY"))
     })?;
 
-    let config = server_config(chain, key).map_err(|source| TlsError::Pair {
+    let config = server_config(chain, key).map_err(|error| TlsError::Pair {
         cert: cert_path.to_owned(),
         key: key_path.to_owned(),
-        source,
+        reason: match error {
+            rustls::Error::InconsistentKeys(rustls::InconsistentKeys::KeyMismatch) => {
+                "the key is not the certificate's: their public keys differ".to_owned()
+            }
+            other => other.to_string(),
+        },
     })?;
     Ok((config, spki_sha256))
 }
