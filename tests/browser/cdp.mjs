@@ -1,0 +1,135 @@
+// Drives headless Chromium over the DevTools protocol on a pipe (--remote-debugging-pipe: JSON
+// messages ending in NUL, commands on the child's fd 3, replies and events on its fd 4), so no
+// websocket library or chromedriver is needed.
+//
+//   node cdp.mjs CHROMIUM PAGE_URL SCRIPT_FILE [chromium flags...]
+//
+// Opens PAGE_URL, evaluates SCRIPT_FILE's expression there (a promise is awaited), and prints
+// one JSON object: {"result": <value>, "requests": [{url, headers}], "responses": [{url,
+// status, headers}]}. Headers are those Chromium put on the wire (the *ExtraInfo events), so
+// a test sees Available-Dictionary and Content-Encoding as they really went.
+import { spawn } from "node:child_process";
+import { mkdtempSync, readFileSync, rmSync } from "node:fs";
+import { tmpdir } from "node:os";
+import { join } from "node:path";
+
+const [chromium, pageUrl, scriptFile, ...extra] = process.argv.slice(2);
+const expression = readFileSync(scriptFile, "utf8");
+const home = mkdtempSync(join(tmpdir(), "tower-delta-chromium-"));
+const child = spawn(
+  chromium,
+  [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--remote-debugging-pipe",
+    `--user-data-dir=${join(home, "profile")}`,
+    ...extra,
+    "about:blank",
+  ],
+  { stdio: ["ignore", "ignore", "pipe", "pipe", "pipe"], env: { ...process.env, HOME: home } },
+);
+let stderr = "";
+child.stdio[2].on("data", (d) => (stderr += d));
+
+const fail = (message) => {
+  process.stderr.write(`${message}\n--- chromium stderr ---\n${stderr.slice(-4000)}\n`);
+  child.kill("SIGKILL");
+  rmSync(home, { recursive: true, force: true });
+  process.exit(1);
+};
+const deadline = setTimeout(() => fail("timed out after 60 s"), 60_000);
+child.on("error", (e) => fail(`cannot start ${chromium}: ${e.message}`));
+
+let nextId = 1;
+const pending = new Map();
+const listeners = [];
+let buffer = Buffer.alloc(0);
+child.stdio[4].on("data", (chunk) => {
+  buffer = Buffer.concat([buffer, chunk]);
+  let end;
+  while ((end = buffer.indexOf(0)) >= 0) {
+    const message = JSON.parse(buffer.subarray(0, end).toString("utf8"));
+    buffer = buffer.subarray(end + 1);
+    if (message.id && pending.has(message.id)) {
+      const { resolve, reject } = pending.get(message.id);
+      pending.delete(message.id);
+      message.error ? reject(new Error(JSON.stringify(message.error))) : resolve(message.result);
+    } else if (message.method) {
+      for (const l of listeners) l(message);
+    }
+  }
+});
+
+const send = (method, params = {}, sessionId) =>
+  new Promise((resolve, reject) => {
+    const id = nextId++;
+    pending.set(id, { resolve, reject });
+    const message = { id, method, params };
+    if (sessionId) message.sessionId = sessionId;
+    child.stdio[3].write(JSON.stringify(message) + "\0");
+  });
+
+const requests = new Map();
+const responses = [];
+listeners.push((m) => {
+  const p = m.params;
+  if (m.method === "Network.requestWillBeSent") {
+    requests.set(p.requestId, { ...(requests.get(p.requestId) || {}), url: p.request.url });
+  } else if (m.method === "Network.requestWillBeSentExtraInfo") {
+    requests.set(p.requestId, { ...(requests.get(p.requestId) || {}), headers: p.headers });
+  } else if (m.method === "Network.responseReceived") {
+    const r = responses.find((x) => x.requestId === p.requestId);
+    if (r) r.url = p.response.url;
+    else responses.push({ requestId: p.requestId, url: p.response.url });
+  } else if (m.method === "Network.responseReceivedExtraInfo") {
+    const r = responses.find((x) => x.requestId === p.requestId);
+    if (r) Object.assign(r, { status: p.statusCode, headers: p.headers });
+    else responses.push({ requestId: p.requestId, status: p.statusCode, headers: p.headers });
+  }
+});
+
+try {
+  const { targetId } = await send("Target.createTarget", { url: "about:blank" });
+  const { sessionId } = await send("Target.attachToTarget", { targetId, flatten: true });
+  await send("Network.enable", {}, sessionId);
+  await send("Page.enable", {}, sessionId);
+  const loaded = new Promise((resolve) =>
+    listeners.push((m) => m.method === "Page.loadEventFired" && m.sessionId === sessionId && resolve()),
+  );
+  const nav = await send("Page.navigate", { url: pageUrl }, sessionId);
+  if (nav.errorText) fail(`navigation failed: ${nav.errorText}`);
+  await loaded;
+  const evaluated = await send(
+    "Runtime.evaluate",
+    { expression, awaitPromise: true, returnByValue: true },
+    sessionId,
+  );
+  if (evaluated.exceptionDetails) fail(`script threw: ${JSON.stringify(evaluated.exceptionDetails)}`);
+  // Let the last ExtraInfo events arrive.
+  await new Promise((r) => setTimeout(r, 200));
+  const out = {
+    result: evaluated.result.value,
+    requests: [...requests.values()].filter((r) => r.url),
+    responses: responses.filter((r) => r.url),
+  };
+  process.stdout.write(JSON.stringify(out) + "\n");
+  await send("Browser.close").catch(() => {});
+} catch (e) {
+  fail(`devtools: ${e.message}`);
+}
+clearTimeout(deadline);
+setTimeout(() => {
+  child.kill("SIGKILL");
+  rmSync(home, { recursive: true, force: true });
+  process.exit(0);
+}, 300).unref();
+child.on("exit", () => {
+  rmSync(home, { recursive: true, force: true });
+  process.exit(0);
+});
