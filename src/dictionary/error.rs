@@ -62,6 +62,9 @@ pub enum DictionaryError {
     /// The brotli encoder refused its input or could not allocate its buffers.
     #[error("the brotli encoder failed")]
     BrotliEncoder,
+    /// zstd's dictionary trainer failed (too few or too small samples, for example).
+    #[error("dictionary training failed: {0}")]
+    Training(String),
 }
 
 /// Why an `Available-Dictionary` field (RFC 9842 §2.2) names no usable dictionary.

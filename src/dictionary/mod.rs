@@ -41,6 +41,7 @@ mod dcb;
 mod dcz;
 mod error;
 mod hash;
+mod train;
 #[cfg(feature = "layer")]
 mod transport;
 mod use_as_dictionary;
@@ -55,6 +56,7 @@ pub use dcz::{
 };
 pub use error::{AvailableDictionaryError, DictionaryError, UseAsDictionaryError};
 pub use hash::{DictionaryHash, parse_available_dictionary};
+pub use train::train_dictionary;
 #[cfg(feature = "layer")]
 pub use transport::{
     DictionaryCoding, DictionaryCompression, DictionaryLayer, DictionarySnapshot, DictionaryStats, ResponseFuture,
