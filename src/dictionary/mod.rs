@@ -7,6 +7,7 @@
 //!   [`parse_dictionary_id`] and [`dictionary_id_header_value`] for `Dictionary-ID` (§2.3).
 //! - `dcz` (§5): [`encode_dcz`], [`decode_dcz`], and the streaming [`DczEncoder`].
 //! - `dcb` (§4): [`encode_dcb`], [`decode_dcb`], and the streaming [`DcbEncoder`].
+//! - [`sdch`]: Google's older SDCH, its dictionary files and bodies, and its layer.
 //!
 //! Negotiation (which coding, whether the request may use a dictionary at all: secure context,
 //! §9.3.3 CORS gate, `Vary`) belongs to the layer built on these.
@@ -41,6 +42,7 @@ mod dcb;
 mod dcz;
 mod error;
 mod hash;
+pub mod sdch;
 #[cfg(feature = "layer")]
 mod transport;
 mod use_as_dictionary;
