@@ -10,7 +10,8 @@
 //! - [`AvailDictionary`]: the `Avail-Dictionary` request field.
 //! - [`SdchEncoder`], [`encode_sdch`], [`decode_sdch`], [`split_sdch_body`]: the encoded body,
 //!   server id + NUL + VCDIFF against the dictionary payload.
-//! - `SdchLayer` (feature `layer`): the middleware.
+//! - [`SdchLayer`] (feature `layer`): the middleware, with [`Sdch`], [`ResponseFuture`] and
+//!   [`SdchBody`].
 //!
 //! Rule numbers in the docs are those of `spec-checklists.md` §1.3; `rfc-notes/sdch.md` says
 //! how each is met and where it is tested.
@@ -42,15 +43,164 @@
 //! assert_eq!(decode_sdch([&dict], &body, 1 << 20)?, page);
 //! # Ok::<_, Box<dyn std::error::Error>>(())
 //! ```
+//!
+//! And through the layer, which serves the dictionary, points clients to it, and encodes:
+//!
+//! ```
+//! use bytes::Bytes;
+//! use http::{Request, Response};
+//! use http_body_util::{BodyExt, Full};
+//! use tower::{Service, ServiceBuilder, ServiceExt};
+//! use tower_delta::dictionary::sdch::{SdchDictionary, SdchLayer, decode_sdch};
+//!
+//! # tokio::runtime::Runtime::new().unwrap().block_on(async {
+//! let dict = SdchDictionary::builder("example.com").path("/m").payload(&b"<html><head><title>Bunny"[..]).build()?;
+//! let page = b"<html><head><title>Bunny</title></head><body>LOD 1</body></html>".repeat(4);
+//! let p = page.clone();
+//! let mut svc = ServiceBuilder::new().layer(SdchLayer::new().dictionary("/m/dict", dict)).service_fn(move |_req: Request<()>| {
+//!     let page = p.clone();
+//!     async move { Ok::<_, std::convert::Infallible>(Response::new(Full::new(Bytes::from(page)))) }
+//! });
+//! let get = |path: &str| Request::get(path).header("host", "example.com").header("accept-encoding", "sdch, gzip");
+//!
+//! // Without a dictionary, the response says where to get one.
+//! let first = svc.ready().await?.call(get("/m/bunny").body(())?).await?;
+//! assert_eq!(first.headers()["get-dictionary"], "/m/dict");
+//! let file = svc.ready().await?.call(get("/m/dict").body(())?).await?.into_body().collect().await?.to_bytes();
+//! let held = SdchDictionary::parse(file.to_vec())?;
+//!
+//! // With it, the response is encoded against it.
+//! let req = get("/m/bunny").header("avail-dictionary", held.client_id().as_str()).body(())?;
+//! let second = svc.ready().await?.call(req).await?;
+//! assert_eq!(second.headers()["content-encoding"], "sdch");
+//! assert_eq!(second.headers()["vary"], "Accept-Encoding, Avail-Dictionary");
+//! let body = second.into_body().collect().await?.to_bytes();
+//! assert_eq!(decode_sdch([&held], &body, 1 << 20)?, page);
+//! # Ok::<(), Box<dyn std::error::Error + Send + Sync>>(())
+//! # }).unwrap();
+//! ```
 
+#[cfg(feature = "layer")]
+mod body;
 mod codec;
 mod error;
 mod file;
+#[cfg(feature = "layer")]
+mod future;
 mod id;
+#[cfg(feature = "layer")]
+mod layer;
 mod scope;
+#[cfg(feature = "layer")]
+mod service;
+
+#[cfg(feature = "layer")]
+pub use body::SdchBody;
 
 pub use codec::{SDCH_HEADER_LEN, SdchEncoder, decode_sdch, encode_sdch, split_sdch_body};
 pub use error::{SdchDecodeError, SdchDictionaryError, SdchScopeError};
 pub use file::{DEFAULT_MAX_AGE, DEFAULT_MAX_DICTIONARY_SIZE, SdchDictionary, SdchDictionaryBuilder, SdchLimits};
 pub use id::{AvailDictionary, SdchId};
 pub use scope::{domain_match, path_match};
+#[cfg(feature = "layer")]
+pub use {future::ResponseFuture, layer::SdchLayer, service::Sdch};
+
+#[cfg(all(test, feature = "layer"))]
+mod tests {
+    use super::*;
+    use bytes::Bytes;
+    use http::{Request, Response, StatusCode};
+    use http_body_util::{BodyExt, Full, StreamBody};
+    use tower::{Service, ServiceBuilder, ServiceExt};
+
+    fn dictionary() -> SdchDictionary {
+        SdchDictionary::builder("example.com")
+            .path("/m")
+            .payload(&b"<html><head><title>A page about bunnies and their level of detail"[..])
+            .build()
+            .unwrap()
+    }
+
+    fn page() -> Bytes {
+        Bytes::from(
+            b"<html><head><title>A page about bunnies and their level of detail</title></head></html>".repeat(3),
+        )
+    }
+
+    fn request(dict: &SdchDictionary) -> http::request::Builder {
+        Request::get("/m/page")
+            .header("host", "example.com")
+            .header("accept-encoding", "sdch")
+            .header("avail-dictionary", dict.client_id().as_str())
+    }
+
+    #[tokio::test]
+    async fn inner_errors_pass_through_unchanged() {
+        let mut svc = ServiceBuilder::new()
+            .layer(SdchLayer::new().dictionary("/d", dictionary()))
+            .service_fn(|_req: Request<()>| async { Err::<Response<Full<Bytes>>, _>("inner failed") });
+        let err = svc.ready().await.unwrap().call(request(&dictionary()).body(()).unwrap()).await.unwrap_err();
+        assert_eq!(err, "inner failed");
+    }
+
+    #[tokio::test]
+    async fn a_body_that_breaks_while_buffered_fails_the_response() {
+        let mut svc = ServiceBuilder::new().layer(SdchLayer::new().dictionary("/d", dictionary())).service_fn(
+            |_req: Request<()>| async {
+                let frames: Vec<Result<http_body::Frame<Bytes>, std::io::Error>> =
+                    vec![Ok(http_body::Frame::data(page())), Err(std::io::Error::other("cut"))];
+                let mut r = Response::new(StreamBody::new(futures_lite::stream::iter(frames)));
+                r.headers_mut().insert("content-length", (page().len() * 2).into());
+                Ok::<_, std::convert::Infallible>(r)
+            },
+        );
+        let response = svc.ready().await.unwrap().call(request(&dictionary()).body(()).unwrap()).await.unwrap();
+        assert_eq!(response.status(), StatusCode::OK);
+        assert!(!response.headers().contains_key("content-encoding"));
+        assert!(response.into_body().collect().await.is_err());
+    }
+
+    #[tokio::test]
+    async fn head_is_asked_of_the_inner_service_as_get() {
+        let mut svc = ServiceBuilder::new().layer(SdchLayer::new().dictionary("/d", dictionary())).service_fn(
+            |req: Request<()>| async move {
+                assert_eq!(req.method(), http::Method::GET);
+                Ok::<_, std::convert::Infallible>(Response::new(Full::new(page())))
+            },
+        );
+        let dict = dictionary();
+        let get = svc.ready().await.unwrap().call(request(&dict).body(()).unwrap()).await.unwrap();
+        let head = svc.ready().await.unwrap().call(request(&dict).method("HEAD").body(()).unwrap()).await.unwrap();
+        assert_eq!(get.headers(), head.headers());
+        assert_eq!(get.headers()["content-encoding"], "sdch");
+        assert!(head.into_body().collect().await.unwrap().to_bytes().is_empty());
+        let body = get.into_body().collect().await.unwrap().to_bytes();
+        assert_eq!(decode_sdch([&dict], &body, 1 << 20).unwrap(), page());
+    }
+
+    #[tokio::test]
+    async fn hostile_headers_never_panic() {
+        let mut svc = ServiceBuilder::new()
+            .layer(SdchLayer::new().dictionary("/d", dictionary()).dictionary("/e", dictionary()))
+            .service_fn(|_req: Request<()>| async {
+                Ok::<_, std::convert::Infallible>(Response::new(Full::new(page())))
+            });
+        let long = "rrLo7br-,".repeat(10_000);
+        let values: Vec<&[u8]> =
+            vec![b"", b",", b"\xff\xfe", b";;;", long.as_bytes(), b"sdch;q=", b"sdch;q=2", b"*;q=0.5", b"[::1]:99999"];
+        for a in &values {
+            for b in &values {
+                let req = Request::get("/m/x")
+                    .header("host", http::HeaderValue::from_bytes(a).unwrap())
+                    .header("accept-encoding", http::HeaderValue::from_bytes(b).unwrap())
+                    .header("avail-dictionary", http::HeaderValue::from_bytes(a).unwrap())
+                    .header("avail-dictionary", http::HeaderValue::from_bytes(b).unwrap())
+                    .header("if-none-match", http::HeaderValue::from_bytes(b).unwrap())
+                    .body(())
+                    .unwrap();
+                let r = svc.ready().await.unwrap().call(req).await.unwrap();
+                assert_eq!(r.status(), StatusCode::OK);
+            }
+        }
+    }
+}

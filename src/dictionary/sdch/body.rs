@@ -1,0 +1,114 @@
+//! The response body of the SDCH layer: the inner body untouched, or bytes the layer built.
+
+use crate::delta::BoxError;
+use bytes::Bytes;
+use http::HeaderMap;
+use http_body::{Body, Frame, SizeHint};
+use pin_project_lite::pin_project;
+use std::pin::Pin;
+use std::task::{Context, Poll};
+
+pin_project! {
+    /// Body of responses from [`Sdch`](super::Sdch): either the inner service's body,
+    /// streamed through unchanged, or a complete body (an SDCH-encoded one, a declined one
+    /// the layer had buffered, a dictionary file, or an empty HEAD / 304 / 405).
+    ///
+    /// ```
+    /// use bytes::Bytes;
+    /// use http_body_util::{BodyExt, Full};
+    /// use tower::{Service, ServiceBuilder, ServiceExt};
+    /// use tower_delta::dictionary::sdch::{SdchBody, SdchLayer};
+    ///
+    /// # tokio::runtime::Runtime::new().unwrap().block_on(async {
+    /// let mut svc = ServiceBuilder::new().layer(SdchLayer::new()).service_fn(|_req: http::Request<()>| async {
+    ///     Ok::<_, std::convert::Infallible>(http::Response::new(Full::new(Bytes::from_static(b"streamed as is"))))
+    /// });
+    /// let response = svc.ready().await?.call(http::Request::get("/").body(())?).await?;
+    /// let body: SdchBody<Full<Bytes>> = response.into_body();
+    /// assert_eq!(body.collect().await?.to_bytes(), "streamed as is");
+    /// # Ok::<(), Box<dyn std::error::Error + Send + Sync>>(())
+    /// # }).unwrap();
+    /// ```
+    pub struct SdchBody<B> {
+        #[pin]
+        kind: Kind<B>,
+    }
+}
+
+pin_project! {
+    #[project = KindProj]
+    enum Kind<B> {
+        Passthrough { #[pin] body: B },
+        Full { data: Option<Bytes>, trailers: Option<HeaderMap> },
+        Failed { error: Option<BoxError> },
+    }
+}
+
+impl<B> std::fmt::Debug for SdchBody<B> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let kind = match &self.kind {
+            Kind::Passthrough { .. } => "passthrough",
+            Kind::Full { .. } => "full",
+            Kind::Failed { .. } => "failed",
+        };
+        f.debug_struct("SdchBody").field("kind", &kind).finish()
+    }
+}
+
+impl<B> SdchBody<B> {
+    pub(crate) fn passthrough(body: B) -> Self {
+        SdchBody { kind: Kind::Passthrough { body } }
+    }
+
+    pub(crate) fn full(data: Bytes, trailers: Option<HeaderMap>) -> Self {
+        SdchBody { kind: Kind::Full { data: (!data.is_empty()).then_some(data), trailers } }
+    }
+
+    pub(crate) fn empty() -> Self {
+        SdchBody { kind: Kind::Full { data: None, trailers: None } }
+    }
+
+    /// A body that fails at once: the inner body broke while the layer buffered it, and the
+    /// client must see an aborted response, never a truncated one presented as complete.
+    pub(crate) fn failed(error: BoxError) -> Self {
+        SdchBody { kind: Kind::Failed { error: Some(error) } }
+    }
+}
+
+impl<B> Body for SdchBody<B>
+where
+    B: Body<Data = Bytes>,
+    B::Error: Into<BoxError>,
+{
+    type Data = Bytes;
+    type Error = BoxError;
+
+    fn poll_frame(self: Pin<&mut Self>, cx: &mut Context<'_>) -> Poll<Option<Result<Frame<Bytes>, BoxError>>> {
+        match self.project().kind.project() {
+            KindProj::Passthrough { body } => body.poll_frame(cx).map_err(Into::into),
+            KindProj::Full { data, trailers } => {
+                if let Some(d) = data.take() {
+                    return Poll::Ready(Some(Ok(Frame::data(d))));
+                }
+                Poll::Ready(trailers.take().map(|t| Ok(Frame::trailers(t))))
+            }
+            KindProj::Failed { error } => Poll::Ready(error.take().map(Err)),
+        }
+    }
+
+    fn is_end_stream(&self) -> bool {
+        match &self.kind {
+            Kind::Passthrough { body } => body.is_end_stream(),
+            Kind::Full { data, trailers } => data.is_none() && trailers.is_none(),
+            Kind::Failed { error } => error.is_none(),
+        }
+    }
+
+    fn size_hint(&self) -> SizeHint {
+        match &self.kind {
+            Kind::Passthrough { body } => body.size_hint(),
+            Kind::Full { data, .. } => SizeHint::with_exact(data.as_ref().map_or(0, |d| d.len() as u64)),
+            Kind::Failed { .. } => SizeHint::default(),
+        }
+    }
+}

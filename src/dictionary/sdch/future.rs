@@ -1,0 +1,545 @@
+//! The response side: eligibility, the choice of dictionary, the encoding, and the headers
+//! SDCH asks for (rules 2, 4, 13, 14, 16, 20).
+
+use super::body::SdchBody;
+use super::codec::SdchEncoder;
+use super::id::AvailDictionary;
+use super::layer::{Config, SdchLayer, Served};
+use crate::delta::{BoxError, Predicate};
+use crate::negotiate::{AcceptEncoding, EntityTag, IfNoneMatch};
+use bytes::Bytes;
+use http::header::{
+    ACCEPT_ENCODING, ACCEPT_RANGES, ALLOW, CACHE_CONTROL, CONTENT_ENCODING, CONTENT_LENGTH, CONTENT_RANGE,
+    CONTENT_TYPE, ETAG, HOST, HeaderName, HeaderValue, IF_NONE_MATCH, TRANSFER_ENCODING, VARY,
+};
+use http::{HeaderMap, Method, Response, StatusCode};
+use http_body::Body;
+use http_body_util::{BodyExt, Limited};
+use std::future::Future;
+use std::pin::Pin;
+use std::sync::Arc;
+use std::task::{Context, Poll};
+
+static AVAIL_DICTIONARY: HeaderName = HeaderName::from_static("avail-dictionary");
+static GET_DICTIONARY: HeaderName = HeaderName::from_static("get-dictionary");
+static X_SDCH_ENCODE: HeaderName = HeaderName::from_static("x-sdch-encode");
+const DICTIONARY_TYPE: &str = "application/x-sdch-dictionary";
+
+type Boxed<B, E> = Pin<Box<dyn Future<Output = Result<Response<SdchBody<B>>, E>> + Send>>;
+
+/// Future of [`Sdch`](super::Sdch) responses.
+///
+/// Boxed: the response side awaits the inner future, then possibly the body and an encode
+/// on the blocking pool; a hand-written state machine would buy little next to those.
+///
+/// ```
+/// use tower::{Service, ServiceBuilder};
+/// use tower_delta::dictionary::sdch::{ResponseFuture, SdchLayer};
+///
+/// let mut svc = ServiceBuilder::new().layer(SdchLayer::new()).service_fn(|_req: http::Request<()>| async {
+///     Ok::<_, std::convert::Infallible>(http::Response::new(http_body_util::Empty::<bytes::Bytes>::new()))
+/// });
+/// let future: ResponseFuture<_, _> = svc.call(http::Request::new(()));
+/// # drop(future);
+/// ```
+pub struct ResponseFuture<B, E> {
+    inner: Boxed<B, E>,
+}
+
+impl<B, E> ResponseFuture<B, E> {
+    pub(crate) fn new(f: impl Future<Output = Result<Response<SdchBody<B>>, E>> + Send + 'static) -> Self {
+        ResponseFuture { inner: Box::pin(f) }
+    }
+}
+
+impl<B, E> std::fmt::Debug for ResponseFuture<B, E> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("ResponseFuture").finish_non_exhaustive()
+    }
+}
+
+impl<B, E> Future for ResponseFuture<B, E> {
+    type Output = Result<Response<SdchBody<B>>, E>;
+
+    fn poll(mut self: Pin<&mut Self>, cx: &mut Context<'_>) -> Poll<Self::Output> {
+        self.inner.as_mut().poll(cx)
+    }
+}
+
+/// What the request asked for, captured before it is handed to the inner service.
+pub(crate) struct RequestContext {
+    pub(crate) head: bool,
+    /// GET or HEAD.
+    get: bool,
+    /// HTTP/1.1 or later: an HTTP/1.0 cache honours neither Vary nor `private`, and would
+    /// hand the SDCH body to anyone (rule 20).
+    http11: bool,
+    accepts_sdch: bool,
+    accepts_gzip: bool,
+    /// The request had `Avail-Dictionary`, whatever its value (rule 14).
+    avail_present: bool,
+    avail: AvailDictionary,
+    /// Host (as sent) and port of the request.
+    authority: Option<(String, u16)>,
+    path: String,
+}
+
+impl RequestContext {
+    pub(crate) fn capture(parts: &http::request::Parts, config: &Config) -> Self {
+        let ae =
+            AcceptEncoding::parse(parts.headers.get_all(ACCEPT_ENCODING).iter().map(|v| v.as_bytes()), config.limits);
+        let avail = parts.headers.get_all(&AVAIL_DICTIONARY);
+        RequestContext {
+            head: parts.method == Method::HEAD,
+            get: parts.method == Method::GET || parts.method == Method::HEAD,
+            http11: parts.version >= http::Version::HTTP_11,
+            // Rule 1 and pitfall 7: a token with q > 0; `*` never enables a dictionary coding.
+            accepts_sdch: ae.explicitly_accepts("sdch"),
+            accepts_gzip: ae.accepts("gzip"),
+            avail_present: avail.iter().next().is_some(),
+            avail: AvailDictionary::parse(avail.iter().map(|v| v.as_bytes()), config.limits),
+            authority: authority(parts, config.default_port),
+            path: parts.uri.path().to_owned(),
+        }
+    }
+
+    fn scope(&self) -> Option<(&str, u16, &str)> {
+        self.authority.as_ref().map(|(host, port)| (host.as_str(), *port, self.path.as_str()))
+    }
+}
+
+/// The request's host and port: from the URI's authority (HTTP/2, absolute-form requests,
+/// which RFC 9112 §3.2.2 says take precedence over Host), else from `Host`.
+fn authority(parts: &http::request::Parts, default_port: u16) -> Option<(String, u16)> {
+    let from_host;
+    let authority = match parts.uri.authority() {
+        Some(a) => a,
+        None => {
+            from_host = parts.headers.get(HOST)?.to_str().ok()?.parse::<http::uri::Authority>().ok()?;
+            &from_host
+        }
+    };
+    let port = authority.port_u16().unwrap_or(match parts.uri.scheme_str() {
+        Some(s) if s.eq_ignore_ascii_case("https") => 443,
+        Some(s) if s.eq_ignore_ascii_case("http") => 80,
+        _ => default_port,
+    });
+    Some((authority.host().to_owned(), port))
+}
+
+/// The answer to a request for a dictionary's path, which the inner service never sees.
+pub(crate) fn dictionary_response<B>(
+    ctx: &RequestContext,
+    parts: &http::request::Parts,
+    served: &Served,
+    config: &Config,
+) -> Response<SdchBody<B>> {
+    let mut r = Response::new(SdchBody::empty());
+    if !ctx.get {
+        *r.status_mut() = StatusCode::METHOD_NOT_ALLOWED;
+        r.headers_mut().insert(ALLOW, HeaderValue::from_static("GET, HEAD"));
+        return r;
+    }
+    let max_age = served.dictionary.max_age().unwrap_or(config.default_max_age);
+    let headers = r.headers_mut();
+    if let Ok(v) = HeaderValue::from_str(&format!("max-age={max_age}")) {
+        headers.insert(CACHE_CONTROL, v);
+    }
+    headers.insert(ETAG, served.etag.clone());
+    if ctx.avail_present {
+        headers.insert(X_SDCH_ENCODE.clone(), HeaderValue::from_static("0"));
+    }
+    let inm = IfNoneMatch::parse(parts.headers.get_all(IF_NONE_MATCH).iter().map(|v| v.as_bytes()), config.limits);
+    // RFC 9110 §13.1.2: If-None-Match compares weakly.
+    if EntityTag::parse(served.etag.as_bytes()).is_some_and(|tag| inm.matches(&tag)) {
+        *r.status_mut() = StatusCode::NOT_MODIFIED;
+        return r;
+    }
+    headers.insert(CONTENT_TYPE, HeaderValue::from_static(DICTIONARY_TYPE));
+    headers.insert(CONTENT_LENGTH, HeaderValue::from(served.file.len()));
+    if !ctx.head {
+        *r.body_mut() = SdchBody::full(served.file.clone(), None);
+    }
+    r
+}
+
+/// Why the layer may not encode this response (it then streams untouched), or `None` when it
+/// may.
+fn ineligible<P: Predicate>(
+    ctx: &RequestContext,
+    parts: &http::response::Parts,
+    len: Option<u64>,
+    max: u64,
+    predicate: &P,
+) -> Option<&'static str> {
+    let identity = parts
+        .headers
+        .get_all(CONTENT_ENCODING)
+        .iter()
+        .all(|v| v.as_bytes().trim_ascii().eq_ignore_ascii_case(b"identity"));
+    if !ctx.get {
+        Some("method is not GET or HEAD")
+    } else if parts.status != StatusCode::OK {
+        Some("status is not 200")
+    } else if !identity {
+        Some("already content-coded")
+    } else if parts.headers.contains_key(CONTENT_RANGE) {
+        Some("partial content")
+    } else if has_token(&parts.headers, &CACHE_CONTROL, "no-transform") {
+        Some("no-transform")
+    } else if len.is_none_or(|l| l > max) {
+        Some("length unknown or over the cap")
+    } else if !predicate.should_delta(parts) {
+        Some("excluded by the predicate")
+    } else {
+        None
+    }
+}
+
+fn known_length<B: Body>(parts: &http::response::Parts, body: &B) -> Option<u64> {
+    body.size_hint().exact().or_else(|| {
+        let v = parts.headers.get(CONTENT_LENGTH)?.to_str().ok()?;
+        v.trim().parse().ok()
+    })
+}
+
+/// The first dictionary the request advertises whose scope covers it (rules 4 and 11).
+fn advertised<'c>(ctx: &RequestContext, config: &'c Config) -> Option<&'c Served> {
+    let (host, port, path) = ctx.scope()?;
+    ctx.avail.ids().iter().find_map(|id| {
+        config
+            .dictionaries
+            .iter()
+            .find(|s| s.dictionary.client_id() == *id && s.dictionary.can_use(host, port, path).is_ok())
+    })
+}
+
+/// The dictionary to suggest in `Get-Dictionary`: one covering the request that a client
+/// fetching it from this host would store (rule 10), the most specific `Path` first. Only
+/// one, since Chromium fetches only the first URL (rule 16).
+fn suggestion<'c>(ctx: &RequestContext, config: &'c Config) -> Option<&'c HeaderValue> {
+    let (host, port, path) = ctx.scope()?;
+    config
+        .dictionaries
+        .iter()
+        .filter(|s| s.dictionary.can_set(host, port).is_ok() && s.dictionary.can_use(host, port, path).is_ok())
+        .filter_map(|s| Some((s.dictionary.path().map_or(0, str::len), s.advert.as_ref()?)))
+        // max_by_key keeps the last of equals: reverse so that the first added wins ties.
+        .rev()
+        .max_by_key(|(specificity, _)| *specificity)
+        .map(|(_, advert)| advert)
+}
+
+pub(crate) async fn respond<B, P>(
+    ctx: RequestContext,
+    layer: SdchLayer<P>,
+    response: Response<B>,
+) -> Response<SdchBody<B>>
+where
+    B: Body<Data = Bytes> + Send + 'static,
+    B::Error: Into<BoxError>,
+    P: Predicate,
+{
+    let config = &layer.config;
+    let (mut parts, body) = response.into_parts();
+    let len = known_length(&parts, &body);
+    if let Some(reason) = ineligible(&ctx, &parts, len, config.max_body, &layer.predicate) {
+        tracing::debug!(path = ctx.path, status = parts.status.as_u16(), reason, "sdch: pass through");
+        not_encoded(&ctx, &mut parts);
+        return passthrough(&ctx, parts, body);
+    }
+    // Rule 13: every variant of an eligible resource, encoded or not, varies with both.
+    add_vary(&mut parts.headers);
+    let usable = ctx.http11.then(|| advertised(&ctx, config)).flatten();
+    let Some(served) = usable.filter(|_| ctx.accepts_sdch) else {
+        if usable.is_none()
+            && ctx.accepts_sdch
+            && ctx.http11
+            && let Some(advert) = suggestion(&ctx, config)
+        {
+            parts.headers.insert(GET_DICTIONARY.clone(), advert.clone());
+        }
+        tracing::debug!(path = ctx.path, avail = ctx.avail_present, "sdch: identity, no usable dictionary");
+        not_encoded(&ctx, &mut parts);
+        return passthrough(&ctx, parts, body);
+    };
+    let collected = match Limited::new(body, config.max_body as usize).collect().await {
+        Ok(c) => c,
+        // The inner body broke: the client must see the failure.
+        Err(e) => {
+            tracing::debug!(path = ctx.path, error = %e, "sdch: inner body failed");
+            // Keep the announced length, so that even an HTTP/1.0 client sees the abort as a
+            // short body rather than a complete one.
+            if let Some(len) = len {
+                set_length(&mut parts.headers, len as usize);
+            }
+            return Response::from_parts(parts, SdchBody::failed(e));
+        }
+    };
+    let trailers = collected.trailers().cloned();
+    let identity = collected.to_bytes();
+    let gzip = config.gzip && ctx.accepts_gzip;
+    let Some((encoded, coding)) = encode(served.dictionary.clone(), identity.clone(), gzip, config.clone()).await
+    else {
+        tracing::debug!(path = ctx.path, bytes = identity.len(), "sdch: declined, no smaller than the body");
+        not_encoded(&ctx, &mut parts);
+        set_length(&mut parts.headers, identity.len());
+        let body = if ctx.head { SdchBody::empty() } else { SdchBody::full(identity, trailers) };
+        return Response::from_parts(parts, body);
+    };
+    tracing::debug!(
+        path = ctx.path,
+        dictionary = %served.dictionary.client_id(),
+        coding,
+        bytes = identity.len(),
+        encoded = encoded.len(),
+        "sdch: encoded"
+    );
+    let headers = &mut parts.headers;
+    headers.insert(CONTENT_ENCODING, HeaderValue::from_static(coding));
+    set_length(headers, encoded.len());
+    // Ranges of the encoded body are not served, and digests describe other bytes.
+    headers.remove(ACCEPT_RANGES);
+    for name in ["content-md5", "digest", "content-digest", "repr-digest"] {
+        headers.remove(name);
+    }
+    make_private(headers);
+    weaken_etag(headers);
+    let body = if ctx.head { SdchBody::empty() } else { SdchBody::full(encoded, trailers) };
+    Response::from_parts(parts, body)
+}
+
+/// Rule 14: a request that advertised dictionaries gets `X-Sdch-Encode: 0` on a response the
+/// layer did not encode. Not on a 304, whose headers update a stored response that may well
+/// be encoded.
+fn not_encoded(ctx: &RequestContext, parts: &mut http::response::Parts) {
+    if ctx.avail_present && parts.status != StatusCode::NOT_MODIFIED {
+        parts.headers.insert(X_SDCH_ENCODE.clone(), HeaderValue::from_static("0"));
+    }
+}
+
+fn passthrough<B: Body>(ctx: &RequestContext, mut parts: http::response::Parts, body: B) -> Response<SdchBody<B>> {
+    if ctx.head {
+        // The body is dropped; its length is still the GET's.
+        if let Some(exact) = body.size_hint().exact()
+            && !parts.headers.contains_key(CONTENT_LENGTH)
+        {
+            set_length(&mut parts.headers, exact as usize);
+        }
+        return Response::from_parts(parts, SdchBody::empty());
+    }
+    Response::from_parts(parts, SdchBody::passthrough(body))
+}
+
+/// SDCH of `identity`, then gzip when asked for and smaller, or `None` when the result would
+/// not be smaller than `identity`. Runs on tokio's blocking pool when there is one.
+async fn encode(
+    dictionary: super::SdchDictionary,
+    identity: Bytes,
+    gzip: bool,
+    config: Arc<Config>,
+) -> Option<(Bytes, &'static str)> {
+    let encoder = SdchEncoder::new().level(config.level).checksum(config.checksum);
+    let work = move || {
+        let sdch = encoder.encode(&dictionary, &identity);
+        let (out, coding) = match gzip.then(|| gzip_bytes(&sdch)).flatten() {
+            Some(gz) if gz.len() < sdch.len() => (gz, "sdch, gzip"),
+            _ => (sdch, "sdch"),
+        };
+        (out.len() < identity.len()).then(|| (Bytes::from(out), coding))
+    };
+    // Bounded concurrency: each encode holds a core for up to max_body of work.
+    let _permit = config.encoders.clone().acquire_owned().await.ok();
+    match tokio::runtime::Handle::try_current() {
+        Ok(handle) => handle.spawn_blocking(work).await.ok().flatten(),
+        Err(_) => work(),
+    }
+}
+
+fn gzip_bytes(data: &[u8]) -> Option<Vec<u8>> {
+    use std::io::Write;
+    let mut e = flate2::write::GzEncoder::new(Vec::new(), flate2::Compression::default());
+    e.write_all(data).ok()?;
+    e.finish().ok()
+}
+
+/// The elements of every field line of `name`, split on commas outside quoted strings.
+fn elements<'h>(headers: &'h HeaderMap, name: &HeaderName) -> impl Iterator<Item = &'h [u8]> {
+    headers.get_all(name).into_iter().flat_map(|v| split_list(v.as_bytes())).filter(|e| !e.is_empty())
+}
+
+fn split_list(value: &[u8]) -> impl Iterator<Item = &[u8]> {
+    let mut in_quotes = false;
+    let mut escaped = false;
+    value
+        .split(move |&b| {
+            if escaped {
+                escaped = false;
+            } else if in_quotes && b == b'\\' {
+                escaped = true;
+            } else if b == b'"' {
+                in_quotes = !in_quotes;
+            } else if b == b',' && !in_quotes {
+                return true;
+            }
+            false
+        })
+        .map(<[u8]>::trim_ascii)
+}
+
+/// The directive or token name of a list element: up to `=` or `;`.
+fn element_name(element: &[u8]) -> &[u8] {
+    let end = element.iter().position(|&b| b == b'=' || b == b';').unwrap_or(element.len());
+    element[..end].trim_ascii()
+}
+
+fn has_token(headers: &HeaderMap, name: &HeaderName, token: &str) -> bool {
+    elements(headers, name).any(|e| element_name(e).eq_ignore_ascii_case(token.as_bytes()))
+}
+
+/// Appends `Accept-Encoding, Avail-Dictionary` to Vary unless already listed (or `*`).
+fn add_vary(headers: &mut HeaderMap) {
+    if has_token(headers, &VARY, "*") {
+        return;
+    }
+    let missing: Vec<&str> =
+        ["Accept-Encoding", "Avail-Dictionary"].into_iter().filter(|t| !has_token(headers, &VARY, t)).collect();
+    if let Ok(v) = HeaderValue::from_str(&missing.join(", "))
+        && !missing.is_empty()
+    {
+        headers.append(VARY, v);
+    }
+}
+
+/// Rule 13 and 20: an SDCH body only suits clients holding the dictionary, so shared caches
+/// must not store it: `private` is added and `public` dropped; the other directives stay.
+fn make_private(headers: &mut HeaderMap) {
+    let mut directives: Vec<&[u8]> = Vec::new();
+    let mut private = false;
+    for e in elements(headers, &CACHE_CONTROL) {
+        let name = element_name(e);
+        if name.eq_ignore_ascii_case(b"public") {
+            continue;
+        }
+        private |= name.eq_ignore_ascii_case(b"private");
+        directives.push(e);
+    }
+    let mut value = directives.join(&b", "[..]);
+    if !private {
+        if !value.is_empty() {
+            value.extend_from_slice(b", ");
+        }
+        value.extend_from_slice(b"private");
+    }
+    // Rebuilt from bytes of valid header values and ASCII, so always valid; `private` alone
+    // otherwise.
+    let value = HeaderValue::from_bytes(&value).unwrap_or(HeaderValue::from_static("private"));
+    headers.insert(CACHE_CONTROL, value);
+}
+
+/// A strong ETag becomes weak (the encoded body is not byte-identical to the identity one);
+/// a weak one stays; a malformed one is removed rather than left to name two representations.
+fn weaken_etag(headers: &mut HeaderMap) {
+    let Some(value) = headers.get(ETAG) else { return };
+    let weakened = match EntityTag::parse(value.as_bytes().trim_ascii()) {
+        Some(tag) if tag.is_weak() => return,
+        Some(tag) => HeaderValue::from_bytes(&[&b"W/\""[..], tag.opaque(), b"\""].concat()).ok(),
+        None => None,
+    };
+    match weakened {
+        Some(v) => {
+            headers.insert(ETAG, v);
+        }
+        None => {
+            headers.remove(ETAG);
+        }
+    }
+}
+
+/// Sets Content-Length for a body the layer built; a Transfer-Encoding left from the inner
+/// response would contradict it (hyper refuses to send such a head).
+fn set_length(headers: &mut HeaderMap, len: usize) {
+    headers.remove(TRANSFER_ENCODING);
+    headers.insert(CONTENT_LENGTH, HeaderValue::from(len));
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn headers(pairs: &[(&'static str, &'static str)]) -> HeaderMap {
+        let mut h = HeaderMap::new();
+        for (n, v) in pairs {
+            h.append(*n, HeaderValue::from_static(v));
+        }
+        h
+    }
+
+    #[test]
+    fn private_is_added_public_dropped_the_rest_kept() {
+        let mut h = headers(&[("cache-control", "public, max-age=60"), ("cache-control", "no-cache=\"a, public\"")]);
+        make_private(&mut h);
+        assert_eq!(h[CACHE_CONTROL], "max-age=60, no-cache=\"a, public\", private");
+        let mut h = headers(&[("cache-control", "Private, max-age=5")]);
+        make_private(&mut h);
+        assert_eq!(h[CACHE_CONTROL], "Private, max-age=5");
+        let mut h = HeaderMap::new();
+        make_private(&mut h);
+        assert_eq!(h[CACHE_CONTROL], "private");
+    }
+
+    #[test]
+    fn etags_turn_weak_once() {
+        let mut h = headers(&[("etag", "\"v1\"")]);
+        weaken_etag(&mut h);
+        assert_eq!(h[ETAG], "W/\"v1\"");
+        weaken_etag(&mut h);
+        assert_eq!(h[ETAG], "W/\"v1\"");
+        let mut h = headers(&[("etag", "unquoted")]);
+        weaken_etag(&mut h);
+        assert!(!h.contains_key(ETAG));
+    }
+
+    #[test]
+    fn vary_is_appended_once_case_insensitively() {
+        let mut h = headers(&[("vary", "accept-encoding")]);
+        add_vary(&mut h);
+        add_vary(&mut h);
+        let all: Vec<_> = h.get_all(VARY).iter().map(|v| v.to_str().unwrap().to_owned()).collect();
+        assert_eq!(all, ["accept-encoding", "Avail-Dictionary"]);
+        let mut h = headers(&[("vary", "*")]);
+        add_vary(&mut h);
+        assert_eq!(h.get_all(VARY).iter().count(), 1);
+    }
+
+    #[test]
+    fn no_transform_is_a_token_not_a_substring() {
+        assert!(has_token(&headers(&[("cache-control", "max-age=5, No-Transform")]), &CACHE_CONTROL, "no-transform"));
+        assert!(!has_token(
+            &headers(&[("cache-control", "x-no-transform, a=\"no-transform\"")]),
+            &CACHE_CONTROL,
+            "no-transform"
+        ));
+    }
+
+    #[test]
+    fn authority_prefers_the_uri_and_defaults_the_port_by_scheme() {
+        let parts = |uri: &str, host: Option<&'static str>| {
+            let mut b = http::Request::get(uri);
+            if let Some(h) = host {
+                b = b.header(HOST, h);
+            }
+            b.body(()).unwrap().into_parts().0
+        };
+        assert_eq!(authority(&parts("/", Some("Example.com:8080")), 80), Some(("Example.com".into(), 8080)));
+        assert_eq!(authority(&parts("/", Some("example.com")), 443), Some(("example.com".into(), 443)));
+        assert_eq!(
+            authority(&parts("https://example.org/x", Some("example.com")), 80),
+            Some(("example.org".into(), 443))
+        );
+        assert_eq!(authority(&parts("http://example.org/x", None), 443), Some(("example.org".into(), 80)));
+        assert_eq!(authority(&parts("/", Some("[::1]:81")), 80), Some(("[::1]".into(), 81)));
+        assert_eq!(authority(&parts("/", Some("bad host")), 80), None);
+        assert_eq!(authority(&parts("/", None), 80), None);
+    }
+}
