@@ -1,0 +1,614 @@
+//! SDCH on the wire: a hyper server with `SdchLayer` on a loopback port, requests written as
+//! raw bytes, responses parsed from the socket.
+//!
+//! Every SDCH body is decoded by xdelta3, which nobody here wrote, and compared byte for byte
+//! with the body a plain GET returns. xdelta3 reads RFC 3284 only and refuses open-vcdiff's
+//! `S` version byte ("VCDIFF input version > 0 is not supported"), so a checksummed body is
+//! first rewritten into RFC 3284 by [`strip_open_vcdiff_checksums`], which moves no
+//! instruction and no data byte: it clears the version byte and each window's checksum bit,
+//! drops the checksum varint and shortens the window's length field. Each checksum taken
+//! out is then checked against an Adler-32 (seeded with 0, as open-vcdiff calls zlib)
+//! computed here over the window's share of xdelta3's output.
+
+use bytes::Bytes;
+use http::{Request, Response, StatusCode};
+use http_body_util::Full;
+use hyper::body::Incoming;
+use hyper_util::rt::TokioIo;
+use hyper_util::service::TowerToHyperService;
+use std::convert::Infallible;
+use std::io::Read;
+use tokio::io::{AsyncReadExt, AsyncWriteExt};
+use tokio::net::{TcpListener, TcpStream};
+use tower::ServiceBuilder;
+use tower_delta::dictionary::sdch::{SdchDictionary, SdchLayer};
+
+mod common;
+use common::{Wire, lcg_bytes, xdelta3_apply};
+
+const VARY: &str = "Accept-Encoding, Avail-Dictionary";
+
+fn payload(tag: &str) -> Vec<u8> {
+    let mut s =
+        format!("<!DOCTYPE html>\n<html><head><meta charset=\"utf-8\"><title>{tag} models</title></head><body>\n");
+    for i in 0..60 {
+        s.push_str(&format!("<li class=\"model\"><a href=\"/m/model/{i}\">Model number {i}</a></li>\n"));
+    }
+    s.into_bytes()
+}
+
+/// A page sharing most of its text with dictionary A, plus 2000 random lowercase letters:
+/// nothing to copy there, but gzip still shrinks them, so `sdch, gzip` beats `sdch`.
+fn page() -> Vec<u8> {
+    let mut body = payload("A");
+    body.splice(200..200, b"<p>Today's featured model: the Stanford bunny.</p>".iter().copied());
+    body.extend(lcg_bytes(9, 2000).into_iter().map(|b| b'a' + b % 26));
+    body.extend_from_slice(b"\n</body></html>\n");
+    body
+}
+
+/// Domain example.com, Path /m: used on example.com and its subdomains under /m.
+fn dict_a() -> SdchDictionary {
+    SdchDictionary::builder("example.com").path("/m").max_age(86400).payload(payload("A")).build().unwrap()
+}
+
+/// Domain .example.org, Port 8080, no Path, no Max-Age.
+fn dict_b() -> SdchDictionary {
+    SdchDictionary::builder(".example.org").port(8080).payload(payload("B")).build().unwrap()
+}
+
+/// Domain example.com, Path /m/deep: more specific than A.
+fn dict_c() -> SdchDictionary {
+    SdchDictionary::builder("example.com").path("/m/deep").payload(payload("C")).build().unwrap()
+}
+
+fn layer() -> SdchLayer {
+    SdchLayer::new().dictionary("/dict/a", dict_a()).dictionary("/dict/b", dict_b()).dictionary("dict/c", dict_c())
+}
+
+async fn origin(req: Request<Incoming>) -> Result<Response<Full<Bytes>>, Infallible> {
+    let mut response = Response::new(Full::new(Bytes::from(page())));
+    let headers = response.headers_mut();
+    match req.uri().path() {
+        "/m/page" | "/m/deep/page" | "/other/page" | "/mobile" => {
+            headers.insert("etag", "\"p1\"".parse().unwrap());
+        }
+        "/m/tiny" => *response.body_mut() = Full::new(Bytes::from_static(b"tiny")),
+        "/m/no-transform" => {
+            headers.insert("cache-control", "max-age=5, no-transform".parse().unwrap());
+        }
+        "/m/cached" => {
+            headers.insert("cache-control", "public, max-age=60".parse().unwrap());
+            headers.insert("etag", "\"v1\"".parse().unwrap());
+        }
+        "/m/gzipped" => {
+            use std::io::Write;
+            let mut e = flate2::write::GzEncoder::new(Vec::new(), flate2::Compression::default());
+            e.write_all(&page()).unwrap();
+            headers.insert("content-encoding", "gzip".parse().unwrap());
+            *response.body_mut() = Full::new(Bytes::from(e.finish().unwrap()));
+        }
+        // An origin that honours one byte range.
+        "/m/range" if req.headers().contains_key("range") => {
+            let total = page().len();
+            headers.insert("content-range", format!("bytes 0-9/{total}").parse().unwrap());
+            *response.status_mut() = StatusCode::PARTIAL_CONTENT;
+            *response.body_mut() = Full::new(Bytes::from(page()[..10].to_vec()));
+        }
+        "/m/range" => {}
+        _ => {
+            *response.status_mut() = StatusCode::NOT_FOUND;
+            *response.body_mut() = Full::new(Bytes::from_static(b"not found"));
+        }
+    }
+    Ok(response)
+}
+
+async fn start(layer: SdchLayer) -> std::net::SocketAddr {
+    let listener = TcpListener::bind("127.0.0.1:0").await.unwrap();
+    let addr = listener.local_addr().unwrap();
+    let svc = ServiceBuilder::new().layer(layer).service(tower::service_fn(origin));
+    tokio::spawn(async move {
+        loop {
+            let Ok((stream, _)) = listener.accept().await else { continue };
+            let svc = TowerToHyperService::new(svc.clone());
+            tokio::spawn(async move {
+                let _ = hyper::server::conn::http1::Builder::new().serve_connection(TokioIo::new(stream), svc).await;
+            });
+        }
+    });
+    addr
+}
+
+/// Sends `head` (request line and headers, without the final blank line) and reads the
+/// response until the server closes the connection.
+async fn raw(addr: std::net::SocketAddr, head: &str) -> Wire {
+    raw_bytes(addr, head.as_bytes()).await
+}
+
+async fn raw_bytes(addr: std::net::SocketAddr, head: &[u8]) -> Wire {
+    let mut stream = TcpStream::connect(addr).await.unwrap();
+    stream.write_all(head).await.unwrap();
+    stream.write_all(b"\r\nConnection: close\r\n\r\n").await.unwrap();
+    let mut bytes = Vec::new();
+    stream.read_to_end(&mut bytes).await.unwrap();
+    Wire::parse(&bytes)
+}
+
+/// `METHOD path HTTP/1.1` with a Host and the given header lines.
+fn req(method: &str, path: &str, host: &str, extra: &[&str]) -> String {
+    let mut s = format!("{method} {path} HTTP/1.1\r\nHost: {host}");
+    for h in extra {
+        s.push_str("\r\n");
+        s.push_str(h);
+    }
+    s
+}
+
+fn avail(dict: &SdchDictionary) -> String {
+    format!("Avail-Dictionary: {}", dict.client_id())
+}
+
+fn vary(w: &Wire) -> String {
+    w.all("vary").join(", ")
+}
+
+fn gunzip(data: &[u8]) -> Vec<u8> {
+    let mut out = Vec::new();
+    flate2::read::GzDecoder::new(data).read_to_end(&mut out).unwrap();
+    out
+}
+
+fn read_varint(data: &[u8], pos: &mut usize) -> u64 {
+    let mut v = 0u64;
+    loop {
+        let b = data[*pos];
+        *pos += 1;
+        v = (v << 7) | u64::from(b & 0x7f);
+        if b & 0x80 == 0 {
+            return v;
+        }
+    }
+}
+
+fn write_varint(out: &mut Vec<u8>, mut v: u64) {
+    let mut groups = vec![(v & 0x7f) as u8];
+    v >>= 7;
+    while v > 0 {
+        groups.push((v & 0x7f) as u8 | 0x80);
+        v >>= 7;
+    }
+    out.extend(groups.iter().rev());
+}
+
+/// One window as the rewrite saw it.
+struct Window {
+    target_len: usize,
+    checksum: Option<u32>,
+}
+
+/// The RFC 3284 form of a VCDIFF file, and its windows. Fails the test on a VCD_TARGET window
+/// (rule 17), on header extras, and on windows that are interleaved (which only the `S`
+/// version allows, and which xdelta3 would misread).
+fn strip_open_vcdiff_checksums(vcdiff: &[u8]) -> (Vec<u8>, Vec<Window>) {
+    assert_eq!(&vcdiff[..3], b"\xd6\xc3\xc4", "VCDIFF magic");
+    let open_vcdiff = match vcdiff[3] {
+        0 => false,
+        b'S' => true,
+        v => panic!("version byte {v:#x}"),
+    };
+    assert_eq!(vcdiff[4], 0, "no secondary compressor, code table or application header");
+    let mut out = vec![0xd6, 0xc3, 0xc4, 0, 0];
+    let mut windows = Vec::new();
+    let mut pos = 5;
+    while pos < vcdiff.len() {
+        let indicator = vcdiff[pos];
+        pos += 1;
+        assert_eq!(indicator & 0x02, 0, "a VCD_TARGET window");
+        assert_eq!(indicator & !0x07, 0, "unknown window indicator bits");
+        let segment_start = pos;
+        if indicator & 0x01 != 0 {
+            read_varint(vcdiff, &mut pos);
+            read_varint(vcdiff, &mut pos);
+        }
+        let segment = &vcdiff[segment_start..pos];
+        let delta_len = read_varint(vcdiff, &mut pos) as usize;
+        let delta = &vcdiff[pos..pos + delta_len];
+        pos += delta_len;
+
+        let mut p = 0;
+        let target_len = read_varint(delta, &mut p) as usize;
+        p += 1; // Delta_Indicator
+        let data_len = read_varint(delta, &mut p);
+        let inst_len = read_varint(delta, &mut p);
+        let addr_len = read_varint(delta, &mut p);
+        assert!(data_len + addr_len > 0 || inst_len == 0, "interleaved sections");
+        let lengths_end = p;
+        let checksum = (open_vcdiff && indicator & 0x04 != 0).then(|| read_varint(delta, &mut p) as u32);
+        let sections = &delta[p..];
+        assert_eq!(sections.len() as u64, data_len + inst_len + addr_len, "section lengths");
+
+        let mut rewritten = delta[..lengths_end].to_vec();
+        rewritten.extend_from_slice(sections);
+        out.push(if open_vcdiff { indicator & !0x04 } else { indicator });
+        out.extend_from_slice(segment);
+        write_varint(&mut out, rewritten.len() as u64);
+        out.extend_from_slice(&rewritten);
+        windows.push(Window { target_len, checksum });
+    }
+    (out, windows)
+}
+
+/// zlib's `adler32(0, data)`: Adler-32 with both sums starting at 0.
+fn adler32_seeded_zero(data: &[u8]) -> u32 {
+    let (mut a, mut b) = (0u32, 0u32);
+    for &byte in data {
+        a = (a + u32::from(byte)) % 65521;
+        b = (b + a) % 65521;
+    }
+    (b << 16) | a
+}
+
+/// Decodes an SDCH body made with `dict` by xdelta3 (see the module comment), checking the
+/// 9-byte header and every open-vcdiff checksum on the way.
+fn xdelta3_sdch(dict: &SdchDictionary, body: &[u8]) -> Vec<u8> {
+    assert_eq!(&body[..8], dict.server_id().as_bytes(), "the body names the dictionary by server id");
+    assert_eq!(body[8], 0, "NUL after the server id");
+    let vcdiff = &body[9..];
+    let (plain, windows) = strip_open_vcdiff_checksums(vcdiff);
+    if vcdiff[3] == 0 {
+        assert_eq!(plain, vcdiff, "an RFC 3284 body is decoded as sent");
+    }
+    let out = xdelta3_apply(dict.payload(), &plain);
+    let mut at = 0;
+    for w in &windows {
+        if vcdiff[3] == b'S' {
+            let expected = w.checksum.expect("every window of an 'S' body has a checksum");
+            assert_eq!(adler32_seeded_zero(&out[at..at + w.target_len]), expected, "open-vcdiff checksum");
+        }
+        at += w.target_len;
+    }
+    assert_eq!(at, out.len());
+    out
+}
+
+/// The identity body, from a plain GET.
+async fn identity(addr: std::net::SocketAddr, path: &str) -> Vec<u8> {
+    let w = raw(addr, &req("GET", path, "example.com", &[])).await;
+    assert_eq!(w.status, 200);
+    assert_eq!(w.header("content-encoding"), None);
+    w.body
+}
+
+#[tokio::test]
+async fn an_advertised_dictionary_in_scope_encodes_and_xdelta3_decodes_the_body() {
+    let addr = start(layer()).await;
+    let plain = identity(addr, "/m/page").await;
+    assert_eq!(plain, page());
+    let w = raw(addr, &req("GET", "/m/page", "example.com", &["Accept-Encoding: sdch", &avail(&dict_a())])).await;
+    assert_eq!(w.status, 200);
+    assert_eq!(w.header("content-encoding"), Some("sdch"));
+    assert_eq!(w.header("content-length"), Some(w.body.len().to_string().as_str()));
+    assert!(w.body.len() < plain.len() / 2, "{} of {} bytes", w.body.len(), plain.len());
+    assert_eq!(vary(&w), VARY);
+    assert_eq!(w.header("cache-control"), Some("private"));
+    assert_eq!(w.header("etag"), Some("W/\"p1\""));
+    assert_eq!(w.header("x-sdch-encode"), None);
+    assert_eq!(w.header("get-dictionary"), None);
+    assert_eq!(w.body[9 + 3], b'S', "open-vcdiff's checksummed dialect");
+    assert_eq!(xdelta3_sdch(&dict_a(), &w.body), plain);
+}
+
+#[tokio::test]
+async fn gzip_is_applied_after_sdch_when_accepted() {
+    let addr = start(layer()).await;
+    let plain = identity(addr, "/m/page").await;
+    for ae in ["Accept-Encoding: gzip, sdch", "Accept-Encoding: sdch, *;q=0.5"] {
+        let w = raw(addr, &req("GET", "/m/page", "example.com", &[ae, &avail(&dict_a())])).await;
+        assert_eq!(w.header("content-encoding"), Some("sdch, gzip"), "{ae}");
+        assert_eq!(w.header("content-length"), Some(w.body.len().to_string().as_str()));
+        let sdch = gunzip(&w.body);
+        assert!(w.body.len() < sdch.len());
+        assert_eq!(xdelta3_sdch(&dict_a(), &sdch), plain);
+    }
+    let w =
+        raw(addr, &req("GET", "/m/page", "example.com", &["Accept-Encoding: sdch, gzip;q=0", &avail(&dict_a())])).await;
+    assert_eq!(w.header("content-encoding"), Some("sdch"));
+    assert_eq!(xdelta3_sdch(&dict_a(), &w.body), plain);
+}
+
+#[tokio::test]
+async fn sdch_with_q_0_is_a_refusal() {
+    let addr = start(layer()).await;
+    let plain = identity(addr, "/m/page").await;
+    let w =
+        raw(addr, &req("GET", "/m/page", "example.com", &["Accept-Encoding: gzip, SDCH;q=0", &avail(&dict_a())])).await;
+    assert_eq!(w.header("content-encoding"), None);
+    assert_eq!(w.header("x-sdch-encode"), Some("0"));
+    assert_eq!(w.header("get-dictionary"), None);
+    assert_eq!(vary(&w), VARY);
+    assert_eq!(w.body, plain);
+}
+
+#[tokio::test]
+async fn a_wildcard_does_not_enable_sdch() {
+    let addr = start(layer()).await;
+    let plain = identity(addr, "/m/page").await;
+    let w = raw(addr, &req("GET", "/m/page", "example.com", &["Accept-Encoding: *", &avail(&dict_a())])).await;
+    assert_eq!(w.header("content-encoding"), None);
+    assert_eq!(w.header("x-sdch-encode"), Some("0"));
+    assert_eq!(w.body, plain);
+    let w = raw(addr, &req("GET", "/m/page", "example.com", &["Accept-Encoding: *"])).await;
+    assert_eq!(w.header("get-dictionary"), None);
+    assert_eq!(w.header("x-sdch-encode"), None);
+    // Nor does a substring.
+    let w = raw(addr, &req("GET", "/m/page", "example.com", &["Accept-Encoding: xsdch, sdch-old", &avail(&dict_a())]))
+        .await;
+    assert_eq!(w.header("content-encoding"), None);
+}
+
+#[tokio::test]
+async fn an_unknown_id_gets_identity_x_sdch_encode_and_get_dictionary() {
+    let addr = start(layer()).await;
+    let plain = identity(addr, "/m/page").await;
+    let w = raw(addr, &req("GET", "/m/page", "example.com", &["Accept-Encoding: sdch", "Avail-Dictionary: AAAAAAAA"]))
+        .await;
+    assert_eq!(w.status, 200);
+    assert_eq!(w.header("content-encoding"), None);
+    assert_eq!(w.header("x-sdch-encode"), Some("0"));
+    assert_eq!(w.all("get-dictionary"), ["/dict/a"]);
+    assert_eq!(w.header("etag"), Some("\"p1\""), "the identity representation keeps its strong tag");
+    assert_eq!(w.body, plain);
+}
+
+#[tokio::test]
+async fn several_ids_over_several_lines_with_garbage_pick_the_usable_one() {
+    let addr = start(layer()).await;
+    let plain = identity(addr, "/m/page").await;
+    let a = dict_a().client_id().to_string();
+    let b = dict_b().client_id().to_string();
+    let lines = [
+        "Accept-Encoding: sdch".to_owned(),
+        format!("Avail-Dictionary: nonsense, !!!!!!!!, waytoolongforanid, {b}"),
+        format!("Avail-Dictionary: AAAAAAAA ,, \"{a}\",  {a} "),
+    ];
+    let lines: Vec<&str> = lines.iter().map(String::as_str).collect();
+    let w = raw(addr, &req("GET", "/m/page", "example.com", &lines)).await;
+    // B is listed first but its Domain does not cover example.com: A is used.
+    assert_eq!(w.header("content-encoding"), Some("sdch"));
+    assert_eq!(xdelta3_sdch(&dict_a(), &w.body), plain);
+}
+
+#[tokio::test]
+async fn requests_outside_a_dictionarys_scope_are_not_encoded_with_it() {
+    let addr = start(layer()).await;
+    let plain = identity(addr, "/m/page").await;
+    let sdch = "Accept-Encoding: sdch";
+    let cases = [
+        ("/other/page", "example.com", dict_a(), "path outside Path"),
+        ("/mobile", "example.com", dict_a(), "Path is a prefix but not at a / boundary"),
+        ("/m/page", "example.net", dict_a(), "another domain"),
+        ("/m/page", "notexample.com", dict_a(), "a suffix without a dot boundary"),
+        ("/m/page", "www.example.org:9090", dict_b(), "port not listed"),
+        ("/m/page", "www.example.org", dict_b(), "default port 80 not listed"),
+        ("/m/page", "example.org:8080", dict_b(), ".example.org does not match example.org itself"),
+    ];
+    for (path, host, dict, why) in cases {
+        let w = raw(addr, &req("GET", path, host, &[sdch, &avail(&dict)])).await;
+        assert_eq!(w.header("content-encoding"), None, "{why}");
+        assert_eq!(w.header("x-sdch-encode"), Some("0"), "{why}");
+        assert_eq!(w.header("get-dictionary"), None, "{why}: no dictionary covers it");
+        assert_eq!(w.body, plain, "{why}");
+    }
+    // In scope: a subdomain for A (use needs only a domain match), the listed port for B.
+    for (host, dict) in [("www.example.com", dict_a()), ("WWW.Example.ORG:8080", dict_b())] {
+        let w = raw(addr, &req("GET", "/m/page", host, &[sdch, &avail(&dict)])).await;
+        assert_eq!(w.header("content-encoding"), Some("sdch"), "{host}");
+        assert_eq!(xdelta3_sdch(&dict, &w.body), plain, "{host}");
+    }
+}
+
+#[tokio::test]
+async fn get_dictionary_names_one_dictionary_the_client_would_store() {
+    let addr = start(layer()).await;
+    let sdch = ["Accept-Encoding: sdch, gzip"];
+    let cases = [
+        ("/m/page", "example.com", Some("/dict/a")),
+        ("/m/deep/page", "example.com", Some("/dict/c")),
+        ("/m/page", "www.example.org:8080", Some("/dict/b")),
+        // A covers www.example.com, but a client would not store A fetched from there
+        // (Domain example.com, host www. + example.com: a dot in the prefix).
+        ("/m/page", "www.example.com", None),
+        ("/other/page", "example.com", None),
+    ];
+    for (path, host, expected) in cases {
+        let w = raw(addr, &req("GET", path, host, &sdch)).await;
+        let expected: Vec<&str> = expected.into_iter().collect();
+        assert_eq!(w.all("get-dictionary"), expected, "{host}{path}");
+        assert_eq!(w.header("x-sdch-encode"), None, "no Avail-Dictionary, nothing to explain");
+        assert_eq!(w.header("content-encoding"), None);
+    }
+    let w = raw(addr, &req("GET", "/m/page", "example.com", &["Accept-Encoding: gzip"])).await;
+    assert_eq!(w.header("get-dictionary"), None, "only clients accepting sdch are pointed to dictionaries");
+    let w = raw(addr, &req("GET", "/m/tiny", "example.com", &["Accept-Encoding: sdch", &avail(&dict_a())])).await;
+    assert_eq!(w.header("get-dictionary"), None, "the client advertised a usable dictionary already");
+}
+
+#[tokio::test]
+async fn head_gets_the_headers_get_would() {
+    let addr = start(layer()).await;
+    let cases: [&[&str]; 3] =
+        [&["Accept-Encoding: sdch", &avail(&dict_a())], &["Accept-Encoding: sdch", "Avail-Dictionary: AAAAAAAA"], &[]];
+    for extra in cases {
+        let get = raw(addr, &req("GET", "/m/page", "example.com", extra)).await;
+        let head = raw(addr, &req("HEAD", "/m/page", "example.com", extra)).await;
+        assert_eq!(head.status, get.status);
+        assert!(head.body.is_empty());
+        let mut get_headers = get.headers.clone();
+        let mut head_headers = head.headers.clone();
+        for headers in [&mut get_headers, &mut head_headers] {
+            headers.retain(|(n, _)| !n.eq_ignore_ascii_case("date"));
+            headers.sort();
+        }
+        assert_eq!(head_headers, get_headers, "{extra:?}");
+    }
+}
+
+#[tokio::test]
+async fn ranges_no_transform_and_coded_responses_pass_through() {
+    let addr = start(layer()).await;
+    let sdch = "Accept-Encoding: sdch, gzip";
+    let w = raw(addr, &req("GET", "/m/range", "example.com", &[sdch, &avail(&dict_a()), "Range: bytes=0-9"])).await;
+    assert_eq!(w.status, 206);
+    assert_eq!(w.header("content-range"), Some(format!("bytes 0-9/{}", page().len()).as_str()));
+    assert_eq!(w.body, page()[..10]);
+    assert_eq!(w.header("content-encoding"), None);
+    assert_eq!(w.header("x-sdch-encode"), Some("0"));
+    assert_eq!(w.header("vary"), None, "not an eligible response");
+
+    let w = raw(addr, &req("GET", "/m/no-transform", "example.com", &[sdch, &avail(&dict_a())])).await;
+    assert_eq!(w.header("content-encoding"), None);
+    assert_eq!(w.header("cache-control"), Some("max-age=5, no-transform"));
+    assert_eq!(w.header("x-sdch-encode"), Some("0"));
+    assert_eq!(w.body, page());
+
+    let w = raw(addr, &req("GET", "/m/gzipped", "example.com", &[sdch, &avail(&dict_a())])).await;
+    assert_eq!(w.header("content-encoding"), Some("gzip"));
+    assert_eq!(gunzip(&w.body), page());
+    assert_eq!(w.header("x-sdch-encode"), Some("0"));
+
+    let w = raw(addr, &req("POST", "/m/page", "example.com", &[sdch, &avail(&dict_a()), "Content-Length: 0"])).await;
+    assert_eq!(w.header("content-encoding"), None);
+    assert_eq!(w.header("x-sdch-encode"), Some("0"));
+}
+
+#[tokio::test]
+async fn the_layer_serves_its_dictionaries() {
+    let addr = start(layer()).await;
+    let w = raw(addr, &req("GET", "/dict/a", "example.com", &[])).await;
+    assert_eq!(w.status, 200);
+    assert_eq!(w.body, dict_a().file());
+    assert_eq!(w.header("content-type"), Some("application/x-sdch-dictionary"));
+    assert_eq!(w.header("cache-control"), Some("max-age=86400"));
+    assert_eq!(w.header("content-length"), Some(dict_a().file().len().to_string().as_str()));
+    let etag = w.header("etag").unwrap().to_owned();
+    assert!(etag.starts_with('"') && etag.ends_with('"') && etag.len() == 18, "a strong tag: {etag}");
+    // A client that stores what it fetched advertises the same id.
+    assert_eq!(SdchDictionary::parse(w.body.clone()).unwrap().client_id(), dict_a().client_id());
+
+    let w = raw(addr, &req("GET", "/dict/b", "www.example.org:8080", &[])).await;
+    assert_eq!(w.body, dict_b().file());
+    assert_eq!(w.header("cache-control"), Some("max-age=2592000"), "no Max-Age: Chromium's 30 days");
+    assert_ne!(w.header("etag"), Some(etag.as_str()));
+    let w = raw(addr, &req("GET", "/dict/c", "example.com", &[])).await;
+    assert_eq!(w.body, dict_c().file(), "a path configured without its leading slash");
+
+    let head = raw(addr, &req("HEAD", "/dict/a", "example.com", &[])).await;
+    assert_eq!(head.status, 200);
+    assert!(head.body.is_empty());
+    assert_eq!(head.header("content-length"), Some(dict_a().file().len().to_string().as_str()));
+    assert_eq!(head.header("etag"), Some(etag.as_str()));
+
+    let inm = format!("If-None-Match: W/{etag}");
+    let w = raw(addr, &req("GET", "/dict/a", "example.com", &[&inm])).await;
+    assert_eq!(w.status, 304);
+    assert_eq!(w.header("etag"), Some(etag.as_str()));
+    assert!(w.body.is_empty());
+
+    let w = raw(addr, &req("POST", "/dict/a", "example.com", &["Content-Length: 0"])).await;
+    assert_eq!(w.status, 405);
+    assert_eq!(w.header("allow"), Some("GET, HEAD"));
+
+    // The file itself is never SDCH-encoded, and says so to a client that advertised one.
+    let w = raw(addr, &req("GET", "/dict/a", "example.com", &["Accept-Encoding: sdch", &avail(&dict_a())])).await;
+    assert_eq!(w.header("content-encoding"), None);
+    assert_eq!(w.header("x-sdch-encode"), Some("0"));
+    assert_eq!(w.body, dict_a().file());
+}
+
+#[tokio::test]
+async fn every_variant_of_an_eligible_resource_varies_on_both_fields() {
+    let addr = start(layer()).await;
+    let a = avail(&dict_a());
+    let variants: [(&str, &[&str]); 6] = [
+        ("/m/page", &[]),
+        ("/m/page", &["Accept-Encoding: gzip"]),
+        ("/m/page", &["Accept-Encoding: sdch"]),
+        ("/m/page", &["Accept-Encoding: sdch", &a]),
+        ("/m/page", &["Accept-Encoding: sdch;q=0", &a]),
+        ("/m/tiny", &["Accept-Encoding: sdch", &a]),
+    ];
+    for (path, extra) in variants {
+        let w = raw(addr, &req("GET", path, "example.com", extra)).await;
+        assert_eq!(w.status, 200);
+        assert_eq!(vary(&w), VARY, "{path} {extra:?}");
+    }
+    for path in ["/m/gzipped", "/m/missing"] {
+        let w = raw(addr, &req("GET", path, "example.com", &["Accept-Encoding: sdch", &a])).await;
+        assert_eq!(w.header("vary"), None, "{path}: not eligible, nothing to vary on");
+    }
+}
+
+#[tokio::test]
+async fn an_encoding_no_smaller_than_the_body_is_declined() {
+    let addr = start(layer()).await;
+    let w = raw(addr, &req("GET", "/m/tiny", "example.com", &["Accept-Encoding: sdch, gzip", &avail(&dict_a())])).await;
+    assert_eq!(w.body, b"tiny");
+    assert_eq!(w.header("content-encoding"), None);
+    assert_eq!(w.header("content-length"), Some("4"));
+    assert_eq!(w.header("x-sdch-encode"), Some("0"));
+}
+
+#[tokio::test]
+async fn encoded_responses_are_private_with_a_weak_tag_and_keep_their_freshness() {
+    let addr = start(layer()).await;
+    let plain = raw(addr, &req("GET", "/m/cached", "example.com", &[])).await;
+    assert_eq!(plain.header("cache-control"), Some("public, max-age=60"));
+    assert_eq!(plain.header("etag"), Some("\"v1\""));
+    let w = raw(addr, &req("GET", "/m/cached", "example.com", &["Accept-Encoding: sdch", &avail(&dict_a())])).await;
+    assert_eq!(w.header("content-encoding"), Some("sdch"));
+    assert_eq!(w.header("cache-control"), Some("max-age=60, private"));
+    assert_eq!(w.header("etag"), Some("W/\"v1\""));
+    assert_eq!(xdelta3_sdch(&dict_a(), &w.body), plain.body);
+}
+
+#[tokio::test]
+async fn without_the_checksum_bodies_are_rfc_3284_for_xdelta3_as_sent() {
+    let addr = start(layer().checksum(false)).await;
+    let plain = identity(addr, "/m/page").await;
+    let w = raw(addr, &req("GET", "/m/page", "example.com", &["Accept-Encoding: sdch", &avail(&dict_a())])).await;
+    assert_eq!(w.header("content-encoding"), Some("sdch"));
+    assert_eq!(w.body[9 + 3], 0, "RFC 3284 version byte");
+    // Strip the 9-byte prefix and hand the rest to xdelta3 untouched.
+    assert_eq!(xdelta3_apply(dict_a().payload(), &w.body[9..]), plain);
+}
+
+#[tokio::test]
+async fn http_1_0_requests_are_never_encoded() {
+    let addr = start(layer()).await;
+    let head = format!("GET /m/page HTTP/1.0\r\nHost: example.com\r\nAccept-Encoding: sdch\r\n{}", avail(&dict_a()));
+    let w = raw(addr, &head).await;
+    assert_eq!(w.status, 200);
+    assert_eq!(w.header("content-encoding"), None);
+    assert_eq!(w.header("x-sdch-encode"), Some("0"));
+    assert_eq!(w.body, page());
+}
+
+#[tokio::test]
+async fn hostile_headers_get_ordinary_answers() {
+    let addr = start(layer()).await;
+    let ids = format!("Avail-Dictionary: {}", "AAAAAAAA, ".repeat(2000));
+    let heads: Vec<Vec<u8>> = vec![
+        b"GET /m/page HTTP/1.1\r\nHost: example.com\r\nAccept-Encoding: sdch\r\nAvail-Dictionary: \xff\xfe\xfd\xfc\xfb\xfa\xf9\xf8".to_vec(),
+        format!("GET /m/page HTTP/1.1\r\nHost: example.com\r\nAccept-Encoding: sdch\r\n{ids}").into_bytes(),
+        b"GET /m/page HTTP/1.1\r\nHost: exa mple.com:notaport\r\nAccept-Encoding: sdch;q=abc, sdch".to_vec(),
+        b"GET /m/page HTTP/1.1\r\nHost: [::1\r\nAccept-Encoding: ,,,;;;".to_vec(),
+        b"GET /m/page HTTP/1.1\r\nAccept-Encoding: sdch\r\nAvail-Dictionary: ,".to_vec(),
+    ];
+    for head in heads {
+        let w = raw_bytes(addr, &head).await;
+        assert_eq!(w.status, 200, "{}", String::from_utf8_lossy(&head));
+        assert_eq!(w.header("content-encoding"), None);
+        assert_eq!(w.body, page());
+    }
+}
