@@ -140,8 +140,9 @@ impl<P> SdchLayer<P> {
     }
 
     /// Serves `dictionary` at `path` (an absolute URL path; a missing leading `/` is added)
-    /// and encodes with it. A dictionary already at `path` is replaced. Dictionaries are
-    /// advertised in `Get-Dictionary` in the order added, the most specific `Path` first.
+    /// and encodes with it. A dictionary already at `path` is replaced. Of the dictionaries
+    /// covering a request, `Get-Dictionary` names the one with the longest `Path` (on ties,
+    /// the first added).
     pub fn dictionary(mut self, path: impl Into<String>, dictionary: SdchDictionary) -> Self {
         let mut url_path = path.into();
         if !url_path.starts_with('/') {
