@@ -31,3 +31,5 @@ pub use im::{AcceptIm, InstanceManipulation};
 pub use list::ListLimits;
 #[cfg(feature = "layer")]
 pub(crate) use list::trim_ows as trim;
+#[cfg(feature = "dictionary")]
+pub(crate) use list::{Quoting, for_each_element};
