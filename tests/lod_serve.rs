@@ -298,6 +298,38 @@ fn bench_lod_reports_every_step_as_json() {
 }
 
 #[test]
+fn bench_dictionaries_compares_every_scheme_and_checks_each_body() {
+    let fast = ["--level", "3", "--zstd-level", "3", "--brotli-quality", "5", "--sdch-bytes", "60000", "--json"];
+    let output = bin().args(["bench", "dictionaries"]).args(fast).arg(models().join("suzanne")).output().unwrap();
+    assert!(output.status.success(), "{}", String::from_utf8_lossy(&output.stderr));
+    let json: serde_json::Value = serde_json::from_slice(&output.stdout).unwrap();
+    assert!(json["sdch_trained_dictionary"].as_u64().unwrap() > 0);
+    let variants = json["models"][0][1].as_array().unwrap();
+    let names: Vec<&str> = variants.iter().map(|v| v["name"].as_str().unwrap()).collect();
+    assert_eq!(names, ["suzanne: DLOD aligned", "suzanne: CLOD"]);
+    for v in variants {
+        let steps = v["steps"].as_array().unwrap();
+        assert_eq!(steps.len(), 6);
+        // The model dictionary is the lowest LOD: sending that LOD costs almost nothing.
+        assert!(steps[0]["sdch_model"].as_u64().unwrap() < 100, "{}", steps[0]);
+        for s in &steps[1..] {
+            let full = s["full"].as_u64().unwrap();
+            for column in ["vcdiff_gzip", "dcz", "dcb", "sdch_model", "sdch_trained", "brotli", "zstd"] {
+                assert!(s[column].as_u64().unwrap() < full, "{column}: {s}");
+            }
+        }
+        let scheme = |name: &str| {
+            let s = v["schemes"].as_array().unwrap().iter().find(|s| s["name"] == name).unwrap();
+            (s["chain_percent"].as_f64().unwrap(), s["progressive_overhead"].as_f64().unwrap())
+        };
+        // Against the previous LOD beats re-sending each LOD whole.
+        assert!(scheme("dcb").0 < scheme("brotli of each LOD").0);
+        assert!(scheme("dcz").0 < scheme("zstd of each LOD").0);
+        assert!(scheme("vcdiff, gzip").1 > 1.0);
+    }
+}
+
+#[test]
 fn with_no_model_the_server_serves_its_generated_models() {
     let server = start(&[]);
     let list = get(&server, "/models", &[]);

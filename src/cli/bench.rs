@@ -20,6 +20,9 @@ use tower_delta::vcdiff::Encoder;
 pub(crate) enum BenchCommand {
     /// Bytes per LOD step for discrete (as made and aligned) and continuous LODs.
     Lod(LodArgs),
+    /// Bytes per LOD step for every scheme: RFC 3229, SDCH (model and trained dictionaries),
+    /// RFC 9842 dcz and dcb, and brotli/zstd of the whole file.
+    Dictionaries(super::bench_dictionaries::DictionariesArgs),
 }
 
 #[derive(Debug, Args)]
@@ -43,6 +46,7 @@ pub(crate) struct LodArgs {
 pub(crate) fn run(command: BenchCommand) -> Result<(), String> {
     match command {
         BenchCommand::Lod(args) => bench_lod(&args),
+        BenchCommand::Dictionaries(args) => super::bench_dictionaries::bench_dictionaries(&args),
     }
 }
 

@@ -66,6 +66,9 @@ struct Scheme {
     /// Everything a client downloads for the whole walk (first LOD, every step, and for SDCH the
     /// dictionary, gzipped) ÷ brotli of the highest LOD.
     progressive_overhead: f64,
+    /// The dictionary download counted in `progressive_overhead` (SDCH only; the trained one
+    /// serves every model, so a client walking several models pays it once).
+    dictionary: usize,
 }
 
 #[derive(Debug, serde::Serialize)]
@@ -137,7 +140,12 @@ pub(crate) fn bench_dictionaries(args: &DictionariesArgs) -> Result<(), String> 
 fn sdch_dictionary(payload: Vec<u8>, cap: usize) -> Result<SdchDictionary, String> {
     // Capped like a client would: the file (headers and payload) at most `cap` bytes.
     let payload = if payload.len() + 64 > cap { payload[..cap.saturating_sub(64)].to_vec() } else { payload };
-    SdchDictionary::builder("localhost").path("/models").max_age(86400).payload(payload).build().map_err(|e| e.to_string())
+    SdchDictionary::builder("example.com")
+        .path("/models")
+        .max_age(86400)
+        .payload(payload)
+        .build()
+        .map_err(|e| e.to_string())
 }
 
 fn variant(
@@ -156,7 +164,9 @@ fn variant(
     for (i, lod) in lods.iter().enumerate() {
         let target = lod.x3d.as_bytes();
         let from = i.checked_sub(1).map(|j| lods[j].x3d.as_bytes());
-        let check = |what: &str, ok: bool| if ok { Ok(()) } else { Err(format!("{name}: {what} of {} did not decode back", lod.id)) };
+        let check = |what: &str, ok: bool| {
+            if ok { Ok(()) } else { Err(format!("{name}: {what} of {} did not decode back", lod.id)) }
+        };
         let mut step = Step {
             from: i.checked_sub(1).map(|j| lods[j].id.clone()),
             to: lod.id.clone(),
@@ -192,24 +202,25 @@ fn variant(
     let first = steps.first().map_or(0, |s| s.brotli);
     // Schemes that diff against the previous LOD start from brotli of the first one; SDCH
     // encodes every LOD, the first included, against its dictionary, fetched once.
-    let scheme = |name: &'static str, step: &dyn Fn(&Step) -> usize, start: usize| {
+    let scheme = |name: &'static str, step: &dyn Fn(&Step) -> usize, start: usize, dictionary: usize| {
         let sum: usize = chain.iter().map(step).sum();
         Scheme {
             name,
             chain_percent: 100.0 * sum as f64 / targets as f64,
-            progressive_overhead: (start + sum) as f64 / highest,
+            progressive_overhead: (dictionary + start + sum) as f64 / highest,
+            dictionary,
         }
     };
-    let sdch_first = |f: &dyn Fn(&Step) -> usize| steps.first().map_or(0, f);
+    let lowest_as = |f: &dyn Fn(&Step) -> usize| steps.first().map_or(0, f);
     let schemes = vec![
-        scheme("brotli of each LOD", &|s| s.brotli, first),
-        scheme("zstd of each LOD", &|s| s.zstd, steps.first().map_or(0, |s| s.zstd)),
-        scheme("vcdiff", &|s| s.vcdiff.unwrap_or(s.full), first),
-        scheme("vcdiff, gzip", &|s| s.vcdiff_gzip.unwrap_or(s.full), first),
-        scheme("SDCH, model dictionary", &|s| s.sdch_model, own_cost + sdch_first(&|s| s.sdch_model)),
-        scheme("SDCH, trained dictionary", &|s| s.sdch_trained, trained_cost + sdch_first(&|s| s.sdch_trained)),
-        scheme("dcz", &|s| s.dcz.unwrap_or(s.full), first),
-        scheme("dcb", &|s| s.dcb.unwrap_or(s.full), first),
+        scheme("brotli of each LOD", &|s| s.brotli, first, 0),
+        scheme("zstd of each LOD", &|s| s.zstd, lowest_as(&|s| s.zstd), 0),
+        scheme("vcdiff", &|s| s.vcdiff.unwrap_or(s.full), first, 0),
+        scheme("vcdiff, gzip", &|s| s.vcdiff_gzip.unwrap_or(s.full), first, 0),
+        scheme("SDCH, model dictionary", &|s| s.sdch_model, lowest_as(&|s| s.sdch_model), own_cost),
+        scheme("SDCH, trained dictionary", &|s| s.sdch_trained, lowest_as(&|s| s.sdch_trained), trained_cost),
+        scheme("dcz", &|s| s.dcz.unwrap_or(s.full), first, 0),
+        scheme("dcb", &|s| s.dcb.unwrap_or(s.full), first, 0),
     ];
     Ok(Variant { name: name.to_owned(), steps, schemes, sdch_model_dictionary: own_cost })
 }
@@ -244,14 +255,23 @@ fn print_markdown(report: &Report, args: &DictionariesArgs) {
                     opt(s.dcb)
                 );
             }
-            println!("\n| scheme | chain, % of targets | progressive overhead |");
-            println!("|---|---:|---:|");
+            println!("\n| scheme | chain, % of targets | progressive overhead | of which the dictionary |");
+            println!("|---|---:|---:|---:|");
             for s in &v.schemes {
-                println!("| {} | {:.1} | {:.3} |", s.name, s.chain_percent, s.progressive_overhead);
+                let dict = if s.dictionary > 0 {
+                    format!("{:.3}", s.dictionary as f64 / highest_brotli(v))
+                } else {
+                    "–".into()
+                };
+                println!("| {} | {:.1} | {:.3} | {dict} |", s.name, s.chain_percent, s.progressive_overhead);
             }
             println!();
         }
     }
+}
+
+fn highest_brotli(v: &Variant) -> f64 {
+    v.steps.last().map_or(1, |s| s.brotli.max(1)) as f64
 }
 
 fn gzip(data: &[u8]) -> Vec<u8> {
