@@ -9,7 +9,9 @@ use std::process::{Child, Command, Stdio};
 
 mod common;
 use common::dictionary_peers::{google_brotli_decode_dcb, zstd_cli_decode_dcz};
+use common::sdch_peer::xdelta3_sdch;
 use common::{Scratch, Wire, xdelta3_apply};
+use tower_delta::dictionary::sdch::SdchDictionary;
 
 struct Server {
     child: Child,
@@ -171,6 +173,38 @@ fn every_lod_is_a_dictionary_for_the_next_one_over_rfc_9842() {
     let plain = get(&server, "/models/suzanne/lod/lod070", &[&offer, "Accept-Encoding: dcz"]);
     assert_eq!(plain.header("content-encoding"), None);
     assert_eq!(plain.body, high.body);
+}
+
+#[test]
+fn with_an_sdch_domain_each_model_has_its_own_dictionary_and_a_trained_one() {
+    let mut args = model_args();
+    args.extend(["--sdch-domain".into(), "models.example".into(), "--sdch-bytes".into(), "200000".into()]);
+    let server = start(&args);
+    let host = "models.example";
+    let asks = "Accept-Encoding: sdch, gzip";
+    // A client that accepts sdch but has no dictionary is told where the model's is.
+    let first = get_from(&server, host, "/models/suzanne/lod/lod070", &[asks]);
+    assert_eq!(first.header("get-dictionary"), Some("/models/suzanne/dictionary.sdch"));
+    assert_eq!(first.header("content-encoding"), None);
+    let file = get_from(&server, host, "/models/suzanne/dictionary.sdch", &[]);
+    assert_eq!(file.header("content-type"), Some("application/x-sdch-dictionary"));
+    let own = SdchDictionary::parse(file.body.clone()).unwrap();
+    assert_eq!((own.domain(), own.path()), ("models.example", Some("/models/suzanne")));
+    assert_eq!(own.payload(), get(&server, "/models/suzanne/lod/lod030", &[]).body, "the lowest LOD");
+    let trained = SdchDictionary::parse(get_from(&server, host, "/models/dictionary.sdch", &[]).body).unwrap();
+    assert!(trained.file().len() <= 200_000);
+    // Either dictionary encodes every LOD of the model; xdelta3 decodes what was sent.
+    for dict in [&own, &trained] {
+        let avail = format!("Avail-Dictionary: {}", dict.client_id());
+        let w = get_from(&server, host, "/models/suzanne/lod/lod070", &[asks, &avail]);
+        assert_eq!(w.header("content-encoding"), Some("sdch, gzip"));
+        assert_eq!(xdelta3_sdch(dict, &gunzip(&w.body)), first.body);
+    }
+    // Out of the dictionary's scope (another model): declined, and said so.
+    let avail = format!("Avail-Dictionary: {}", own.client_id());
+    let w = get_from(&server, host, "/models/bunny/lod/lod030", &[asks, &avail]);
+    assert_eq!(w.header("content-encoding"), None);
+    assert_eq!(w.header("x-sdch-encode"), Some("0"));
 }
 
 #[test]

@@ -20,7 +20,8 @@ use bytes::Bytes;
 use clap::Args;
 use http::{HeaderValue, StatusCode, header};
 use tower_delta::delta::DeltaLayer;
-use tower_delta::dictionary::{DictionaryLayer, SecureContext, UseAsDictionary};
+use tower_delta::dictionary::sdch::{SdchDictionary, SdchLayer};
+use tower_delta::dictionary::{DictionaryLayer, SecureContext, UseAsDictionary, train_dictionary};
 use tower_delta::lod::generate;
 use tower_delta::lod::model::{LoadOptions, Lod, Model, ModelKind};
 use tower_delta::store::{
@@ -74,6 +75,16 @@ pub(crate) struct ServeArgs {
     /// Brotli quality of `dcb` responses (2–11). Computed once per pair of LODs and cached.
     #[arg(long, default_value_t = 5, value_parser = clap::value_parser!(u32).range(2..=11))]
     dcb_quality: u32,
+    /// Serve SDCH too, for clients reaching the server under this domain (SDCH dictionaries
+    /// name the domain they are for, and must not be a bare top-level name such as
+    /// `localhost`). Each model gets a dictionary made from its lowest LOD at
+    /// /models/{id}/dictionary.sdch, and all models share one trained across them at
+    /// /models/dictionary.sdch. Without this flag, no SDCH.
+    #[arg(long, env = "TOWER_DELTA_SDCH_DOMAIN", value_name = "DOMAIN")]
+    sdch_domain: Option<String>,
+    /// Size cap of each SDCH dictionary file, in bytes (Chromium accepted at most 1,000,000).
+    #[arg(long, default_value_t = 1_000_000)]
+    sdch_bytes: usize,
     /// Largest mesh file read, in bytes.
     #[arg(long, default_value_t = 256 << 20)]
     max_file_bytes: u64,
@@ -201,6 +212,7 @@ async fn serve(args: ServeArgs) -> Result<(), String> {
         catalog.models.insert(model.id().to_owned(), Entry { model, served, scene, cut_tags: Default::default() });
     }
     let catalog = Arc::new(catalog);
+    let catalog_for_sdch = catalog.clone();
 
     let delta = DeltaLayer::new()
         .with_store(store)
@@ -242,6 +254,10 @@ async fn serve(args: ServeArgs) -> Result<(), String> {
         ),
         None => app,
     };
+    let app = match &args.sdch_domain {
+        Some(domain) => app.layer(sdch_layer(domain, &catalog_for_sdch, args.sdch_bytes, args.max_body).await?),
+        None => app,
+    };
     let app = app.layer(middleware::from_fn(log));
 
     let listener = tokio::net::TcpListener::bind(args.listen).await.map_err(|e| format!("{}: {e}", args.listen))?;
@@ -272,6 +288,41 @@ async fn serve(args: ServeArgs) -> Result<(), String> {
         } => {
             tracing::warn!("in-flight requests still running after {}s; exiting", grace.as_secs());
             Ok(())
+        }
+    }
+}
+
+/// SDCH for every model: a dictionary from its lowest LOD, scoped to the model, and one
+/// trained across all models, scoped to /models; each file at most `cap` bytes.
+async fn sdch_layer(domain: &str, catalog: &Catalog, cap: usize, max_body: u64) -> Result<SdchLayer, String> {
+    let dictionary = |path: &str, payload: &[u8]| {
+        // The header lines take under 100 bytes; the payload gets the rest of the cap.
+        let payload = &payload[..payload.len().min(cap.saturating_sub(128))];
+        SdchDictionary::builder(domain)
+            .path(path)
+            .max_age(86400)
+            .payload(payload)
+            .build()
+            .map_err(|e| format!("--sdch-domain {domain}: {e}"))
+    };
+    let mut layer = SdchLayer::new().max_body(max_body).level(6);
+    let mut lods = Vec::new();
+    for (id, entry) in &catalog.models {
+        let Some(lowest) = entry.served.first() else { continue };
+        let scope = format!("/models/{id}");
+        layer = layer.dictionary(format!("{scope}/dictionary.sdch"), dictionary(&scope, &lowest.body)?);
+        lods.extend(entry.served.iter().map(|s| s.body.clone()));
+    }
+    let budget = cap.saturating_sub(128);
+    let trained = tokio::task::spawn_blocking(move || train_dictionary(lods.iter().map(|b| &b[..]), budget))
+        .await
+        .map_err(|e| e.to_string())?;
+    match trained {
+        Ok(payload) => Ok(layer.dictionary("/models/dictionary.sdch", dictionary("/models", &payload)?)),
+        Err(e) => {
+            // Too little content to train on is no reason not to serve.
+            tracing::warn!("no trained SDCH dictionary: {e}");
+            Ok(layer)
         }
     }
 }

@@ -107,3 +107,4 @@ pub fn lcg_bytes(seed: u64, len: usize) -> Vec<u8> {
         .collect()
 }
 pub mod dictionary_peers;
+pub mod sdch_peer;
