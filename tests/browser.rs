@@ -36,7 +36,7 @@ fn models() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/models")
 }
 
-/// Starts `serve` with the suzanne LODs; its log (info, on stdout) is collected line by line.
+/// Starts `serve` with the suzanne LODs; its log (info, on stderr) is collected line by line.
 fn start(extra: &[&str]) -> Server {
     let mut child = Command::new(env!("CARGO_BIN_EXE_tower-delta"))
         .args(["serve", "--listen", "127.0.0.1:0", "--model"])
@@ -45,6 +45,7 @@ fn start(extra: &[&str]) -> Server {
         .env("RUST_LOG", "info")
         .env("NO_COLOR", "1")
         .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
         .spawn()
         .unwrap();
     let mut lines = BufReader::new(child.stdout.take().unwrap()).lines();
@@ -61,10 +62,13 @@ fn start(extra: &[&str]) -> Server {
             break;
         }
     }
+    // Keep reading stdout, so that a later write there never meets a closed pipe.
+    std::thread::spawn(move || lines.for_each(drop));
     let log = Arc::new(Mutex::new(Vec::new()));
     let sink = log.clone();
+    let stderr = BufReader::new(child.stderr.take().unwrap()).lines();
     std::thread::spawn(move || {
-        for line in lines.map_while(Result::ok) {
+        for line in stderr.map_while(Result::ok) {
             sink.lock().unwrap().push(line);
         }
     });
