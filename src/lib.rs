@@ -1,9 +1,14 @@
 //! tower-delta: delta-encoded HTTP.
 //!
-//! This crate will hold a tower layer speaking RFC 3229 (delta encoding in HTTP) with VCDIFF
-//! deltas, shared-dictionary compression (SDCH and RFC 9842), and a level-of-detail server for
-//! 3D models. Present now: [`vcdiff`], a complete RFC 3284 codec, and [`negotiate`], the
-//! header parsers the RFC 3229 layer decides with.
+//! - [`vcdiff`]: a complete RFC 3284 (VCDIFF) codec.
+//! - [`negotiate`]: the header parsers the layers decide with (`If-None-Match`, `A-IM`,
+//!   `Accept-Encoding`).
+//! - [`delta`] (feature `layer`): RFC 3229 delta encoding as a tower layer, `DeltaLayer`;
+//!   [`store`] holds what it has served; [`client`] rebuilds 226 responses.
+//! - [`dictionary`]: shared dictionaries, RFC 9842 (`dcz`, `dcb`, and with `layer` the
+//!   `DictionaryLayer`) and SDCH ([`dictionary::sdch`]).
+//! - [`lod`] (feature `lod`): levels of detail of 3D models, X3D in and out, MPEG-DASH MPD.
+//! - [`proxy`] (feature `proxy`): the forwarding service of the reverse-proxy sidecar.
 #![deny(unsafe_code)]
 #![warn(missing_docs, unreachable_pub)]
 

@@ -41,7 +41,7 @@ pub const DEFAULT_RATIOS: [f64; 6] = [0.3, 0.4, 0.6, 0.7, 0.9, 1.0];
 pub struct LoadOptions {
     /// Caps on input files.
     pub limits: Limits,
-    /// Align discrete LODs for small deltas (see [`align`](super::align)). Off, they are
+    /// Align discrete LODs for small deltas (see [`align`]). Off, they are
     /// served as they were written.
     pub align: bool,
     /// The ratios of faces a continuous model's listed LODs are cut at.
