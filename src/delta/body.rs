@@ -11,9 +11,10 @@ use std::task::{Context, Poll};
 pub type BoxError = Box<dyn std::error::Error + Send + Sync>;
 
 pin_project! {
-    /// Body of responses from [`Delta`](super::Delta): either the inner service's body,
-    /// streamed through unchanged, or a complete body (a buffered 200, a 226 delta, or an
-    /// empty 304 / HEAD / 406).
+    /// Body of responses from the layers ([`Delta`](super::Delta), and the dictionary layers'
+    /// `DictionaryCompression` and `Sdch`): either the inner service's body, streamed through
+    /// unchanged, or a complete body the layer built (a buffered 200, a 226 delta, a
+    /// dictionary-compressed body, a dictionary file, or an empty 304 / HEAD / 406).
     pub struct DeltaBody<B> {
         #[pin]
         kind: Kind<B>,

@@ -1,12 +1,12 @@
 //! The response side: eligibility, the choice of dictionary, the encoding, and the headers
 //! SDCH asks for (rules 2, 4, 13, 14, 16, 20).
 
-use super::body::SdchBody;
 use super::codec::SdchEncoder;
 use super::id::AvailDictionary;
 use super::layer::{Config, SdchLayer, Served};
-use crate::delta::{BoxError, Predicate};
+use crate::delta::{BoxError, DeltaBody, Predicate};
 use crate::negotiate::{AcceptEncoding, EntityTag, IfNoneMatch};
+use crate::store::{DeltaCache, DeltaKey, ResourceKey, StrongTag};
 use bytes::Bytes;
 use http::header::{
     ACCEPT_ENCODING, ACCEPT_RANGES, ALLOW, CACHE_CONTROL, CONTENT_ENCODING, CONTENT_LENGTH, CONTENT_RANGE,
@@ -25,7 +25,7 @@ static GET_DICTIONARY: HeaderName = HeaderName::from_static("get-dictionary");
 static X_SDCH_ENCODE: HeaderName = HeaderName::from_static("x-sdch-encode");
 const DICTIONARY_TYPE: &str = "application/x-sdch-dictionary";
 
-type Boxed<B, E> = Pin<Box<dyn Future<Output = Result<Response<SdchBody<B>>, E>> + Send>>;
+type Boxed<B, E> = Pin<Box<dyn Future<Output = Result<Response<DeltaBody<B>>, E>> + Send>>;
 
 /// Future of [`Sdch`](super::Sdch) responses.
 ///
@@ -47,7 +47,7 @@ pub struct ResponseFuture<B, E> {
 }
 
 impl<B, E> ResponseFuture<B, E> {
-    pub(crate) fn new(f: impl Future<Output = Result<Response<SdchBody<B>>, E>> + Send + 'static) -> Self {
+    pub(crate) fn new(f: impl Future<Output = Result<Response<DeltaBody<B>>, E>> + Send + 'static) -> Self {
         ResponseFuture { inner: Box::pin(f) }
     }
 }
@@ -59,7 +59,7 @@ impl<B, E> std::fmt::Debug for ResponseFuture<B, E> {
 }
 
 impl<B, E> Future for ResponseFuture<B, E> {
-    type Output = Result<Response<SdchBody<B>>, E>;
+    type Output = Result<Response<DeltaBody<B>>, E>;
 
     fn poll(mut self: Pin<&mut Self>, cx: &mut Context<'_>) -> Poll<Self::Output> {
         self.inner.as_mut().poll(cx)
@@ -133,8 +133,8 @@ pub(crate) fn dictionary_response<B>(
     parts: &http::request::Parts,
     served: &Served,
     config: &Config,
-) -> Response<SdchBody<B>> {
-    let mut r = Response::new(SdchBody::empty());
+) -> Response<DeltaBody<B>> {
+    let mut r = Response::new(DeltaBody::empty());
     if !ctx.get {
         *r.status_mut() = StatusCode::METHOD_NOT_ALLOWED;
         r.headers_mut().insert(ALLOW, HeaderValue::from_static("GET, HEAD"));
@@ -158,7 +158,7 @@ pub(crate) fn dictionary_response<B>(
     headers.insert(CONTENT_TYPE, HeaderValue::from_static(DICTIONARY_TYPE));
     headers.insert(CONTENT_LENGTH, HeaderValue::from(served.file.len()));
     if !ctx.head {
-        *r.body_mut() = SdchBody::full(served.file.clone(), None);
+        *r.body_mut() = DeltaBody::full(served.file.clone(), None);
     }
     r
 }
@@ -230,14 +230,15 @@ fn suggestion<'c>(ctx: &RequestContext, config: &'c Config) -> Option<&'c Header
         .map(|(_, advert)| advert)
 }
 
-pub(crate) async fn respond<B, P>(
+pub(crate) async fn respond<B, C, P>(
     ctx: RequestContext,
-    layer: SdchLayer<P>,
+    layer: SdchLayer<C, P>,
     response: Response<B>,
-) -> Response<SdchBody<B>>
+) -> Response<DeltaBody<B>>
 where
     B: Body<Data = Bytes> + Send + 'static,
     B::Error: Into<BoxError>,
+    C: DeltaCache,
     P: Predicate,
 {
     let config = &layer.config;
@@ -273,18 +274,18 @@ where
             if let Some(len) = len {
                 set_length(&mut parts.headers, len as usize);
             }
-            return Response::from_parts(parts, SdchBody::failed(e));
+            return Response::from_parts(parts, DeltaBody::failed(e));
         }
     };
     let trailers = collected.trailers().cloned();
     let identity = collected.to_bytes();
     let gzip = config.gzip && ctx.accepts_gzip;
-    let Some((encoded, coding)) = encode(served.dictionary.clone(), identity.clone(), gzip, config.clone()).await
+    let Some((encoded, coding)) = cached_encode(&layer.cache, served, identity.clone(), gzip, config.clone()).await
     else {
         tracing::debug!(path = ctx.path, bytes = identity.len(), "sdch: declined, no smaller than the body");
         not_encoded(&ctx, &mut parts);
         set_length(&mut parts.headers, identity.len());
-        let body = if ctx.head { SdchBody::empty() } else { SdchBody::full(identity, trailers) };
+        let body = if ctx.head { DeltaBody::empty() } else { DeltaBody::full(identity, trailers) };
         return Response::from_parts(parts, body);
     };
     tracing::debug!(
@@ -305,7 +306,7 @@ where
     }
     make_private(headers);
     weaken_etag(headers);
-    let body = if ctx.head { SdchBody::empty() } else { SdchBody::full(encoded, trailers) };
+    let body = if ctx.head { DeltaBody::empty() } else { DeltaBody::full(encoded, trailers) };
     Response::from_parts(parts, body)
 }
 
@@ -318,7 +319,7 @@ fn not_encoded(ctx: &RequestContext, parts: &mut http::response::Parts) {
     }
 }
 
-fn passthrough<B: Body>(ctx: &RequestContext, mut parts: http::response::Parts, body: B) -> Response<SdchBody<B>> {
+fn passthrough<B: Body>(ctx: &RequestContext, mut parts: http::response::Parts, body: B) -> Response<DeltaBody<B>> {
     if ctx.head {
         // The body is dropped; its length is still the GET's.
         if let Some(exact) = body.size_hint().exact()
@@ -326,9 +327,52 @@ fn passthrough<B: Body>(ctx: &RequestContext, mut parts: http::response::Parts, 
         {
             set_length(&mut parts.headers, exact as usize);
         }
-        return Response::from_parts(parts, SdchBody::empty());
+        return Response::from_parts(parts, DeltaBody::empty());
     }
-    Response::from_parts(parts, SdchBody::passthrough(body))
+    Response::from_parts(parts, DeltaBody::passthrough(body))
+}
+
+/// [`encode`] through the cache: keyed by the dictionary (its client and server ids, which
+/// are its SHA-256), the SHA-256 of the content, and whether gzip may follow.
+async fn cached_encode<C: DeltaCache>(
+    cache: &C,
+    served: &Served,
+    identity: Bytes,
+    gzip: bool,
+    config: Arc<Config>,
+) -> Option<(Bytes, &'static str)> {
+    let dictionary = format!("{}{}", served.dictionary.client_id(), served.dictionary.server_id());
+    let dictionary = StrongTag::from_opaque(&dictionary)?;
+    let content = {
+        let b = identity.clone();
+        match tokio::runtime::Handle::try_current() {
+            Ok(handle) => handle.spawn_blocking(move || StrongTag::of(&b)).await.ok()?,
+            Err(_) => StrongTag::of(&b),
+        }
+    };
+    // The coding is decided by the encode (gzip only when smaller), so it travels in the
+    // cached bytes' first byte: 0 for `sdch`, 1 for `sdch, gzip`.
+    let key = DeltaKey::new(
+        ResourceKey::new("sdch"),
+        dictionary,
+        content,
+        if gzip { "sdch, gzip if smaller" } else { "sdch" },
+    );
+    let dict = served.dictionary.clone();
+    let stored = cache
+        .get_or_compute(key, async move {
+            let (body, coding) = encode(dict, identity, gzip, config).await?;
+            let mut tagged = Vec::with_capacity(body.len() + 1);
+            tagged.push(u8::from(coding == "sdch, gzip"));
+            tagged.extend_from_slice(&body);
+            Some(Bytes::from(tagged))
+        })
+        .await?;
+    let coding = match stored.first()? {
+        1 => "sdch, gzip",
+        _ => "sdch",
+    };
+    Some((stored.slice(1..), coding))
 }
 
 /// SDCH of `identity`, then gzip when asked for and smaller, or `None` when the result would

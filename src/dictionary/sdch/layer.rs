@@ -4,6 +4,7 @@ use super::file::{DEFAULT_MAX_AGE, SdchDictionary};
 use super::service::Sdch;
 use crate::delta::{DefaultPredicate, Predicate};
 use crate::negotiate::ListLimits;
+use crate::store::{DeltaCache, MemoryDeltaCache};
 use bytes::Bytes;
 use http::HeaderValue;
 use std::sync::Arc;
@@ -93,12 +94,13 @@ impl Config {
 /// # Ok::<_, tower_delta::dictionary::sdch::SdchDictionaryError>(())
 /// ```
 #[derive(Clone)]
-pub struct SdchLayer<P = DefaultPredicate> {
+pub struct SdchLayer<C = MemoryDeltaCache, P = DefaultPredicate> {
     pub(crate) config: Arc<Config>,
+    pub(crate) cache: C,
     pub(crate) predicate: P,
 }
 
-impl<P: std::fmt::Debug> std::fmt::Debug for SdchLayer<P> {
+impl<C, P: std::fmt::Debug> std::fmt::Debug for SdchLayer<C, P> {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("SdchLayer").field("config", &self.config).field("predicate", &self.predicate).finish()
     }
@@ -120,6 +122,7 @@ impl Default for SdchLayer {
                     std::thread::available_parallelism().map_or(2, std::num::NonZeroUsize::get),
                 )),
             }),
+            cache: MemoryDeltaCache::new(64 << 20),
             predicate: DefaultPredicate,
         }
     }
@@ -132,7 +135,7 @@ impl SdchLayer {
     }
 }
 
-impl<P> SdchLayer<P> {
+impl<C, P> SdchLayer<C, P> {
     fn config_mut(&mut self) -> &mut Config {
         // Builders normally run before the layer is cloned into services; a clone made
         // earlier keeps its own settings.
@@ -223,13 +226,20 @@ impl<P> SdchLayer<P> {
 
     /// Replace the content policy (default [`DefaultPredicate`]: no event streams, gRPC, or
     /// media that is already compressed).
-    pub fn predicate<P2: Predicate>(self, predicate: P2) -> SdchLayer<P2> {
-        SdchLayer { config: self.config, predicate }
+    pub fn predicate<P2: Predicate>(self, predicate: P2) -> SdchLayer<C, P2> {
+        SdchLayer { config: self.config, cache: self.cache, predicate }
+    }
+
+    /// Keep encoded bodies in `cache` instead of the default in-memory one (64 MiB), keyed by
+    /// the dictionary, the SHA-256 of the content and the coding, so a popular response is
+    /// encoded once per dictionary.
+    pub fn with_encoded_cache<C2: DeltaCache>(self, cache: C2) -> SdchLayer<C2, P> {
+        SdchLayer { config: self.config, cache, predicate: self.predicate }
     }
 }
 
-impl<Inner, P: Clone> tower_layer::Layer<Inner> for SdchLayer<P> {
-    type Service = Sdch<Inner, P>;
+impl<Inner, C: Clone, P: Clone> tower_layer::Layer<Inner> for SdchLayer<C, P> {
+    type Service = Sdch<Inner, C, P>;
 
     fn layer(&self, inner: Inner) -> Self::Service {
         Sdch { inner, layer: self.clone() }

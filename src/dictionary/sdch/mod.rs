@@ -10,8 +10,8 @@
 //! - [`AvailDictionary`]: the `Avail-Dictionary` request field.
 //! - [`SdchEncoder`], [`encode_sdch`], [`decode_sdch`], [`split_sdch_body`]: the encoded body,
 //!   server id + NUL + VCDIFF against the dictionary payload.
-//! - [`SdchLayer`] (feature `layer`): the middleware, with [`Sdch`], [`ResponseFuture`] and
-//!   [`SdchBody`].
+//! - [`SdchLayer`] (feature `layer`): the middleware, with [`Sdch`] and [`ResponseFuture`]
+//!   (its bodies are [`DeltaBody`](crate::delta::DeltaBody), as the other layers').
 //!
 //! Rule numbers in the docs are those of `spec-checklists.md` §1.3; `rfc-notes/sdch.md` says
 //! how each is met and where it is tested.
@@ -81,7 +81,6 @@
 //! ```
 
 #[cfg(feature = "layer")]
-mod body;
 mod codec;
 mod error;
 mod file;
@@ -95,8 +94,6 @@ mod scope;
 mod service;
 
 #[cfg(feature = "layer")]
-pub use body::SdchBody;
-
 pub use codec::{SDCH_HEADER_LEN, SdchEncoder, decode_sdch, encode_sdch, split_sdch_body};
 pub use error::{SdchDecodeError, SdchDictionaryError, SdchScopeError};
 pub use file::{DEFAULT_MAX_AGE, DEFAULT_MAX_DICTIONARY_SIZE, SdchDictionary, SdchDictionaryBuilder, SdchLimits};
@@ -176,6 +173,56 @@ mod tests {
         assert!(head.into_body().collect().await.unwrap().to_bytes().is_empty());
         let body = get.into_body().collect().await.unwrap().to_bytes();
         assert_eq!(decode_sdch([&dict], &body, 1 << 20).unwrap(), page());
+    }
+
+    /// A delta cache that counts the computations it runs.
+    #[derive(Clone)]
+    struct Counting(crate::store::MemoryDeltaCache, std::sync::Arc<std::sync::atomic::AtomicUsize>);
+
+    impl crate::store::DeltaCache for Counting {
+        async fn get(&self, key: &crate::store::DeltaKey) -> Option<Option<Bytes>> {
+            self.0.get(key).await
+        }
+
+        async fn get_or_compute<F>(&self, key: crate::store::DeltaKey, compute: F) -> Option<Bytes>
+        where
+            F: std::future::Future<Output = Option<Bytes>> + Send,
+        {
+            let runs = self.1.clone();
+            self.0
+                .get_or_compute(key, async move {
+                    runs.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                    compute.await
+                })
+                .await
+        }
+    }
+
+    #[tokio::test]
+    async fn a_response_is_encoded_once_per_dictionary_and_content() {
+        let cache = Counting(crate::store::MemoryDeltaCache::new(1 << 20), Default::default());
+        let layer = SdchLayer::new().dictionary("/d", dictionary()).with_encoded_cache(cache.clone());
+        let version = std::sync::Arc::new(std::sync::Mutex::new(page()));
+        let v = version.clone();
+        let mut svc = ServiceBuilder::new().layer(layer).service_fn(move |_req: Request<()>| {
+            let body = v.lock().unwrap().clone();
+            async move { Ok::<_, std::convert::Infallible>(Response::new(Full::new(body))) }
+        });
+        let dict = dictionary();
+        let mut bodies = Vec::new();
+        for _ in 0..3 {
+            let r = svc.ready().await.unwrap().call(request(&dict).body(()).unwrap()).await.unwrap();
+            assert_eq!(r.headers()["content-encoding"], "sdch");
+            bodies.push(r.into_body().collect().await.unwrap().to_bytes());
+        }
+        assert_eq!(cache.1.load(std::sync::atomic::Ordering::Relaxed), 1);
+        assert!(bodies.iter().all(|b| decode_sdch([&dict], b, 1 << 20).unwrap() == page()));
+        // New content is a new key.
+        *version.lock().unwrap() = Bytes::from([&page()[..], b"<!-- v2 -->"].concat());
+        let r = svc.ready().await.unwrap().call(request(&dict).body(()).unwrap()).await.unwrap();
+        let body = r.into_body().collect().await.unwrap().to_bytes();
+        assert_eq!(decode_sdch([&dict], &body, 1 << 20).unwrap(), version.lock().unwrap().clone());
+        assert_eq!(cache.1.load(std::sync::atomic::Ordering::Relaxed), 2);
     }
 
     #[tokio::test]

@@ -1,10 +1,10 @@
 //! The service: answers dictionary requests itself, captures what other requests ask for,
 //! then lets the response future decide.
 
-use super::body::SdchBody;
 use super::future::{RequestContext, ResponseFuture, dictionary_response, respond};
 use super::layer::SdchLayer;
-use crate::delta::{BoxError, Predicate};
+use crate::delta::{BoxError, DeltaBody, Predicate};
+use crate::store::DeltaCache;
 use bytes::Bytes;
 use http::{Method, Request, Response};
 use http_body::Body;
@@ -24,18 +24,18 @@ use tower_service::Service;
 /// # let _ = inner;
 /// ```
 #[derive(Clone)]
-pub struct Sdch<Inner, P> {
+pub struct Sdch<Inner, C, P> {
     pub(crate) inner: Inner,
-    pub(crate) layer: SdchLayer<P>,
+    pub(crate) layer: SdchLayer<C, P>,
 }
 
-impl<Inner: std::fmt::Debug, P: std::fmt::Debug> std::fmt::Debug for Sdch<Inner, P> {
+impl<Inner: std::fmt::Debug, C, P: std::fmt::Debug> std::fmt::Debug for Sdch<Inner, C, P> {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("Sdch").field("inner", &self.inner).field("layer", &self.layer).finish()
     }
 }
 
-impl<Inner, P> Sdch<Inner, P> {
+impl<Inner, C, P> Sdch<Inner, C, P> {
     /// The wrapped service.
     pub fn get_ref(&self) -> &Inner {
         &self.inner
@@ -52,16 +52,17 @@ impl<Inner, P> Sdch<Inner, P> {
     }
 }
 
-impl<Inner, ReqBody, ResBody, P> Service<Request<ReqBody>> for Sdch<Inner, P>
+impl<Inner, ReqBody, ResBody, C, P> Service<Request<ReqBody>> for Sdch<Inner, C, P>
 where
     Inner: Service<Request<ReqBody>, Response = Response<ResBody>>,
     Inner::Future: Send + 'static,
     Inner::Error: Send + 'static,
     ResBody: Body<Data = Bytes> + Send + 'static,
     ResBody::Error: Into<BoxError>,
+    C: DeltaCache,
     P: Predicate,
 {
-    type Response = Response<SdchBody<ResBody>>;
+    type Response = Response<DeltaBody<ResBody>>;
     type Error = Inner::Error;
     type Future = ResponseFuture<ResBody, Inner::Error>;
 
