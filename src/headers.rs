@@ -1,28 +1,12 @@
 //! Response-header edits the layers share: list tokens, `Vary`, `Cache-Control`, lengths.
 
-use http::HeaderMap;
-use http::header::{CONTENT_LENGTH, HeaderName, HeaderValue, TRANSFER_ENCODING, VARY};
+use crate::negotiate::EntityTag;
+use http::header::{
+    CACHE_CONTROL, CONTENT_ENCODING, CONTENT_LENGTH, CONTENT_RANGE, ETAG, HeaderName, HeaderValue, TRANSFER_ENCODING,
+    VARY,
+};
+use http::{HeaderMap, StatusCode};
 use http_body::Body;
-
-/// Whether a comma-separated field lists `token` (case-insensitive; `token=value` counts).
-pub(crate) fn has_token(headers: &HeaderMap, name: &HeaderName, token: &str) -> bool {
-    headers.get_all(name).iter().flat_map(|v| v.as_bytes().split(|&b| b == b',')).any(|t| {
-        crate::negotiate::trim(t).split(|&b| b == b'=').next().is_some_and(|t| t.eq_ignore_ascii_case(token.as_bytes()))
-    })
-}
-
-/// The body's length, from its size hint or `Content-Length`.
-pub(crate) fn known_length<B: Body>(parts: &http::response::Parts, body: &B) -> Option<u64> {
-    body.size_hint().exact().or_else(|| {
-        let v = parts.headers.get(CONTENT_LENGTH)?.to_str().ok()?;
-        v.trim().parse().ok()
-    })
-}
-
-pub(crate) fn set_length(headers: &mut HeaderMap, len: usize) {
-    headers.remove(TRANSFER_ENCODING);
-    headers.insert(CONTENT_LENGTH, HeaderValue::from(len));
-}
 
 /// Replaces `name` with `value`; a value that is not a valid field value leaves it alone.
 pub(crate) fn set(headers: &mut HeaderMap, name: HeaderName, value: &str) {
@@ -37,11 +21,204 @@ pub(crate) fn set_append(headers: &mut HeaderMap, name: HeaderName, value: &str)
     }
 }
 
+/// Why a layer may not buffer and transform this response (it then streams untouched), or
+/// `None` when it may: the rules the delta and dictionary layers share. `get` says the request
+/// was GET or HEAD.
+pub(crate) fn ineligible<P: crate::delta::Predicate>(
+    get: bool,
+    parts: &http::response::Parts,
+    len: Option<u64>,
+    max: u64,
+    predicate: &P,
+) -> Option<&'static str> {
+    let identity = parts
+        .headers
+        .get_all(CONTENT_ENCODING)
+        .iter()
+        .all(|v| v.as_bytes().trim_ascii().eq_ignore_ascii_case(b"identity"));
+    if !get {
+        Some("method is not GET or HEAD")
+    } else if parts.status != StatusCode::OK {
+        Some("status is not 200")
+    } else if !identity {
+        Some("already content-coded")
+    } else if parts.headers.contains_key(CONTENT_RANGE) {
+        Some("partial content")
+    } else if has_token(&parts.headers, &CACHE_CONTROL, "no-transform") {
+        Some("no-transform")
+    } else if len.is_none_or(|l| l > max) {
+        Some("length unknown or over the cap")
+    } else if !predicate.should_delta(parts) {
+        Some("excluded by the predicate")
+    } else {
+        None
+    }
+}
+
+/// The elements of every field line of `name`, split on commas outside quoted strings.
+fn elements<'h>(headers: &'h HeaderMap, name: &HeaderName) -> impl Iterator<Item = &'h [u8]> {
+    headers.get_all(name).into_iter().flat_map(|v| split_list(v.as_bytes())).filter(|e| !e.is_empty())
+}
+
+fn split_list(value: &[u8]) -> impl Iterator<Item = &[u8]> {
+    let mut in_quotes = false;
+    let mut escaped = false;
+    value
+        .split(move |&b| {
+            if escaped {
+                escaped = false;
+            } else if in_quotes && b == b'\\' {
+                escaped = true;
+            } else if b == b'"' {
+                in_quotes = !in_quotes;
+            } else if b == b',' && !in_quotes {
+                return true;
+            }
+            false
+        })
+        .map(<[u8]>::trim_ascii)
+}
+
+/// The directive or token name of a list element: up to `=` or `;`.
+fn element_name(element: &[u8]) -> &[u8] {
+    let end = element.iter().position(|&b| b == b'=' || b == b';').unwrap_or(element.len());
+    element[..end].trim_ascii()
+}
+
+pub(crate) fn has_token(headers: &HeaderMap, name: &HeaderName, token: &str) -> bool {
+    elements(headers, name).any(|e| element_name(e).eq_ignore_ascii_case(token.as_bytes()))
+}
+
+pub(crate) fn known_length<B: Body>(parts: &http::response::Parts, body: &B) -> Option<u64> {
+    body.size_hint().exact().or_else(|| {
+        let v = parts.headers.get(CONTENT_LENGTH)?.to_str().ok()?;
+        v.trim().parse().ok()
+    })
+}
+
+/// Sets Content-Length for a body the layer built; a Transfer-Encoding left from the inner
+/// response would contradict it (hyper refuses to send such a head).
+pub(crate) fn set_length(headers: &mut HeaderMap, len: usize) {
+    headers.remove(TRANSFER_ENCODING);
+    headers.insert(CONTENT_LENGTH, HeaderValue::from(len));
+}
+
+/// Rule 13 and 20: an SDCH body only suits clients holding the dictionary, so shared caches
+/// must not store it: `private` is added and `public` dropped; the other directives stay.
+pub(crate) fn make_private(headers: &mut HeaderMap) {
+    let mut directives: Vec<&[u8]> = Vec::new();
+    let mut private = false;
+    for e in elements(headers, &CACHE_CONTROL) {
+        let name = element_name(e);
+        if name.eq_ignore_ascii_case(b"public") {
+            continue;
+        }
+        private |= name.eq_ignore_ascii_case(b"private");
+        directives.push(e);
+    }
+    let mut value = directives.join(&b", "[..]);
+    if !private {
+        if !value.is_empty() {
+            value.extend_from_slice(b", ");
+        }
+        value.extend_from_slice(b"private");
+    }
+    // Rebuilt from bytes of valid header values and ASCII, so always valid; `private` alone
+    // otherwise.
+    let value = HeaderValue::from_bytes(&value).unwrap_or(HeaderValue::from_static("private"));
+    headers.insert(CACHE_CONTROL, value);
+}
+
+/// A strong ETag becomes weak (the encoded body is not byte-identical to the identity one);
+/// a weak one stays; a malformed one is removed rather than left to name two representations.
+pub(crate) fn weaken_etag(headers: &mut HeaderMap) {
+    let Some(value) = headers.get(ETAG) else { return };
+    let weakened = match EntityTag::parse(value.as_bytes().trim_ascii()) {
+        Some(tag) if tag.is_weak() => return,
+        Some(tag) => HeaderValue::from_bytes(&[&b"W/\""[..], tag.opaque(), b"\""].concat()).ok(),
+        None => None,
+    };
+    match weakened {
+        Some(v) => {
+            headers.insert(ETAG, v);
+        }
+        None => {
+            headers.remove(ETAG);
+        }
+    }
+}
+
 /// Adds the request fields in `names` to `Vary`, unless already listed or `Vary: *`.
 pub(crate) fn add_vary(headers: &mut HeaderMap, names: &[&str]) {
-    let listed = |token: &str| has_token(headers, &VARY, token) || has_token(headers, &VARY, "*");
-    let missing: Vec<&str> = names.iter().copied().filter(|t| !listed(t)).collect();
-    if !missing.is_empty() {
-        set_append(headers, VARY, &missing.join(", "));
+    if has_token(headers, &VARY, "*") {
+        return;
+    }
+    let missing: Vec<&str> = names.iter().copied().filter(|t| !has_token(headers, &VARY, t)).collect();
+    if !missing.is_empty()
+        && let Ok(v) = HeaderValue::from_str(&missing.join(", "))
+    {
+        headers.append(VARY, v);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn headers(pairs: &[(&'static str, &'static str)]) -> HeaderMap {
+        let mut h = HeaderMap::new();
+        for (n, v) in pairs {
+            h.append(*n, HeaderValue::from_static(v));
+        }
+        h
+    }
+
+    const SDCH_VARY: [&str; 2] = ["Accept-Encoding", "Avail-Dictionary"];
+
+    #[test]
+    fn private_is_added_public_dropped_the_rest_kept() {
+        let mut h = headers(&[("cache-control", "public, max-age=60"), ("cache-control", "no-cache=\"a, public\"")]);
+        make_private(&mut h);
+        assert_eq!(h[CACHE_CONTROL], "max-age=60, no-cache=\"a, public\", private");
+        let mut h = headers(&[("cache-control", "Private, max-age=5")]);
+        make_private(&mut h);
+        assert_eq!(h[CACHE_CONTROL], "Private, max-age=5");
+        let mut h = HeaderMap::new();
+        make_private(&mut h);
+        assert_eq!(h[CACHE_CONTROL], "private");
+    }
+
+    #[test]
+    fn etags_turn_weak_once() {
+        let mut h = headers(&[("etag", "\"v1\"")]);
+        weaken_etag(&mut h);
+        assert_eq!(h[ETAG], "W/\"v1\"");
+        weaken_etag(&mut h);
+        assert_eq!(h[ETAG], "W/\"v1\"");
+        let mut h = headers(&[("etag", "unquoted")]);
+        weaken_etag(&mut h);
+        assert!(!h.contains_key(ETAG));
+    }
+
+    #[test]
+    fn vary_is_appended_once_case_insensitively() {
+        let mut h = headers(&[("vary", "accept-encoding")]);
+        add_vary(&mut h, &SDCH_VARY);
+        add_vary(&mut h, &SDCH_VARY);
+        let all: Vec<_> = h.get_all(VARY).iter().map(|v| v.to_str().unwrap().to_owned()).collect();
+        assert_eq!(all, ["accept-encoding", "Avail-Dictionary"]);
+        let mut h = headers(&[("vary", "*")]);
+        add_vary(&mut h, &SDCH_VARY);
+        assert_eq!(h.get_all(VARY).iter().count(), 1);
+    }
+
+    #[test]
+    fn no_transform_is_a_token_not_a_substring() {
+        assert!(has_token(&headers(&[("cache-control", "max-age=5, No-Transform")]), &CACHE_CONTROL, "no-transform"));
+        assert!(!has_token(
+            &headers(&[("cache-control", "x-no-transform, a=\"no-transform\"")]),
+            &CACHE_CONTROL,
+            "no-transform"
+        ));
     }
 }

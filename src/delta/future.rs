@@ -5,14 +5,14 @@ use super::body::{BoxError, DeltaBody};
 use super::layer::DeltaLayer;
 use super::predicate::Predicate;
 use super::stats::Counters;
-use crate::headers::{add_vary, has_token, known_length, set, set_append, set_length};
+use crate::headers::{add_vary, has_token, ineligible, known_length, set, set_append, set_length};
 use crate::negotiate::{AcceptIm, EntityTag, IfNoneMatch};
 use crate::store::{DeltaCache, DeltaKey, InstanceStore, ResourceKey, StrongTag};
 use crate::vcdiff::Encoder;
 use bytes::Bytes;
 use http::header::{
-    ACCEPT_RANGES, CACHE_CONTROL, CONTENT_ENCODING, CONTENT_LENGTH, CONTENT_LOCATION, CONTENT_RANGE, DATE, ETAG,
-    EXPIRES, HeaderName, HeaderValue, IF_MATCH, IF_NONE_MATCH, IF_RANGE, IF_UNMODIFIED_SINCE, RANGE, VARY,
+    ACCEPT_RANGES, CACHE_CONTROL, CONTENT_LENGTH, CONTENT_LOCATION, CONTENT_RANGE, DATE, ETAG, EXPIRES, HeaderName,
+    HeaderValue, IF_MATCH, IF_NONE_MATCH, IF_RANGE, IF_UNMODIFIED_SINCE, RANGE, VARY,
 };
 use http::{HeaderMap, Method, Response, StatusCode};
 use http_body::Body;
@@ -29,7 +29,8 @@ const IM_USED: u16 = 226;
 
 type Boxed<B, E> = Pin<Box<dyn Future<Output = Result<Response<DeltaBody<B>>, E>> + Send>>;
 
-/// Future of [`Delta`](super::Delta) responses.
+/// Future of the responses of the layers' services: [`Delta`](super::Delta), and the dictionary
+/// layers' `DictionaryCompression` and `Sdch`.
 ///
 /// Boxed: the response side awaits the inner future, then possibly the body, the store and a
 /// delta computation; a hand-written state machine would buy little next to those.
@@ -94,36 +95,6 @@ impl RequestContext {
     }
 }
 
-/// Why the layer may not buffer, keep and diff this response (it then streams untouched), or
-/// `None` when it may.
-fn ineligible<P: Predicate>(
-    ctx: &RequestContext,
-    parts: &http::response::Parts,
-    len: Option<u64>,
-    max: u64,
-    predicate: &P,
-) -> Option<&'static str> {
-    let identity =
-        parts.headers.get_all(CONTENT_ENCODING).iter().all(|v| v.as_bytes().eq_ignore_ascii_case(b"identity"));
-    if !ctx.get {
-        Some("method is not GET or HEAD")
-    } else if parts.status != StatusCode::OK {
-        Some("status is not 200")
-    } else if !identity {
-        Some("already content-coded")
-    } else if parts.headers.contains_key(CONTENT_RANGE) {
-        Some("partial content")
-    } else if has_token(&parts.headers, &CACHE_CONTROL, "no-transform") {
-        Some("no-transform")
-    } else if len.is_none_or(|l| l > max) {
-        Some("length unknown or over the cap")
-    } else if !predicate.should_delta(parts) {
-        Some("excluded by the predicate")
-    } else {
-        None
-    }
-}
-
 pub(crate) async fn respond<B, S, C, P>(
     ctx: RequestContext,
     layer: DeltaLayer<S, C, P>,
@@ -139,7 +110,7 @@ where
     let stats = &layer.stats.0;
     let (mut parts, body) = response.into_parts();
     let len = known_length(&parts, &body);
-    if let Some(reason) = ineligible(&ctx, &parts, len, layer.config.max_body, &layer.predicate) {
+    if let Some(reason) = ineligible(ctx.get, &parts, len, layer.config.max_body, &layer.predicate) {
         tracing::debug!(
             resource = ctx.resource.as_str(),
             status = parts.status.as_u16(),
@@ -184,7 +155,7 @@ where
     let already_held = unchanged.is_some();
     let tag = match (trusted, unchanged) {
         (Some(tag), _) | (None, Some(tag)) => tag,
-        (None, None) => hash(body.clone()).await,
+        (None, None) => StrongTag::of_off_thread(body.clone()).await,
     };
     set(&mut parts.headers, ETAG, &tag.header_value());
     add_vary(&mut parts.headers, &["A-IM", "If-None-Match"]);
@@ -494,20 +465,6 @@ async fn newest_if_same<S: InstanceStore>(store: &S, resource: &ResourceKey, bod
     // Services that serve a shared buffer hand back the very bytes we hold: no need to compare.
     let same_buffer = held.as_ptr() == body.as_ptr() && held.len() == body.len();
     (same_buffer || held == *body).then_some(newest)
-}
-
-/// SHA-256 tag of a body, on tokio's blocking pool for bodies large enough to stall a worker.
-async fn hash(body: Bytes) -> StrongTag {
-    const INLINE: usize = 64 * 1024;
-    if body.len() > INLINE
-        && let Ok(handle) = tokio::runtime::Handle::try_current()
-    {
-        let b = body.clone();
-        if let Ok(tag) = handle.spawn_blocking(move || StrongTag::of(&b)).await {
-            return tag;
-        }
-    }
-    StrongTag::of(&body)
 }
 
 fn append_cache_directive(headers: &mut HeaderMap, directive: &str) {

@@ -28,6 +28,21 @@ impl StrongTag {
         StrongTag(base64::engine::general_purpose::URL_SAFE_NO_PAD.encode(digest).into())
     }
 
+    /// [`StrongTag::of`], on tokio's blocking pool when the body is large and a runtime is
+    /// there: SHA-256 of megabytes would stall the other requests of an async worker.
+    pub(crate) async fn of_off_thread(body: bytes::Bytes) -> StrongTag {
+        const INLINE: usize = 64 * 1024;
+        if body.len() > INLINE
+            && let Ok(handle) = tokio::runtime::Handle::try_current()
+        {
+            let b = body.clone();
+            if let Ok(tag) = handle.spawn_blocking(move || StrongTag::of(&b)).await {
+                return tag;
+            }
+        }
+        StrongTag::of(&body)
+    }
+
     /// A tag given by its opaque part, which must be valid `etagc` (RFC 9110 §8.8.3) and
     /// UTF-8; `None` otherwise.
     pub fn from_opaque(opaque: &str) -> Option<StrongTag> {

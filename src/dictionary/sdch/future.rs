@@ -5,66 +5,29 @@ use super::codec::SdchEncoder;
 use super::id::AvailDictionary;
 use super::layer::{Config, SdchLayer, Served};
 use crate::delta::{BoxError, DeltaBody, Predicate};
+use crate::headers::{add_vary, ineligible, known_length, make_private, set_length, weaken_etag};
 use crate::negotiate::{AcceptEncoding, EntityTag, IfNoneMatch};
 use crate::store::{DeltaCache, DeltaKey, ResourceKey, StrongTag};
 use bytes::Bytes;
 use http::header::{
-    ACCEPT_ENCODING, ACCEPT_RANGES, ALLOW, CACHE_CONTROL, CONTENT_ENCODING, CONTENT_LENGTH, CONTENT_RANGE,
-    CONTENT_TYPE, ETAG, HOST, HeaderName, HeaderValue, IF_NONE_MATCH, TRANSFER_ENCODING, VARY,
+    ACCEPT_ENCODING, ACCEPT_RANGES, ALLOW, CACHE_CONTROL, CONTENT_ENCODING, CONTENT_LENGTH, CONTENT_TYPE, ETAG, HOST,
+    HeaderName, HeaderValue, IF_NONE_MATCH,
 };
-use http::{HeaderMap, Method, Response, StatusCode};
+use http::{Method, Response, StatusCode};
 use http_body::Body;
 use http_body_util::{BodyExt, Limited};
-use std::future::Future;
-use std::pin::Pin;
 use std::sync::Arc;
-use std::task::{Context, Poll};
 
 static AVAIL_DICTIONARY: HeaderName = HeaderName::from_static("avail-dictionary");
 static GET_DICTIONARY: HeaderName = HeaderName::from_static("get-dictionary");
+/// Rule 13, on every variant of an eligible resource.
+const VARY_FIELDS: [&str; 2] = ["Accept-Encoding", "Avail-Dictionary"];
 static X_SDCH_ENCODE: HeaderName = HeaderName::from_static("x-sdch-encode");
 const DICTIONARY_TYPE: &str = "application/x-sdch-dictionary";
 
-type Boxed<B, E> = Pin<Box<dyn Future<Output = Result<Response<DeltaBody<B>>, E>> + Send>>;
-
-/// Future of [`Sdch`](super::Sdch) responses.
-///
-/// Boxed: the response side awaits the inner future, then possibly the body and an encode
-/// on the blocking pool; a hand-written state machine would buy little next to those.
-///
-/// ```
-/// use tower::{Service, ServiceBuilder};
-/// use tower_delta::dictionary::sdch::{ResponseFuture, SdchLayer};
-///
-/// let mut svc = ServiceBuilder::new().layer(SdchLayer::new()).service_fn(|_req: http::Request<()>| async {
-///     Ok::<_, std::convert::Infallible>(http::Response::new(http_body_util::Empty::<bytes::Bytes>::new()))
-/// });
-/// let future: ResponseFuture<_, _> = svc.call(http::Request::new(()));
-/// # drop(future);
-/// ```
-pub struct ResponseFuture<B, E> {
-    inner: Boxed<B, E>,
-}
-
-impl<B, E> ResponseFuture<B, E> {
-    pub(crate) fn new(f: impl Future<Output = Result<Response<DeltaBody<B>>, E>> + Send + 'static) -> Self {
-        ResponseFuture { inner: Box::pin(f) }
-    }
-}
-
-impl<B, E> std::fmt::Debug for ResponseFuture<B, E> {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("ResponseFuture").finish_non_exhaustive()
-    }
-}
-
-impl<B, E> Future for ResponseFuture<B, E> {
-    type Output = Result<Response<DeltaBody<B>>, E>;
-
-    fn poll(mut self: Pin<&mut Self>, cx: &mut Context<'_>) -> Poll<Self::Output> {
-        self.inner.as_mut().poll(cx)
-    }
-}
+/// The layers share one future type: boxed, since the response side awaits the inner
+/// future, the body, stores and possibly an encode.
+pub use crate::delta::ResponseFuture;
 
 /// What the request asked for, captured before it is handed to the inner service.
 pub(crate) struct RequestContext {
@@ -163,46 +126,6 @@ pub(crate) fn dictionary_response<B>(
     r
 }
 
-/// Why the layer may not encode this response (it then streams untouched), or `None` when it
-/// may.
-fn ineligible<P: Predicate>(
-    ctx: &RequestContext,
-    parts: &http::response::Parts,
-    len: Option<u64>,
-    max: u64,
-    predicate: &P,
-) -> Option<&'static str> {
-    let identity = parts
-        .headers
-        .get_all(CONTENT_ENCODING)
-        .iter()
-        .all(|v| v.as_bytes().trim_ascii().eq_ignore_ascii_case(b"identity"));
-    if !ctx.get {
-        Some("method is not GET or HEAD")
-    } else if parts.status != StatusCode::OK {
-        Some("status is not 200")
-    } else if !identity {
-        Some("already content-coded")
-    } else if parts.headers.contains_key(CONTENT_RANGE) {
-        Some("partial content")
-    } else if has_token(&parts.headers, &CACHE_CONTROL, "no-transform") {
-        Some("no-transform")
-    } else if len.is_none_or(|l| l > max) {
-        Some("length unknown or over the cap")
-    } else if !predicate.should_delta(parts) {
-        Some("excluded by the predicate")
-    } else {
-        None
-    }
-}
-
-fn known_length<B: Body>(parts: &http::response::Parts, body: &B) -> Option<u64> {
-    body.size_hint().exact().or_else(|| {
-        let v = parts.headers.get(CONTENT_LENGTH)?.to_str().ok()?;
-        v.trim().parse().ok()
-    })
-}
-
 /// The first dictionary the request advertises whose scope covers it (rules 4 and 11).
 fn advertised<'c>(ctx: &RequestContext, config: &'c Config) -> Option<&'c Served> {
     let (host, port, path) = ctx.scope()?;
@@ -244,13 +167,13 @@ where
     let config = &layer.config;
     let (mut parts, body) = response.into_parts();
     let len = known_length(&parts, &body);
-    if let Some(reason) = ineligible(&ctx, &parts, len, config.max_body, &layer.predicate) {
+    if let Some(reason) = ineligible(ctx.get, &parts, len, config.max_body, &layer.predicate) {
         tracing::debug!(path = ctx.path, status = parts.status.as_u16(), reason, "sdch: pass through");
         not_encoded(&ctx, &mut parts);
         return passthrough(&ctx, parts, body);
     }
     // Rule 13: every variant of an eligible resource, encoded or not, varies with both.
-    add_vary(&mut parts.headers);
+    add_vary(&mut parts.headers, &VARY_FIELDS);
     let usable = ctx.http11.then(|| advertised(&ctx, config)).flatten();
     let Some(served) = usable.filter(|_| ctx.accepts_sdch) else {
         if usable.is_none()
@@ -343,13 +266,7 @@ async fn cached_encode<C: DeltaCache>(
 ) -> Option<(Bytes, &'static str)> {
     let dictionary = format!("{}{}", served.dictionary.client_id(), served.dictionary.server_id());
     let dictionary = StrongTag::from_opaque(&dictionary)?;
-    let content = {
-        let b = identity.clone();
-        match tokio::runtime::Handle::try_current() {
-            Ok(handle) => handle.spawn_blocking(move || StrongTag::of(&b)).await.ok()?,
-            Err(_) => StrongTag::of(&b),
-        }
-    };
+    let content = StrongTag::of_off_thread(identity.clone()).await;
     // The coding is decided by the encode (gzip only when smaller), so it travels in the
     // cached bytes' first byte: 0 for `sdch`, 1 for `sdch, gzip`.
     let key = DeltaKey::new(
@@ -407,164 +324,9 @@ fn gzip_bytes(data: &[u8]) -> Option<Vec<u8>> {
     e.finish().ok()
 }
 
-/// The elements of every field line of `name`, split on commas outside quoted strings.
-fn elements<'h>(headers: &'h HeaderMap, name: &HeaderName) -> impl Iterator<Item = &'h [u8]> {
-    headers.get_all(name).into_iter().flat_map(|v| split_list(v.as_bytes())).filter(|e| !e.is_empty())
-}
-
-fn split_list(value: &[u8]) -> impl Iterator<Item = &[u8]> {
-    let mut in_quotes = false;
-    let mut escaped = false;
-    value
-        .split(move |&b| {
-            if escaped {
-                escaped = false;
-            } else if in_quotes && b == b'\\' {
-                escaped = true;
-            } else if b == b'"' {
-                in_quotes = !in_quotes;
-            } else if b == b',' && !in_quotes {
-                return true;
-            }
-            false
-        })
-        .map(<[u8]>::trim_ascii)
-}
-
-/// The directive or token name of a list element: up to `=` or `;`.
-fn element_name(element: &[u8]) -> &[u8] {
-    let end = element.iter().position(|&b| b == b'=' || b == b';').unwrap_or(element.len());
-    element[..end].trim_ascii()
-}
-
-fn has_token(headers: &HeaderMap, name: &HeaderName, token: &str) -> bool {
-    elements(headers, name).any(|e| element_name(e).eq_ignore_ascii_case(token.as_bytes()))
-}
-
-/// Appends `Accept-Encoding, Avail-Dictionary` to Vary unless already listed (or `*`).
-fn add_vary(headers: &mut HeaderMap) {
-    if has_token(headers, &VARY, "*") {
-        return;
-    }
-    let missing: Vec<&str> =
-        ["Accept-Encoding", "Avail-Dictionary"].into_iter().filter(|t| !has_token(headers, &VARY, t)).collect();
-    if let Ok(v) = HeaderValue::from_str(&missing.join(", "))
-        && !missing.is_empty()
-    {
-        headers.append(VARY, v);
-    }
-}
-
-/// Rule 13 and 20: an SDCH body only suits clients holding the dictionary, so shared caches
-/// must not store it: `private` is added and `public` dropped; the other directives stay.
-fn make_private(headers: &mut HeaderMap) {
-    let mut directives: Vec<&[u8]> = Vec::new();
-    let mut private = false;
-    for e in elements(headers, &CACHE_CONTROL) {
-        let name = element_name(e);
-        if name.eq_ignore_ascii_case(b"public") {
-            continue;
-        }
-        private |= name.eq_ignore_ascii_case(b"private");
-        directives.push(e);
-    }
-    let mut value = directives.join(&b", "[..]);
-    if !private {
-        if !value.is_empty() {
-            value.extend_from_slice(b", ");
-        }
-        value.extend_from_slice(b"private");
-    }
-    // Rebuilt from bytes of valid header values and ASCII, so always valid; `private` alone
-    // otherwise.
-    let value = HeaderValue::from_bytes(&value).unwrap_or(HeaderValue::from_static("private"));
-    headers.insert(CACHE_CONTROL, value);
-}
-
-/// A strong ETag becomes weak (the encoded body is not byte-identical to the identity one);
-/// a weak one stays; a malformed one is removed rather than left to name two representations.
-fn weaken_etag(headers: &mut HeaderMap) {
-    let Some(value) = headers.get(ETAG) else { return };
-    let weakened = match EntityTag::parse(value.as_bytes().trim_ascii()) {
-        Some(tag) if tag.is_weak() => return,
-        Some(tag) => HeaderValue::from_bytes(&[&b"W/\""[..], tag.opaque(), b"\""].concat()).ok(),
-        None => None,
-    };
-    match weakened {
-        Some(v) => {
-            headers.insert(ETAG, v);
-        }
-        None => {
-            headers.remove(ETAG);
-        }
-    }
-}
-
-/// Sets Content-Length for a body the layer built; a Transfer-Encoding left from the inner
-/// response would contradict it (hyper refuses to send such a head).
-fn set_length(headers: &mut HeaderMap, len: usize) {
-    headers.remove(TRANSFER_ENCODING);
-    headers.insert(CONTENT_LENGTH, HeaderValue::from(len));
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    fn headers(pairs: &[(&'static str, &'static str)]) -> HeaderMap {
-        let mut h = HeaderMap::new();
-        for (n, v) in pairs {
-            h.append(*n, HeaderValue::from_static(v));
-        }
-        h
-    }
-
-    #[test]
-    fn private_is_added_public_dropped_the_rest_kept() {
-        let mut h = headers(&[("cache-control", "public, max-age=60"), ("cache-control", "no-cache=\"a, public\"")]);
-        make_private(&mut h);
-        assert_eq!(h[CACHE_CONTROL], "max-age=60, no-cache=\"a, public\", private");
-        let mut h = headers(&[("cache-control", "Private, max-age=5")]);
-        make_private(&mut h);
-        assert_eq!(h[CACHE_CONTROL], "Private, max-age=5");
-        let mut h = HeaderMap::new();
-        make_private(&mut h);
-        assert_eq!(h[CACHE_CONTROL], "private");
-    }
-
-    #[test]
-    fn etags_turn_weak_once() {
-        let mut h = headers(&[("etag", "\"v1\"")]);
-        weaken_etag(&mut h);
-        assert_eq!(h[ETAG], "W/\"v1\"");
-        weaken_etag(&mut h);
-        assert_eq!(h[ETAG], "W/\"v1\"");
-        let mut h = headers(&[("etag", "unquoted")]);
-        weaken_etag(&mut h);
-        assert!(!h.contains_key(ETAG));
-    }
-
-    #[test]
-    fn vary_is_appended_once_case_insensitively() {
-        let mut h = headers(&[("vary", "accept-encoding")]);
-        add_vary(&mut h);
-        add_vary(&mut h);
-        let all: Vec<_> = h.get_all(VARY).iter().map(|v| v.to_str().unwrap().to_owned()).collect();
-        assert_eq!(all, ["accept-encoding", "Avail-Dictionary"]);
-        let mut h = headers(&[("vary", "*")]);
-        add_vary(&mut h);
-        assert_eq!(h.get_all(VARY).iter().count(), 1);
-    }
-
-    #[test]
-    fn no_transform_is_a_token_not_a_substring() {
-        assert!(has_token(&headers(&[("cache-control", "max-age=5, No-Transform")]), &CACHE_CONTROL, "no-transform"));
-        assert!(!has_token(
-            &headers(&[("cache-control", "x-no-transform, a=\"no-transform\"")]),
-            &CACHE_CONTROL,
-            "no-transform"
-        ));
-    }
 
     #[test]
     fn authority_prefers_the_uri_and_defaults_the_port_by_scheme() {

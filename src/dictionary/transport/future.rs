@@ -7,55 +7,25 @@ use super::layer::DictionaryLayer;
 use super::stats::Counters;
 use crate::delta::{BoxError, DeltaBody, Predicate};
 use crate::dictionary::{DictionaryHash, UseAsDictionary, encode_dcb, encode_dcz, parse_available_dictionary};
-use crate::headers::{add_vary, has_token, known_length, set, set_append, set_length};
+use crate::headers::{
+    add_vary, has_token, ineligible, known_length, make_private, set_append, set_length, weaken_etag,
+};
 use crate::negotiate::AcceptEncoding;
 use crate::store::{DeltaCache, DeltaKey, DictionaryStore, ResourceKey, StrongTag};
 use bytes::Bytes;
-use http::header::{
-    ACCEPT_ENCODING, ACCEPT_RANGES, CACHE_CONTROL, CONTENT_ENCODING, CONTENT_RANGE, ETAG, EXPIRES, HeaderName,
-    HeaderValue,
-};
+use http::header::{ACCEPT_ENCODING, ACCEPT_RANGES, CACHE_CONTROL, CONTENT_ENCODING, EXPIRES, HeaderName, HeaderValue};
 use http::{HeaderMap, Method, Response, StatusCode};
 use http_body::Body;
 use http_body_util::{BodyExt, Limited};
-use std::future::Future;
-use std::pin::Pin;
-use std::task::{Context, Poll};
 
 static USE_AS_DICTIONARY: HeaderName = HeaderName::from_static("use-as-dictionary");
 static AVAILABLE_DICTIONARY: HeaderName = HeaderName::from_static("available-dictionary");
 /// RFC 9842 §6.2, on every variant of an eligible response.
 const VARY_FIELDS: [&str; 2] = ["accept-encoding", "available-dictionary"];
 
-type Boxed<B, E> = Pin<Box<dyn Future<Output = Result<Response<DeltaBody<B>>, E>> + Send>>;
-
-/// Future of [`DictionaryCompression`](super::DictionaryCompression) responses.
-///
-/// Boxed: the response side awaits the inner future, the body, the store and possibly a
-/// compression; a hand-written state machine would buy little next to those.
-pub struct ResponseFuture<B, E> {
-    inner: Boxed<B, E>,
-}
-
-impl<B, E> ResponseFuture<B, E> {
-    pub(crate) fn new(f: impl Future<Output = Result<Response<DeltaBody<B>>, E>> + Send + 'static) -> Self {
-        ResponseFuture { inner: Box::pin(f) }
-    }
-}
-
-impl<B, E> std::fmt::Debug for ResponseFuture<B, E> {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("ResponseFuture").finish_non_exhaustive()
-    }
-}
-
-impl<B, E> Future for ResponseFuture<B, E> {
-    type Output = Result<Response<DeltaBody<B>>, E>;
-
-    fn poll(mut self: Pin<&mut Self>, cx: &mut Context<'_>) -> Poll<Self::Output> {
-        self.inner.as_mut().poll(cx)
-    }
-}
+/// The layers share one future type: boxed, since the response side awaits the inner
+/// future, the body, stores and possibly an encode.
+pub use crate::delta::ResponseFuture;
 
 /// What the request offered, captured before it is handed to the inner service.
 pub(crate) struct RequestContext {
@@ -111,35 +81,6 @@ fn offer(
     (!codings.is_empty()).then_some((hash, codings))
 }
 
-/// Why the layer leaves this response alone (it then streams untouched), or `None`.
-fn ineligible<P: Predicate>(
-    ctx: &RequestContext,
-    parts: &http::response::Parts,
-    len: Option<u64>,
-    max: u64,
-    predicate: &P,
-) -> Option<&'static str> {
-    let identity =
-        parts.headers.get_all(CONTENT_ENCODING).iter().all(|v| v.as_bytes().eq_ignore_ascii_case(b"identity"));
-    if !ctx.get {
-        Some("method is not GET or HEAD")
-    } else if parts.status != StatusCode::OK {
-        Some("status is not 200")
-    } else if !identity {
-        Some("already content-coded")
-    } else if parts.headers.contains_key(CONTENT_RANGE) {
-        Some("partial content")
-    } else if has_token(&parts.headers, &CACHE_CONTROL, "no-transform") {
-        Some("no-transform")
-    } else if len.is_none_or(|l| l > max) {
-        Some("length unknown or over the cap")
-    } else if !predicate.should_delta(parts) {
-        Some("excluded by the predicate")
-    } else {
-        None
-    }
-}
-
 pub(crate) async fn respond<B, D, C, P>(
     ctx: RequestContext,
     layer: DictionaryLayer<D, C, P>,
@@ -156,7 +97,7 @@ where
     let config = &layer.config;
     let (mut parts, body) = response.into_parts();
     let len = known_length(&parts, &body);
-    if let Some(reason) = ineligible(&ctx, &parts, len, config.max_body, &layer.predicate) {
+    if let Some(reason) = ineligible(ctx.get, &parts, len, config.max_body, &layer.predicate) {
         tracing::debug!(path = ctx.path, status = parts.status.as_u16(), reason, "dictionary: pass through");
         Counters::add(&stats.passthrough, 1);
         // A 304 stands for the 200 it validates, and must carry the Vary that one would.
@@ -210,7 +151,7 @@ where
                 Some(dictionary) => {
                     let body_tag = match body_tag {
                         Some(t) => t,
-                        None => tag_in_pool(body.clone()).await,
+                        None => StrongTag::of_off_thread(body.clone()).await,
                     };
                     let coding = codings[0];
                     let encoded = encoded(&layer, coding, *hash, dict_tag, dictionary, body_tag, body.clone()).await;
@@ -265,7 +206,7 @@ async fn register<D: DictionaryStore, C, P>(
     if body.len() as u64 > layer.config.max_dictionary {
         return None;
     }
-    let tag = tag_in_pool(body.clone()).await;
+    let tag = StrongTag::of_off_thread(body.clone()).await;
     layer.store.insert(tag.clone(), body.clone()).await;
     Counters::add(&layer.stats.0.registered, 1);
     Some(tag)
@@ -351,42 +292,11 @@ fn compressed<B>(
         headers.remove(name);
     }
     weaken_etag(headers);
-    if layer.config.private && !has_token(headers, &CACHE_CONTROL, "private") {
-        let public = has_token(headers, &CACHE_CONTROL, "public");
-        if public {
-            let kept: Vec<String> =
-                cache_directives(headers).into_iter().filter(|d| !d.eq_ignore_ascii_case("public")).collect();
-            headers.remove(CACHE_CONTROL);
-            if !kept.is_empty() {
-                set(headers, CACHE_CONTROL, &kept.join(", "));
-            }
-        }
-        set_append(headers, CACHE_CONTROL, "private");
+    if layer.config.private {
+        make_private(headers);
     }
     let body = if ctx.head { DeltaBody::empty() } else { DeltaBody::full(encoded, None) };
     Response::from_parts(parts, body)
-}
-
-/// RFC 9110 §8.8.3: a strong tag names exact bytes, and these are other bytes. Weak, it still
-/// validates (`If-None-Match` compares weakly) without claiming byte identity.
-fn weaken_etag(headers: &mut HeaderMap) {
-    if let Some(v) = headers.get(ETAG)
-        && v.as_bytes().first() == Some(&b'"')
-        && let Ok(weak) = HeaderValue::from_bytes(&[b"W/", v.as_bytes()].concat())
-    {
-        headers.insert(ETAG, weak);
-    }
-}
-
-fn cache_directives(headers: &HeaderMap) -> Vec<String> {
-    headers
-        .get_all(CACHE_CONTROL)
-        .iter()
-        .filter_map(|v| v.to_str().ok())
-        .flat_map(|v| v.split(','))
-        .map(|d| d.trim().to_owned())
-        .filter(|d| !d.is_empty())
-        .collect()
 }
 
 fn tag_of(hash: &DictionaryHash) -> StrongTag {
@@ -394,20 +304,6 @@ fn tag_of(hash: &DictionaryHash) -> StrongTag {
     let opaque = base64::engine::general_purpose::URL_SAFE_NO_PAD.encode(hash.as_bytes());
     // Base64url is always valid etagc.
     StrongTag::from_opaque(&opaque).unwrap_or_else(|| StrongTag::of(hash.as_bytes()))
-}
-
-/// SHA-256 off the async threads for large bodies.
-async fn tag_in_pool(body: Bytes) -> StrongTag {
-    const INLINE: usize = 64 * 1024;
-    if body.len() > INLINE
-        && let Ok(handle) = tokio::runtime::Handle::try_current()
-    {
-        let b = body.clone();
-        if let Ok(tag) = handle.spawn_blocking(move || StrongTag::of(&b)).await {
-            return tag;
-        }
-    }
-    StrongTag::of(&body)
 }
 
 #[cfg(test)]
@@ -449,14 +345,5 @@ mod tests {
             got(&[("available-dictionary", &hash), ("available-dictionary", &hash), ("accept-encoding", "dcz")]),
             None
         );
-    }
-
-    #[test]
-    fn weakening_keeps_weak_tags_and_prefixes_strong_ones() {
-        let mut h = headers(&[("etag", "\"abc\"")]);
-        weaken_etag(&mut h);
-        assert_eq!(h["etag"], "W/\"abc\"");
-        weaken_etag(&mut h);
-        assert_eq!(h["etag"], "W/\"abc\"");
     }
 }
