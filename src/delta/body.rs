@@ -61,6 +61,24 @@ impl<B> DeltaBody<B> {
     }
 }
 
+/// The inner response, untouched: its body streams through, or for a HEAD (asked of the inner
+/// service as GET) is dropped while its length stays announced.
+pub(crate) fn untouched<B: Body>(
+    head: bool,
+    mut parts: http::response::Parts,
+    body: B,
+) -> http::Response<DeltaBody<B>> {
+    if head {
+        if let Some(exact) = body.size_hint().exact()
+            && !parts.headers.contains_key(http::header::CONTENT_LENGTH)
+        {
+            crate::headers::set_length(&mut parts.headers, exact as usize);
+        }
+        return http::Response::from_parts(parts, DeltaBody::empty());
+    }
+    http::Response::from_parts(parts, DeltaBody::passthrough(body))
+}
+
 impl<B> Body for DeltaBody<B>
 where
     B: Body<Data = Bytes>,

@@ -11,8 +11,8 @@ use crate::store::{DeltaCache, DeltaKey, InstanceStore, ResourceKey, StrongTag};
 use crate::vcdiff::Encoder;
 use bytes::Bytes;
 use http::header::{
-    ACCEPT_RANGES, CACHE_CONTROL, CONTENT_LENGTH, CONTENT_LOCATION, CONTENT_RANGE, DATE, ETAG, EXPIRES, HeaderName,
-    HeaderValue, IF_MATCH, IF_NONE_MATCH, IF_RANGE, IF_UNMODIFIED_SINCE, RANGE, VARY,
+    ACCEPT_RANGES, CACHE_CONTROL, CONTENT_LOCATION, CONTENT_RANGE, DATE, ETAG, EXPIRES, HeaderName, HeaderValue,
+    IF_MATCH, IF_NONE_MATCH, IF_RANGE, IF_UNMODIFIED_SINCE, RANGE, VARY,
 };
 use http::{HeaderMap, Method, Response, StatusCode};
 use http_body::Body;
@@ -118,16 +118,7 @@ where
             "delta: pass through"
         );
         Counters::add(&stats.passthrough, 1);
-        if ctx.head {
-            // The body is dropped; its length is still the GET's.
-            if let Some(exact) = body.size_hint().exact()
-                && !parts.headers.contains_key(CONTENT_LENGTH)
-            {
-                set_length(&mut parts.headers, exact as usize);
-            }
-            return Response::from_parts(parts, DeltaBody::empty());
-        }
-        return Response::from_parts(parts, DeltaBody::passthrough(body));
+        return crate::delta::body::untouched(ctx.head, parts, body);
     }
     let collected = match Limited::new(body, layer.config.max_body as usize).collect().await {
         Ok(c) => c,

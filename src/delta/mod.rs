@@ -40,7 +40,7 @@
 //! # }).unwrap();
 //! ```
 
-mod body;
+pub(crate) mod body;
 mod future;
 mod layer;
 mod predicate;

@@ -170,7 +170,7 @@ where
     if let Some(reason) = ineligible(ctx.get, &parts, len, config.max_body, &layer.predicate) {
         tracing::debug!(path = ctx.path, status = parts.status.as_u16(), reason, "sdch: pass through");
         not_encoded(&ctx, &mut parts);
-        return passthrough(&ctx, parts, body);
+        return crate::delta::body::untouched(ctx.head, parts, body);
     }
     // Rule 13: every variant of an eligible resource, encoded or not, varies with both.
     add_vary(&mut parts.headers, &VARY_FIELDS);
@@ -185,7 +185,7 @@ where
         }
         tracing::debug!(path = ctx.path, avail = ctx.avail_present, "sdch: identity, no usable dictionary");
         not_encoded(&ctx, &mut parts);
-        return passthrough(&ctx, parts, body);
+        return crate::delta::body::untouched(ctx.head, parts, body);
     };
     let collected = match Limited::new(body, config.max_body as usize).collect().await {
         Ok(c) => c,
@@ -240,19 +240,6 @@ fn not_encoded(ctx: &RequestContext, parts: &mut http::response::Parts) {
     if ctx.avail_present && parts.status != StatusCode::NOT_MODIFIED {
         parts.headers.insert(X_SDCH_ENCODE.clone(), HeaderValue::from_static("0"));
     }
-}
-
-fn passthrough<B: Body>(ctx: &RequestContext, mut parts: http::response::Parts, body: B) -> Response<DeltaBody<B>> {
-    if ctx.head {
-        // The body is dropped; its length is still the GET's.
-        if let Some(exact) = body.size_hint().exact()
-            && !parts.headers.contains_key(CONTENT_LENGTH)
-        {
-            set_length(&mut parts.headers, exact as usize);
-        }
-        return Response::from_parts(parts, DeltaBody::empty());
-    }
-    Response::from_parts(parts, DeltaBody::passthrough(body))
 }
 
 /// [`encode`] through the cache: keyed by the dictionary (its client and server ids, which

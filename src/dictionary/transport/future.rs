@@ -104,15 +104,7 @@ where
         if ctx.get && parts.status == StatusCode::NOT_MODIFIED {
             add_vary(&mut parts.headers, &VARY_FIELDS);
         }
-        if ctx.head {
-            if let Some(exact) = body.size_hint().exact()
-                && !parts.headers.contains_key(http::header::CONTENT_LENGTH)
-            {
-                set_length(&mut parts.headers, exact as usize);
-            }
-            return Response::from_parts(parts, DeltaBody::empty());
-        }
-        return Response::from_parts(parts, DeltaBody::passthrough(body));
+        return crate::delta::body::untouched(ctx.head, parts, body);
     }
     let collected = match Limited::new(body, config.max_body as usize).collect().await {
         Ok(c) => c,
