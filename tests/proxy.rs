@@ -13,7 +13,8 @@ use std::task::{Context, Poll};
 use std::time::{Duration, Instant};
 
 mod common;
-use common::xdelta3_apply;
+use common::dictionary_peers::zstd_cli_decode_dcz;
+use common::{Scratch, xdelta3_apply};
 
 use bytes::Bytes;
 use http::{Request, Response, StatusCode};
@@ -53,6 +54,20 @@ fn feed(version: u64) -> Vec<u8> {
     s.into_bytes()
 }
 
+/// LOD `n` of a made-up model: LOD n+1 repeats most of LOD n, as aligned LODs do.
+fn lod(n: u32) -> Vec<u8> {
+    let mut body = String::from("<X3D><Scene><Shape><IndexedFaceSet coordIndex=\"");
+    for i in 0..1500 + n * 300 {
+        body.push_str(&format!("{} {} {} -1 ", i, i + 1, (i * 7) % 3000));
+    }
+    body.push_str("\"><Coordinate point=\"");
+    for i in 0..1000 + n * 200 {
+        body.push_str(&format!("{:.4} {:.4} {:.4} ", (i as f64).sin(), (i as f64).cos(), i as f64 * 0.001));
+    }
+    body.push_str("\"/></IndexedFaceSet></Shape></Scene></X3D>");
+    body.into_bytes()
+}
+
 fn gzipped() -> Vec<u8> {
     let mut encoder = flate2::write::GzEncoder::new(Vec::new(), flate2::Compression::default());
     encoder.write_all(&b"already compressed by the origin. ".repeat(50)).unwrap();
@@ -87,7 +102,18 @@ fn streamed(state: Arc<State>, parts: Vec<Option<&'static str>>, fail: bool) -> 
 
 async fn route(request: Request<Incoming>, state: Arc<State>) -> Result<Response<UpBody>, Infallible> {
     let mut builder = Response::builder();
-    let body = match request.uri().path() {
+    let path = request.uri().path().to_owned();
+    if let Some(n) = path.strip_prefix("/lod/").and_then(|n| n.parse().ok()) {
+        return Ok(builder.header("content-type", "model/x3d+xml").body(full(lod(n))).unwrap());
+    }
+    if let Some(n) = path.strip_prefix("/own/").and_then(|n| n.parse().ok()) {
+        // An upstream that announces its own dictionaries.
+        builder = builder
+            .header("use-as-dictionary", "match=\"/own/*\", id=\"upstream\"")
+            .header("cache-control", "max-age=60");
+        return Ok(builder.body(full(lod(n))).unwrap());
+    }
+    let body = match path.as_str() {
         "/feed" => full(feed(state.version.load(Ordering::SeqCst))),
         "/echo" => {
             let mut text = String::new();
@@ -604,4 +630,126 @@ fn a_body_cut_off_by_the_upstream_is_never_kept_as_a_delta_base() {
     let whole = r.header("etag").unwrap().to_owned();
     let r = get(&p.addr, "/flaky", &["A-IM: vcdiff", &format!("If-None-Match: {whole}")]);
     assert_eq!(r.status, 304);
+}
+
+fn dictionary_headers(dictionary: &[u8]) -> [String; 2] {
+    [
+        format!("Available-Dictionary: {}", tower_delta::dictionary::DictionaryHash::of(dictionary).to_header_value()),
+        "Accept-Encoding: gzip, br, zstd, dcb, dcz".to_owned(),
+    ]
+}
+
+fn get_from(addr: &str, host: &str, path: &str, extra: &[String]) -> Wire {
+    let mut request = format!("GET {path} HTTP/1.1\r\nHost: {host}\r\nConnection: close\r\n");
+    for h in extra {
+        request.push_str(h);
+        request.push_str("\r\n");
+    }
+    request.push_str("\r\n");
+    send(addr, &request)
+}
+
+fn metric(text: &str, name: &str) -> u64 {
+    text.lines()
+        .find_map(|l| l.strip_prefix(name)?.strip_prefix(' ')?.parse().ok())
+        .unwrap_or_else(|| panic!("{name} in\n{text}"))
+}
+
+#[test]
+fn a_use_as_dictionary_pattern_makes_dictionaries_and_the_next_lod_comes_dcz_compressed_for_the_zstd_cli() {
+    let up = upstream();
+    let p = proxy(&url(&up), &["--use-as-dictionary", "/lod/*", "--use-as-dictionary", "/lod/special/*"]);
+    let first = get_from(&p.addr, "localhost", "/lod/1", &[]);
+    assert_eq!(first.status, 200);
+    assert_eq!(first.body(), lod(1));
+    assert_eq!(first.header("use-as-dictionary"), Some("match=\"/lod/*\""));
+    assert!(first.all("cache-control").iter().any(|v| v.contains("max-age=")), "a dictionary needs freshness");
+    assert!(first.all("vary").iter().any(|v| v.contains("available-dictionary")), "{:?}", first.headers);
+    // Not matching any pattern: no announcement.
+    assert_eq!(get_from(&p.addr, "localhost", "/feed", &[]).header("use-as-dictionary"), None);
+
+    let dir = Scratch::new("proxy-dcz");
+    let r = get_from(&p.addr, "localhost:8081", "/lod/2", &dictionary_headers(&lod(1)));
+    assert_eq!(r.status, 200, "{:?}", r.headers);
+    assert_eq!(r.header("content-encoding"), Some("dcz"));
+    assert!(r.all("cache-control").iter().any(|v| v.contains("private")), "{:?}", r.headers);
+    let direct = get(&up.addr.to_string(), "/lod/2", &[]).body();
+    let encoded = r.body();
+    assert!(encoded.len() < direct.len() / 4, "{} of {}", encoded.len(), direct.len());
+    assert_eq!(zstd_cli_decode_dcz(&dir, &lod(1), &encoded).unwrap(), direct);
+
+    // The same request from a host that is not loopback, over plain HTTP: identity.
+    let r = get_from(&p.addr, "example.com", "/lod/2", &dictionary_headers(&lod(1)));
+    assert_eq!(r.header("content-encoding"), None);
+    assert_eq!(r.body(), direct);
+    // A dictionary the proxy never served: identity, counted as a miss.
+    let r = get_from(&p.addr, "localhost", "/lod/3", &dictionary_headers(b"never served"));
+    assert_eq!(r.header("content-encoding"), None);
+
+    let text = String::from_utf8(get(&p.admin, "/metrics", &[]).body()).unwrap();
+    assert_eq!(metric(&text, "tower_delta_dictionary_responses_total{outcome=\"dcz\"}"), 1);
+    assert_eq!(metric(&text, "tower_delta_dictionary_lookups_total{result=\"hit\"}"), 1);
+    assert_eq!(metric(&text, "tower_delta_dictionary_lookups_total{result=\"miss\"}"), 1);
+    assert_eq!(metric(&text, "tower_delta_dictionary_lookups_total{result=\"refused\"}"), 1);
+    assert!(metric(&text, "tower_delta_dictionaries_registered_total") >= 3);
+    assert_eq!(metric(&text, "tower_delta_dictionary_bytes_saved_total"), (direct.len() - encoded.len()) as u64);
+}
+
+#[test]
+fn an_upstreams_own_use_as_dictionary_is_honoured_and_deltas_still_pass_through() {
+    let up = upstream();
+    let p = proxy(&url(&up), &["--dictionaries", "always"]);
+    let first = get_from(&p.addr, "example.com", "/own/1", &[]);
+    assert_eq!(first.header("use-as-dictionary"), Some("match=\"/own/*\", id=\"upstream\""));
+    let dir = Scratch::new("proxy-own");
+    let r = get_from(&p.addr, "example.com", "/own/2", &dictionary_headers(&first.body()));
+    assert_eq!(r.header("content-encoding"), Some("dcz"), "`always` trusts a TLS terminator in front");
+    assert_eq!(zstd_cli_decode_dcz(&dir, &lod(1), &r.body()).unwrap(), lod(2));
+
+    // A 226 is not a 200: the dictionary layer leaves it alone, even when a dictionary is
+    // offered too.
+    let v1 = get_from(&p.addr, "example.com", "/feed", &[]);
+    up.state.version.store(2, Ordering::SeqCst);
+    let mut extra = dictionary_headers(&lod(1)).to_vec();
+    extra.extend(["A-IM: vcdiff".to_owned(), format!("If-None-Match: {}", v1.header("etag").unwrap())]);
+    let r = get_from(&p.addr, "example.com", "/feed", &extra);
+    assert_eq!(r.status, 226);
+    assert_eq!(r.header("content-encoding"), None);
+    assert_eq!(xdelta3_apply(&v1.body(), &r.body()), feed(2));
+}
+
+#[test]
+fn dictionaries_off_leaves_the_layer_out() {
+    let up = upstream();
+    let p = proxy(&url(&up), &["--dictionaries", "off", "--use-as-dictionary", "/lod/*"]);
+    let first = get_from(&p.addr, "localhost", "/lod/1", &[]);
+    assert_eq!(first.header("use-as-dictionary"), None);
+    let r = get_from(&p.addr, "localhost", "/lod/2", &dictionary_headers(&lod(1)));
+    assert_eq!(r.header("content-encoding"), None);
+    assert_eq!(r.body(), lod(2));
+    let text = String::from_utf8(get(&p.admin, "/metrics", &[]).body()).unwrap();
+    assert!(!text.contains("tower_delta_dictionary_"), "{text}");
+}
+
+#[test]
+fn a_pattern_that_is_not_a_literal_prefix_is_refused_by_name() {
+    for (pattern, why) in [
+        ("/lod/:id", "does not end in *"),
+        ("/lod/:id/*", "\':\' is URL Pattern syntax"),
+        ("/lod/(\\d+)*", "\'(\' is URL Pattern syntax"),
+        ("lod/*", "starting with /"),
+        ("/a b/*", "cannot appear in a URL path"),
+    ] {
+        let out = Command::new(env!("CARGO_BIN_EXE_tower-delta"))
+            .args(["proxy", "--upstream", "http://127.0.0.1:9", "--listen", "127.0.0.1:0", "--admin", "127.0.0.1:0"])
+            .args(["--use-as-dictionary", pattern])
+            .output()
+            .unwrap();
+        assert!(!out.status.success(), "{pattern} accepted");
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(
+            stderr.contains(why) && stderr.contains("only a literal path prefix ending in *"),
+            "{pattern}: {stderr}"
+        );
+    }
 }

@@ -1,8 +1,12 @@
-//! `tower-delta proxy`: the reverse-proxy sidecar, RFC 3229 deltas in front of any origin.
+//! `tower-delta proxy`: the reverse-proxy sidecar, RFC 3229 deltas and RFC 9842 dictionary
+//! compression in front of any origin.
 //!
-//! Public listener (HTTP/1.1 and h2c) → per-request log and metrics → [`DeltaLayer`] →
-//! [`Proxy`] → upstream. A separate admin listener serves `/healthz`, `/readyz` and
-//! `/metrics`, so probes and scrapes never mix with client traffic.
+//! Public listener (HTTP/1.1 and h2c) → per-request log and metrics → [`DictionaryLayer`]
+//! (unless `--dictionaries off`) → [`DeltaLayer`] → [`Proxy`] → upstream. The dictionary layer
+//! sits outside the delta layer, as in `serve`: 226 answers are not 200 and pass through it,
+//! and it compresses the 200s the delta layer has already tagged. A separate admin listener
+//! serves `/healthz`, `/readyz` and `/metrics`, so probes and scrapes never mix with client
+//! traffic.
 
 use std::convert::Infallible;
 use std::fmt::Write as _;
@@ -22,9 +26,12 @@ use hyper_util::rt::{TokioExecutor, TokioIo};
 use hyper_util::server::conn::auto;
 use hyper_util::server::graceful::GracefulShutdown;
 use tokio::net::TcpListener;
-use tower_delta::delta::{BoxError, DeltaLayer, DeltaStats};
+use tower_delta::delta::{BoxError, DefaultPredicate, Delta, DeltaLayer, DeltaStats};
+use tower_delta::dictionary::{
+    DictionaryCompression, DictionaryLayer, DictionaryStats, SecureContext, UseAsDictionary,
+};
 use tower_delta::proxy::{ClientAddr, Proxy, ProxyStats, UpstreamError, UpstreamLatency};
-use tower_delta::store::{MemoryDeltaCache, MemoryStore, ResourceKey};
+use tower_delta::store::{MemoryDeltaCache, MemoryDictionaryStore, MemoryStore, ResourceKey};
 use tower_layer::Layer;
 use tower_service::Service;
 
@@ -62,6 +69,95 @@ pub(crate) struct ProxyArgs {
     /// Seconds in-flight requests get to finish after SIGTERM or ctrl-c.
     #[arg(long, env = "TOWER_DELTA_SHUTDOWN_GRACE", default_value_t = 10)]
     shutdown_grace: u64,
+    /// Where RFC 9842 dictionary compression may be used. The proxy listens on plain HTTP, so
+    /// `loopback` (the default) compresses only for clients that reach it as localhost /
+    /// 127.0.0.1 / [::1], which browsers treat as a secure context; `always` is for a proxy
+    /// behind a TLS terminator that accepts nothing else; `tls` never applies here (the proxy
+    /// does not terminate TLS) and equals `off` in effect.
+    #[arg(long, env = "TOWER_DELTA_DICTIONARIES", value_enum, default_value_t = Dictionaries::Loopback)]
+    dictionaries: Dictionaries,
+    /// Responses whose request path matches PATTERN are announced as RFC 9842 dictionaries
+    /// with `Use-As-Dictionary: match="PATTERN"`. Only a literal path prefix ending in `*` is
+    /// supported (`/feed/*`, `/static/app-*`); the longest matching pattern wins. Repeatable;
+    /// the environment variable takes a comma-separated list. An upstream's own
+    /// Use-As-Dictionary is honoured either way.
+    #[arg(long = "use-as-dictionary", value_name = "PATTERN", env = "TOWER_DELTA_USE_AS_DICTIONARY", value_delimiter = ',', value_parser = parse_pattern)]
+    use_as_dictionary: Vec<DictionaryPattern>,
+    /// Bytes of responses kept as RFC 9842 dictionaries.
+    #[arg(long, env = "TOWER_DELTA_DICTIONARY_BYTES", default_value_t = 128 << 20)]
+    dictionary_bytes: u64,
+}
+
+/// Where the proxy uses RFC 9842 dictionary compression (as `serve --dictionaries`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum Dictionaries {
+    /// Requests over HTTPS only: never, on the proxy's plain-HTTP listener.
+    Tls,
+    /// Plain HTTP to a loopback host.
+    Loopback,
+    /// Every request (behind a TLS terminator).
+    Always,
+    /// Never: the dictionary layer is left out.
+    Off,
+}
+
+impl Dictionaries {
+    fn secure_context(self) -> Option<SecureContext> {
+        match self {
+            Dictionaries::Tls => Some(SecureContext::Tls),
+            Dictionaries::Loopback => Some(SecureContext::TlsOrLoopback),
+            Dictionaries::Always => Some(SecureContext::Always),
+            Dictionaries::Off => None,
+        }
+    }
+}
+
+/// A `--use-as-dictionary` pattern: a URL Pattern (RFC 9842 §2.1.1) restricted to a literal
+/// path prefix followed by `*`, so that the proxy's own match and the browser's agree without
+/// a URL Pattern engine.
+#[derive(Debug, Clone, PartialEq, Eq)]
+struct DictionaryPattern {
+    /// The whole pattern, as sent in `match`.
+    pattern: String,
+}
+
+impl DictionaryPattern {
+    /// The literal part, before the final `*`.
+    fn prefix(&self) -> &str {
+        &self.pattern[..self.pattern.len() - 1]
+    }
+}
+
+/// Characters with a meaning in URL Pattern pathnames, and `#` (a fragment is no path).
+const PATTERN_SYNTAX: &[char] = &['*', ':', '(', ')', '{', '}', '?', '+', '\\', '#'];
+
+fn parse_pattern(text: &str) -> Result<DictionaryPattern, String> {
+    let refuse = |why: &str| Err(format!("{text:?}: {why}; only a literal path prefix ending in * is supported"));
+    if !text.starts_with('/') {
+        return refuse("a pattern must be a path starting with /");
+    }
+    let Some(prefix) = text.strip_suffix('*') else {
+        return refuse("the pattern does not end in *");
+    };
+    if let Some(c) = prefix.chars().find(|c| PATTERN_SYNTAX.contains(c)) {
+        return refuse(&format!("{c:?} is URL Pattern syntax"));
+    }
+    // A URL path is visible ASCII (anything else travels percent-encoded), and `"` would have
+    // to be escaped inside the structured-field string.
+    if let Some(c) = prefix.chars().find(|c| !c.is_ascii_graphic() || *c == '"') {
+        return refuse(&format!("{c:?} cannot appear in a URL path (percent-encode it)"));
+    }
+    Ok(DictionaryPattern { pattern: text.to_owned() })
+}
+
+/// The `Use-As-Dictionary` of the longest pattern matching `path` (RFC 9842 §2.2.3 has clients
+/// prefer the longest `match` too).
+fn dictionary_for(patterns: &[DictionaryPattern], path: &str) -> Option<UseAsDictionary> {
+    patterns
+        .iter()
+        .filter(|p| path.starts_with(p.prefix()))
+        .max_by_key(|p| p.prefix().len())
+        .map(|p| UseAsDictionary::new(p.pattern.clone()))
 }
 
 /// `30s`, `1500ms`, `2m`, `1h`, or a bare number of seconds.
@@ -98,6 +194,13 @@ struct Traffic {
     bytes_to_clients: AtomicU64,
 }
 
+/// What the dictionary layer exposes to `/metrics`.
+struct DictionaryObserved {
+    stats: DictionaryStats,
+    store: MemoryDictionaryStore,
+    encoded: MemoryDeltaCache,
+}
+
 /// Everything `/metrics` reports.
 struct Observed {
     traffic: Traffic,
@@ -105,6 +208,18 @@ struct Observed {
     proxy: ProxyStats,
     store: MemoryStore,
     cache: MemoryDeltaCache,
+    dictionary: Option<DictionaryObserved>,
+}
+
+type Forward = Delta<Proxy, MemoryStore, MemoryDeltaCache, DefaultPredicate>;
+type Compressing = DictionaryCompression<Forward, MemoryDictionaryStore, MemoryDeltaCache, DefaultPredicate>;
+
+/// The public service: the delta layer over the proxy, with or without the dictionary layer
+/// outside it.
+#[derive(Clone)]
+enum Public {
+    Deltas(Forward),
+    Dictionaries(Compressing),
 }
 
 async fn serve(args: ProxyArgs) -> Result<(), String> {
@@ -123,11 +238,39 @@ async fn serve(args: ProxyArgs) -> Result<(), String> {
         // the scope: the layer hashes the bodies itself.
         .trust_inner_etag(false)
         .scope(host_scope);
-    let observed =
-        Arc::new(Observed { traffic: Traffic::default(), delta: layer.stats(), proxy: proxy.stats(), store, cache });
+    let delta_stats = layer.stats();
+    let proxy_stats = proxy.stats();
     let upstream = proxy.upstream_authority().to_owned();
     let probe_timeout = args.upstream_timeout.min(Duration::from_secs(2));
-    let service = layer.layer(proxy);
+    let forward = layer.layer(proxy);
+    let (service, dictionary) = match args.dictionaries.secure_context() {
+        None => (Public::Deltas(forward), None),
+        Some(secure) => {
+            let store = MemoryDictionaryStore::new(args.dictionary_bytes);
+            let encoded = MemoryDeltaCache::new(args.delta_cache_bytes);
+            let mut layer = DictionaryLayer::new()
+                .with_dictionary_store(store.clone())
+                .with_encoded_cache(encoded.clone())
+                .secure_context(secure)
+                .max_body(args.max_body)
+                .max_dictionary(args.max_body);
+            if !args.use_as_dictionary.is_empty() {
+                let patterns = args.use_as_dictionary.clone();
+                layer = layer
+                    .use_as_dictionary(move |parts: &http::request::Parts| dictionary_for(&patterns, parts.uri.path()));
+            }
+            let observed = DictionaryObserved { stats: layer.stats(), store, encoded };
+            (Public::Dictionaries(layer.layer(forward)), Some(observed))
+        }
+    };
+    let observed = Arc::new(Observed {
+        traffic: Traffic::default(),
+        delta: delta_stats,
+        proxy: proxy_stats,
+        store,
+        cache,
+        dictionary,
+    });
 
     let public = TcpListener::bind(args.listen).await.map_err(|e| format!("{}: {e}", args.listen))?;
     let admin = TcpListener::bind(args.admin).await.map_err(|e| format!("{}: {e}", args.admin))?;
@@ -218,28 +361,43 @@ fn host_scope(parts: &http::request::Parts) -> ResourceKey {
     ResourceKey::new(format!("{host}{target}"))
 }
 
-type Public = tower_delta::delta::Delta<Proxy, MemoryStore, MemoryDeltaCache, tower_delta::delta::DefaultPredicate>;
 type ClientBody = http_body_util::combinators::UnsyncBoxBody<Bytes, BoxError>;
 
+/// Calls `service` and boxes its body: the two stacks of [`Public`] differ in body type only.
+async fn call<S, B>(mut service: S, request: Request<Incoming>) -> Response<ClientBody>
+where
+    S: Service<Request<Incoming>, Response = Response<B>, Error = Infallible>,
+    B: http_body::Body<Data = Bytes> + Send + 'static,
+    B::Error: Into<BoxError>,
+{
+    let ready = std::future::poll_fn(|cx| service.poll_ready(cx)).await;
+    let Ok(()) = ready;
+    let Ok(response) = service.call(request).await;
+    response.map(|body| body.map_err(Into::into).boxed_unsync())
+}
+
 async fn handle(
-    mut service: Public,
+    service: Public,
     observed: Arc<Observed>,
     request: Request<Incoming>,
 ) -> Result<Response<ClientBody>, Infallible> {
     let started = Instant::now();
     let method = request.method().clone();
     let path = request.uri().path().to_owned();
-    std::future::poll_fn(|cx| Service::<Request<Incoming>>::poll_ready(&mut service, cx)).await?;
-    let response = service.call(request).await?;
+    let response = match service {
+        Public::Deltas(s) => call(s, request).await,
+        Public::Dictionaries(s) => call(s, request).await,
+    };
     let status = response.status();
     let class = usize::from(status.as_u16() / 100).clamp(1, 5) - 1;
     observed.traffic.by_class[class].fetch_add(1, Ordering::Relaxed);
     let headers = response.headers();
     let im = headers.get("im").and_then(|v| v.to_str().ok()).unwrap_or("-");
+    let coding = headers.get(http::header::CONTENT_ENCODING).and_then(|v| v.to_str().ok()).unwrap_or("-");
     let upstream_ms = response.extensions().get::<UpstreamLatency>().map(|l| l.0.as_millis());
     let error = response.extensions().get::<UpstreamError>().map_or("-", |e| e.as_str());
     tracing::info!(
-        "{method} {path} {} im={im} upstream={} error={error} total={}ms",
+        "{method} {path} {} im={im} content-encoding={coding} upstream={} error={error} total={}ms",
         status.as_u16(),
         upstream_ms.map_or_else(|| "-".to_owned(), |ms| format!("{ms}ms")),
         started.elapsed().as_millis()
@@ -379,13 +537,83 @@ async fn render_metrics(observed: &Observed) -> String {
         "Weighted size of the delta cache.",
         &[("", observed.cache.weighted_size())],
     );
+    if let Some(dictionary) = &observed.dictionary {
+        let x = dictionary.stats.snapshot();
+        family(
+            "tower_delta_dictionary_responses_total",
+            "counter",
+            "Responses by dictionary-layer outcome: dcz, dcb, identity (eligible, sent uncompressed), passthrough (not eligible).",
+            &[
+                ("{outcome=\"dcz\"}", x.dcz),
+                ("{outcome=\"dcb\"}", x.dcb),
+                ("{outcome=\"identity\"}", x.requests.saturating_sub(x.passthrough + x.dcz + x.dcb)),
+                ("{outcome=\"passthrough\"}", x.passthrough),
+            ],
+        );
+        family(
+            "tower_delta_dictionary_lookups_total",
+            "counter",
+            "Offered dictionaries by whether the store held them (refused: not a secure context or §9.3.3).",
+            &[
+                ("{result=\"hit\"}", x.dcz + x.dcb + x.declined),
+                ("{result=\"miss\"}", x.dictionary_misses),
+                ("{result=\"refused\"}", x.refused),
+            ],
+        );
+        family(
+            "tower_delta_dictionaries_registered_total",
+            "counter",
+            "Responses kept as dictionaries.",
+            &[("", x.registered)],
+        );
+        family(
+            "tower_delta_dictionary_bytes_saved_total",
+            "counter",
+            "Body bytes not sent thanks to dictionary compression.",
+            &[("", x.bytes_saved)],
+        );
+        family(
+            "tower_delta_dictionary_store_bytes",
+            "gauge",
+            "Weighted size of the dictionary store.",
+            &[("", dictionary.store.weighted_size())],
+        );
+        family(
+            "tower_delta_dictionary_encoded_cache_bytes",
+            "gauge",
+            "Weighted size of the cache of dictionary-compressed bodies.",
+            &[("", dictionary.encoded.weighted_size())],
+        );
+    }
     out
 }
 
 #[cfg(test)]
 mod tests {
-    use super::parse_duration;
+    use super::{dictionary_for, parse_duration, parse_pattern};
     use std::time::Duration;
+
+    #[test]
+    fn patterns_are_literal_prefixes_ending_in_a_star() {
+        assert!(parse_pattern("/feed/*").is_ok());
+        assert!(parse_pattern("/static/app-*").is_ok());
+        assert!(parse_pattern("/*").is_ok());
+        for bad in
+            ["/feed", "feed/*", "/a/*/b*", "/:id*", "/a{b}*", "/a?*", "/a+*", "/a\\*", "/a#*", "/a\"*", "/é*", ""]
+        {
+            assert!(parse_pattern(bad).is_err(), "{bad:?}");
+        }
+    }
+
+    #[test]
+    fn the_longest_matching_pattern_wins() {
+        let patterns: Vec<_> = ["/lod/*", "/lod/bunny/*", "/x*"].iter().map(|p| parse_pattern(p).unwrap()).collect();
+        let matched = |path| dictionary_for(&patterns, path).map(|u| u.to_header_value().unwrap());
+        assert_eq!(matched("/lod/bunny/3").as_deref(), Some(r#"match="/lod/bunny/*""#));
+        assert_eq!(matched("/lod/2").as_deref(), Some(r#"match="/lod/*""#));
+        assert_eq!(matched("/xyz").as_deref(), Some(r#"match="/x*""#));
+        assert_eq!(matched("/lo"), None);
+    }
 
     #[test]
     fn durations_take_a_unit_or_mean_seconds() {
