@@ -434,6 +434,30 @@ fn a_changed_resource_comes_back_as_a_226_that_xdelta3_decodes_to_what_the_upstr
     // moka weighs the delta cache lazily: the gauge is there, its value may lag.
     assert!(text.contains("\ntower_delta_delta_cache_bytes "), "{text}");
     assert!(value("tower_delta_bytes_saved_total") > 0);
+    assert_eq!(value("tower_delta_delta_bases_total{result=\"hit\"}"), 1);
+    assert_eq!(value("tower_delta_deltas_total{source=\"computed\"}"), 1);
+    // One upstream latency per forwarded request, in a histogram with fixed buckets.
+    assert_eq!(value("tower_delta_upstream_latency_seconds_count"), 3);
+    assert_eq!(value("tower_delta_upstream_latency_seconds_bucket{le=\"+Inf\"}"), 3);
+    assert_eq!(value("tower_delta_upstream_latency_seconds_bucket{le=\"10\"}"), 3, "a loopback upstream is fast");
+    assert!(text.contains("# TYPE tower_delta_upstream_latency_seconds histogram\n"), "{text}");
+    assert!(text.contains("\ntower_delta_upstream_latency_seconds_sum "), "{text}");
+    assert_eq!(value("tower_delta_store_max_bytes"), 256 << 20);
+}
+
+#[test]
+fn the_store_stays_within_its_bound_and_counts_evictions() {
+    let up = upstream();
+    up.state.version.store(3, Ordering::SeqCst);
+    let p = proxy(&url(&up), &["--store-bytes", "30000"]);
+    for i in 0..20 {
+        assert_eq!(get(&p.addr, &format!("/feed?copy={i}"), &[]).body(), feed(3));
+    }
+    let text = String::from_utf8(get(&p.admin, "/metrics", &[]).body()).unwrap();
+    assert!(metric(&text, "tower_delta_store_bytes") <= 30000, "{text}");
+    assert_eq!(metric(&text, "tower_delta_store_max_bytes"), 30000);
+    assert!(metric(&text, "tower_delta_store_evictions_total") >= 15, "{text}");
+    assert!(text.contains("\ntower_delta_delta_cache_evictions_total 0\n"), "{text}");
 }
 
 #[test]

@@ -9,11 +9,10 @@
 //! traffic.
 
 use std::convert::Infallible;
-use std::fmt::Write as _;
 use std::net::SocketAddr;
 use std::pin::pin;
 use std::sync::Arc;
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
 
 use bytes::Bytes;
@@ -26,16 +25,17 @@ use hyper_util::rt::{TokioExecutor, TokioIo};
 use hyper_util::server::conn::auto;
 use hyper_util::server::graceful::GracefulShutdown;
 use tokio::net::TcpListener;
-use tower_delta::delta::{BoxError, DefaultPredicate, Delta, DeltaLayer, DeltaStats};
-use tower_delta::dictionary::{
-    DictionaryCompression, DictionaryLayer, DictionaryStats, SecureContext, UseAsDictionary,
-};
-use tower_delta::proxy::{ClientAddr, Proxy, ProxyStats, UpstreamError, UpstreamLatency};
+use tower_delta::delta::{BoxError, DefaultPredicate, Delta, DeltaLayer};
+use tower_delta::dictionary::{DictionaryCompression, DictionaryLayer, SecureContext, UseAsDictionary};
+use tower_delta::proxy::{ClientAddr, Proxy, UpstreamError, UpstreamLatency};
 use tower_delta::store::{MemoryDeltaCache, MemoryDictionaryStore, MemoryStore, ResourceKey};
 use tower_layer::Layer;
 use tower_service::Service;
 
 use super::signal::shutdown_signal;
+
+mod metrics;
+use metrics::{DictionaryObserved, Observed, Traffic};
 
 #[derive(Debug, Args)]
 pub(crate) struct ProxyArgs {
@@ -186,31 +186,6 @@ pub(crate) fn run(args: ProxyArgs) -> Result<(), String> {
     runtime.block_on(serve(args))
 }
 
-/// Requests by status class and bytes written to clients, counted outside the delta layer so
-/// they describe what clients actually got.
-#[derive(Debug, Default)]
-struct Traffic {
-    by_class: [AtomicU64; 5],
-    bytes_to_clients: AtomicU64,
-}
-
-/// What the dictionary layer exposes to `/metrics`.
-struct DictionaryObserved {
-    stats: DictionaryStats,
-    store: MemoryDictionaryStore,
-    encoded: MemoryDeltaCache,
-}
-
-/// Everything `/metrics` reports.
-struct Observed {
-    traffic: Traffic,
-    delta: DeltaStats,
-    proxy: ProxyStats,
-    store: MemoryStore,
-    cache: MemoryDeltaCache,
-    dictionary: Option<DictionaryObserved>,
-}
-
 type Forward = Delta<Proxy, MemoryStore, MemoryDeltaCache, DefaultPredicate>;
 type Compressing = DictionaryCompression<Forward, MemoryDictionaryStore, MemoryDeltaCache, DefaultPredicate>;
 
@@ -268,6 +243,7 @@ async fn serve(args: ProxyArgs) -> Result<(), String> {
         delta: delta_stats,
         proxy: proxy_stats,
         store,
+        store_max_bytes: args.store_bytes,
         cache,
         dictionary,
     });
@@ -434,158 +410,13 @@ async fn admin_response(
                 }
             }
         }
-        "/metrics" => (StatusCode::OK, "text/plain; version=0.0.4; charset=utf-8", render_metrics(&observed).await),
+        "/metrics" => (StatusCode::OK, "text/plain; version=0.0.4; charset=utf-8", metrics::render(&observed).await),
         _ => (StatusCode::NOT_FOUND, "text/plain; charset=utf-8", "not found\n".to_owned()),
     };
     let mut response = Response::new(Full::new(Bytes::from(body)));
     *response.status_mut() = status;
     response.headers_mut().insert(CONTENT_TYPE, HeaderValue::from_static(content_type));
     Ok(response)
-}
-
-/// The Prometheus text exposition format, written by hand: a dozen counters read from atomics
-/// need no registry, and the library's counters stay free of a global recorder.
-async fn render_metrics(observed: &Observed) -> String {
-    // moka updates weighted sizes lazily; run its pending work so the gauges are current.
-    observed.store.run_pending_tasks().await;
-    let mut out = String::new();
-    let mut family = |name: &str, kind: &str, help: &str, samples: &[(&str, u64)]| {
-        let _ = writeln!(out, "# HELP {name} {help}\n# TYPE {name} {kind}");
-        for (labels, value) in samples {
-            let _ = writeln!(out, "{name}{labels} {value}");
-        }
-    };
-    let t = &observed.traffic;
-    let class = |i: usize| t.by_class[i].load(Ordering::Relaxed);
-    family(
-        "tower_delta_requests_total",
-        "counter",
-        "Requests answered, by status class.",
-        &[
-            ("{class=\"1xx\"}", class(0)),
-            ("{class=\"2xx\"}", class(1)),
-            ("{class=\"3xx\"}", class(2)),
-            ("{class=\"4xx\"}", class(3)),
-            ("{class=\"5xx\"}", class(4)),
-        ],
-    );
-    let d = observed.delta.snapshot();
-    family(
-        "tower_delta_responses_total",
-        "counter",
-        "Responses by delta-layer outcome: delta (226), not_modified (304), full (200 buffered), passthrough (not eligible), not_acceptable (406).",
-        &[
-            ("{outcome=\"delta\"}", d.delta),
-            ("{outcome=\"not_modified\"}", d.not_modified),
-            ("{outcome=\"full\"}", d.full),
-            ("{outcome=\"passthrough\"}", d.passthrough),
-            ("{outcome=\"not_acceptable\"}", d.not_acceptable),
-        ],
-    );
-    family(
-        "tower_delta_bytes_saved_total",
-        "counter",
-        "Body bytes not sent thanks to 226 responses.",
-        &[("", d.bytes_saved)],
-    );
-    family(
-        "tower_delta_delta_bases_total",
-        "counter",
-        "Delta requests by whether an offered base was held.",
-        &[("{result=\"hit\"}", d.base_hits), ("{result=\"miss\"}", d.base_misses)],
-    );
-    family(
-        "tower_delta_deltas_total",
-        "counter",
-        "Deltas by whether they were computed or taken from the cache.",
-        &[("{source=\"computed\"}", d.deltas_computed), ("{source=\"cache\"}", d.delta_cache_hits)],
-    );
-    let p = observed.proxy.snapshot();
-    family("tower_delta_upstream_requests_total", "counter", "Requests sent to the upstream.", &[("", p.forwarded)]);
-    family(
-        "tower_delta_upstream_errors_total",
-        "counter",
-        "Upstream failures by kind.",
-        &[
-            ("{kind=\"connect\"}", p.connect_errors),
-            ("{kind=\"timeout\"}", p.timeouts),
-            ("{kind=\"reset\"}", p.resets),
-            ("{kind=\"other\"}", p.other_errors),
-        ],
-    );
-    family(
-        "tower_delta_upstream_bytes_total",
-        "counter",
-        "Body bytes received from the upstream.",
-        &[("", p.bytes_from_upstream)],
-    );
-    family(
-        "tower_delta_client_bytes_total",
-        "counter",
-        "Body bytes handed to client connections.",
-        &[("", t.bytes_to_clients.load(Ordering::Relaxed))],
-    );
-    family(
-        "tower_delta_store_bytes",
-        "gauge",
-        "Weighted size of the instance store.",
-        &[("", observed.store.weighted_size())],
-    );
-    family(
-        "tower_delta_delta_cache_bytes",
-        "gauge",
-        "Weighted size of the delta cache.",
-        &[("", observed.cache.weighted_size())],
-    );
-    if let Some(dictionary) = &observed.dictionary {
-        let x = dictionary.stats.snapshot();
-        family(
-            "tower_delta_dictionary_responses_total",
-            "counter",
-            "Responses by dictionary-layer outcome: dcz, dcb, identity (eligible, sent uncompressed), passthrough (not eligible).",
-            &[
-                ("{outcome=\"dcz\"}", x.dcz),
-                ("{outcome=\"dcb\"}", x.dcb),
-                ("{outcome=\"identity\"}", x.requests.saturating_sub(x.passthrough + x.dcz + x.dcb)),
-                ("{outcome=\"passthrough\"}", x.passthrough),
-            ],
-        );
-        family(
-            "tower_delta_dictionary_lookups_total",
-            "counter",
-            "Offered dictionaries by whether the store held them (refused: not a secure context or §9.3.3).",
-            &[
-                ("{result=\"hit\"}", x.dcz + x.dcb + x.declined),
-                ("{result=\"miss\"}", x.dictionary_misses),
-                ("{result=\"refused\"}", x.refused),
-            ],
-        );
-        family(
-            "tower_delta_dictionaries_registered_total",
-            "counter",
-            "Responses kept as dictionaries.",
-            &[("", x.registered)],
-        );
-        family(
-            "tower_delta_dictionary_bytes_saved_total",
-            "counter",
-            "Body bytes not sent thanks to dictionary compression.",
-            &[("", x.bytes_saved)],
-        );
-        family(
-            "tower_delta_dictionary_store_bytes",
-            "gauge",
-            "Weighted size of the dictionary store.",
-            &[("", dictionary.store.weighted_size())],
-        );
-        family(
-            "tower_delta_dictionary_encoded_cache_bytes",
-            "gauge",
-            "Weighted size of the cache of dictionary-compressed bodies.",
-            &[("", dictionary.encoded.weighted_size())],
-        );
-    }
-    out
 }
 
 #[cfg(test)]

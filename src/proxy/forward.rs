@@ -61,6 +61,7 @@ where
     // take long (an SSE stream, a large file), and once the head is sent a 504 is impossible.
     let result = tokio::time::timeout(shared.timeout, shared.client.request(request)).await;
     let latency = UpstreamLatency(started.elapsed());
+    counters.observe_latency(latency.0);
     let mut response = match result {
         Err(_) => {
             ProxyCounters::add(&counters.timeout, 1);

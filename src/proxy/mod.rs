@@ -48,7 +48,7 @@ mod headers;
 mod stats;
 
 pub use body::ProxyBody;
-pub use stats::{ProxySnapshot, ProxyStats};
+pub use stats::{LATENCY_BUCKETS, LatencySnapshot, ProxySnapshot, ProxyStats};
 
 use crate::delta::BoxError;
 use bytes::Bytes;

@@ -2,6 +2,13 @@
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
+use std::time::Duration;
+
+/// Upper bounds of the upstream latency histogram, in seconds (Prometheus `le`), from a
+/// loopback origin's fraction of a millisecond to the default 30 s timeout. Fixed, so that
+/// histograms of several proxies can be summed.
+pub const LATENCY_BUCKETS: [f64; 14] =
+    [0.0005, 0.001, 0.0025, 0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1.0, 2.5, 5.0, 10.0];
 
 #[derive(Debug, Default)]
 pub(crate) struct ProxyCounters {
@@ -11,11 +18,45 @@ pub(crate) struct ProxyCounters {
     pub(crate) reset: AtomicU64,
     pub(crate) other: AtomicU64,
     pub(crate) bytes_from_upstream: AtomicU64,
+    pub(crate) upgrades: AtomicU64,
+    /// Non-cumulative counts per bucket; the last one is `+Inf`.
+    latency_buckets: [AtomicU64; LATENCY_BUCKETS.len() + 1],
+    latency_micros: AtomicU64,
 }
 
 impl ProxyCounters {
     pub(crate) fn add(counter: &AtomicU64, n: u64) {
         counter.fetch_add(n, Ordering::Relaxed);
+    }
+
+    pub(crate) fn observe_latency(&self, latency: Duration) {
+        let seconds = latency.as_secs_f64();
+        let bucket = LATENCY_BUCKETS.iter().position(|&le| seconds <= le).unwrap_or(LATENCY_BUCKETS.len());
+        Self::add(&self.latency_buckets[bucket], 1);
+        Self::add(&self.latency_micros, u64::try_from(latency.as_micros()).unwrap_or(u64::MAX));
+    }
+}
+
+/// The upstream latency histogram at one moment: the time from sending a request to the
+/// upstream's response head (or failure), over every forwarded request.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[non_exhaustive]
+pub struct LatencySnapshot {
+    /// Cumulative counts: `cumulative[i]` requests took at most [`LATENCY_BUCKETS`]`[i]`;
+    /// the last entry is every request (`+Inf`).
+    pub cumulative: [u64; LATENCY_BUCKETS.len() + 1],
+    /// The sum of all latencies, in seconds.
+    pub sum_seconds: f64,
+}
+
+impl LatencySnapshot {
+    /// How many requests were observed.
+    ///
+    /// ```
+    /// assert_eq!(tower_delta::proxy::ProxyStats::default().snapshot().latency.count(), 0);
+    /// ```
+    pub fn count(&self) -> u64 {
+        self.cumulative[LATENCY_BUCKETS.len()]
     }
 }
 
@@ -33,7 +74,7 @@ impl ProxyCounters {
 pub struct ProxyStats(pub(crate) Arc<ProxyCounters>);
 
 /// The counters at one moment.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
 #[non_exhaustive]
 pub struct ProxySnapshot {
     /// Requests sent upstream (including those that then failed).
@@ -49,6 +90,10 @@ pub struct ProxySnapshot {
     pub other_errors: u64,
     /// Body bytes received from the upstream.
     pub bytes_from_upstream: u64,
+    /// Protocol upgrades (WebSocket and others) tunnelled to the upstream.
+    pub upgrades: u64,
+    /// Time to the upstream's response head.
+    pub latency: LatencySnapshot,
 }
 
 impl ProxyStats {
@@ -68,6 +113,36 @@ impl ProxyStats {
             resets: get(&c.reset),
             other_errors: get(&c.other),
             bytes_from_upstream: get(&c.bytes_from_upstream),
+            upgrades: get(&c.upgrades),
+            latency: {
+                let mut cumulative = [0; LATENCY_BUCKETS.len() + 1];
+                let mut running = 0;
+                for (slot, count) in cumulative.iter_mut().zip(&c.latency_buckets) {
+                    running += get(count);
+                    *slot = running;
+                }
+                LatencySnapshot { cumulative, sum_seconds: get(&c.latency_micros) as f64 / 1e6 }
+            },
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn latencies_fall_in_cumulative_buckets() {
+        let stats = ProxyStats::default();
+        for ms in [0, 3, 3, 40, 60_000] {
+            stats.0.observe_latency(Duration::from_millis(ms));
+        }
+        let l = stats.snapshot().latency;
+        assert_eq!(l.count(), 5);
+        assert_eq!(l.cumulative[0], 1, "0 ms <= 0.5 ms");
+        assert_eq!(l.cumulative[3], 3, "3 ms <= 5 ms");
+        assert_eq!(l.cumulative[6], 4, "40 ms <= 50 ms");
+        assert_eq!(l.cumulative[LATENCY_BUCKETS.len() - 1], 4, "a minute is beyond 10 s");
+        assert!((l.sum_seconds - 60.046).abs() < 1e-9, "{}", l.sum_seconds);
     }
 }

@@ -5,6 +5,7 @@ use bytes::Bytes;
 use moka::future::Cache;
 use std::future::Future;
 use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
 
 /// What a computed delta is keyed by: the resource, its base, its target, and the
 /// manipulations applied in order (for example `vcdiff` or `vcdiff, gzip`). The resource is
@@ -89,6 +90,7 @@ pub trait DeltaCache: Clone + Send + Sync + 'static {
 #[derive(Clone)]
 pub struct MemoryDeltaCache {
     deltas: Cache<DeltaKey, Option<Bytes>>,
+    evictions: Arc<AtomicU64>,
 }
 
 impl std::fmt::Debug for MemoryDeltaCache {
@@ -103,14 +105,36 @@ impl std::fmt::Debug for MemoryDeltaCache {
 impl MemoryDeltaCache {
     /// A cache holding at most `max_bytes` of deltas (plus a small overhead per entry).
     pub fn new(max_bytes: u64) -> Self {
+        let evictions = Arc::new(AtomicU64::new(0));
+        let counted = evictions.clone();
         let deltas = Cache::builder()
             .max_capacity(max_bytes)
             .weigher(|k: &DeltaKey, v: &Option<Bytes>| {
                 let len = v.as_ref().map_or(0, Bytes::len) + k.resource.as_str().len();
                 u32::try_from(len).unwrap_or(u32::MAX).saturating_add(256)
             })
+            .eviction_listener(move |_, _, cause| {
+                if cause.was_evicted() {
+                    counted.fetch_add(1, Ordering::Relaxed);
+                }
+            })
             .build();
-        MemoryDeltaCache { deltas }
+        MemoryDeltaCache { deltas, evictions }
+    }
+
+    /// Entries dropped to stay within the byte bound since the cache was built.
+    ///
+    /// ```
+    /// assert_eq!(tower_delta::store::MemoryDeltaCache::new(1 << 20).evictions(), 0);
+    /// ```
+    pub fn evictions(&self) -> u64 {
+        self.evictions.load(Ordering::Relaxed)
+    }
+
+    /// Runs pending evictions now (moka otherwise does this lazily), so that
+    /// [`weighted_size`](Self::weighted_size) is current.
+    pub async fn run_pending_tasks(&self) {
+        self.deltas.run_pending_tasks().await;
     }
 
     /// Bytes currently held, as of the last maintenance pass.

@@ -4,6 +4,8 @@ use super::StrongTag;
 use bytes::Bytes;
 use moka::future::Cache;
 use std::future::Future;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::Duration;
 
 /// Dictionaries a client may name in `Available-Dictionary`, keyed by [`StrongTag::of`] their
@@ -38,6 +40,7 @@ pub trait DictionaryStore: Clone + Send + Sync + 'static {
 #[derive(Clone)]
 pub struct MemoryDictionaryStore {
     dictionaries: Cache<StrongTag, Bytes>,
+    evictions: Arc<AtomicU64>,
 }
 
 impl std::fmt::Debug for MemoryDictionaryStore {
@@ -72,12 +75,34 @@ impl MemoryDictionaryStore {
     /// # let _ = store;
     /// ```
     pub fn with_idle_time(max_bytes: u64, idle: Duration) -> Self {
+        let evictions = Arc::new(AtomicU64::new(0));
+        let counted = evictions.clone();
         let dictionaries = Cache::builder()
             .max_capacity(max_bytes)
             .time_to_idle(idle)
             .weigher(|_: &StrongTag, v: &Bytes| u32::try_from(v.len()).unwrap_or(u32::MAX).saturating_add(128))
+            .eviction_listener(move |_, _, cause| {
+                if cause.was_evicted() {
+                    counted.fetch_add(1, Ordering::Relaxed);
+                }
+            })
             .build();
-        MemoryDictionaryStore { dictionaries }
+        MemoryDictionaryStore { dictionaries, evictions }
+    }
+
+    /// Dictionaries dropped for space or idleness since the store was built.
+    ///
+    /// ```
+    /// assert_eq!(tower_delta::store::MemoryDictionaryStore::new(1 << 20).evictions(), 0);
+    /// ```
+    pub fn evictions(&self) -> u64 {
+        self.evictions.load(Ordering::Relaxed)
+    }
+
+    /// Runs pending evictions now (moka otherwise does this lazily), so that
+    /// [`weighted_size`](Self::weighted_size) is current.
+    pub async fn run_pending_tasks(&self) {
+        self.dictionaries.run_pending_tasks().await;
     }
 
     /// Bytes currently held, as of the last maintenance pass.
@@ -115,6 +140,7 @@ mod tests {
             store.dictionaries.run_pending_tasks().await;
             assert!(store.weighted_size() <= 10_000, "{}", store.weighted_size());
             assert!(store.dictionaries.entry_count() < 100);
+            assert!(store.evictions() > 0);
         });
     }
 }

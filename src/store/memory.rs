@@ -4,6 +4,7 @@ use super::{InstanceStore, ResourceKey, StrongTag};
 use bytes::Bytes;
 use moka::future::Cache;
 use std::collections::VecDeque;
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
@@ -32,6 +33,7 @@ pub struct MemoryStore {
     /// Tags held per resource, oldest first, to enforce the per-resource bound.
     recent: Cache<ResourceKey, Arc<Mutex<VecDeque<StrongTag>>>>,
     per_resource: usize,
+    evictions: Arc<AtomicU64>,
 }
 
 impl std::fmt::Debug for MemoryStore {
@@ -65,6 +67,16 @@ impl MemoryStore {
     /// maintenance pass.
     pub fn weighted_size(&self) -> u64 {
         self.instances.weighted_size()
+    }
+
+    /// Instances dropped to stay within the bounds (bytes, age, instances per resource) since
+    /// the store was built. Replacing an instance by itself is not counted.
+    ///
+    /// ```
+    /// assert_eq!(tower_delta::store::MemoryStore::new().evictions(), 0);
+    /// ```
+    pub fn evictions(&self) -> u64 {
+        self.evictions.load(Ordering::Relaxed)
     }
 
     /// Runs pending evictions now (moka otherwise does this lazily).
@@ -174,7 +186,15 @@ impl MemoryStoreBuilder {
             instances = instances.time_to_live(ttl);
             recent = recent.time_to_idle(ttl);
         }
-        MemoryStore { instances: instances.build(), recent: recent.build(), per_resource: self.per_resource }
+        let evictions = Arc::new(AtomicU64::new(0));
+        let counted = evictions.clone();
+        // `Explicit` is the per-resource bound invalidating the oldest instance: an eviction too.
+        let instances = instances.eviction_listener(move |_, _, cause| {
+            if cause != moka::notification::RemovalCause::Replaced {
+                counted.fetch_add(1, Ordering::Relaxed);
+            }
+        });
+        MemoryStore { instances: instances.build(), recent: recent.build(), per_resource: self.per_resource, evictions }
     }
 }
 
@@ -197,6 +217,8 @@ mod tests {
                 store.insert(&r, t, body(10, i as u8)).await;
             }
             assert_eq!(store.get(&r, &tags[0]).await, None);
+            store.run_pending_tasks().await;
+            assert_eq!(store.evictions(), 1);
             assert_eq!(store.recent_tags(&r).await, [tags[2].clone(), tags[1].clone()]);
             assert_eq!(store.get(&r, &tags[1]).await, Some(body(10, 1)));
             assert_eq!(store.get(&r, &tags[2]).await, Some(body(10, 2)));
@@ -228,6 +250,7 @@ mod tests {
             }
             store.run_pending_tasks().await;
             assert!(store.weighted_size() <= 100_000, "{}", store.weighted_size());
+            assert!(store.evictions() >= 190, "{}", store.evictions());
         });
     }
 
