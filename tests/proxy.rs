@@ -113,6 +113,20 @@ async fn route(request: Request<Incoming>, state: Arc<State>) -> Result<Response
             .header("cache-control", "max-age=60");
         return Ok(builder.body(full(lod(n))).unwrap());
     }
+    if path == "/trailers" {
+        // Echoes the request's `x-req-sum` trailer as its own `x-checksum` trailer.
+        let collected = request.into_body().collect().await.unwrap();
+        let sum = collected.trailers().and_then(|t| t.get("x-req-sum")).cloned();
+        let body = collected.to_bytes();
+        let (tx, rx) = mpsc::channel(4);
+        tokio::spawn(async move {
+            let _ = tx.send(Ok(Frame::data(body))).await;
+            let mut trailers = http::HeaderMap::new();
+            trailers.insert("x-checksum", sum.unwrap_or(http::HeaderValue::from_static("none")));
+            let _ = tx.send(Ok(Frame::trailers(trailers))).await;
+        });
+        return Ok(builder.header("trailer", "x-checksum").body(ChanBody(rx).boxed()).unwrap());
+    }
     let body = match path.as_str() {
         "/feed" => full(feed(state.version.load(Ordering::SeqCst))),
         "/echo" => {
@@ -345,7 +359,8 @@ fn hop_by_hop_fields_stay_on_their_hop_and_forwarding_fields_arrive() {
             "X-Hop-Req: secret",
             "Keep-Alive: 300",
             "Proxy-Connection: keep-alive",
-            "TE: trailers",
+            // Not `trailers`: that one the proxy asks the upstream for on its own hop.
+            "TE: deflate",
             "Trailer: x-checksum",
             "Upgrade: websocket",
             "X-Forwarded-For: 203.0.113.9",
@@ -356,12 +371,13 @@ fn hop_by_hop_fields_stay_on_their_hop_and_forwarding_fields_arrive() {
     let seen = String::from_utf8(r.body()).unwrap();
     let seen: Vec<(&str, &str)> = seen.lines().filter_map(|l| l.split_once(": ")).collect();
     let value = |name: &str| seen.iter().find(|(n, _)| *n == name).map(|(_, v)| *v);
-    for hop in ["x-hop-req", "keep-alive", "proxy-connection", "te", "trailer", "upgrade", "transfer-encoding"] {
+    for hop in ["x-hop-req", "keep-alive", "proxy-connection", "te", "upgrade", "transfer-encoding"] {
         assert_eq!(value(hop), None, "{hop} must not reach the upstream: {seen:?}");
     }
     // hyper's client sends its own `connection` only to close; ours must not be forwarded.
     assert!(value("connection").is_none_or(|v| !v.contains("x-hop-req")), "{seen:?}");
     assert_eq!(value("x-end-to-end"), Some("kept"));
+    assert_eq!(value("trailer"), Some("x-checksum"), "end to end since RFC 9110");
     assert_eq!(value("host"), Some("test"), "Host is kept by default");
     assert_eq!(value("via"), Some("1.1 tower-delta"));
     assert_eq!(value("x-forwarded-for"), Some("203.0.113.9, 127.0.0.1"));
@@ -776,4 +792,103 @@ fn a_pattern_that_is_not_a_literal_prefix_is_refused_by_name() {
             "{pattern}: {stderr}"
         );
     }
+}
+
+#[test]
+fn trailers_pass_both_ways() {
+    let up = upstream();
+    let p = proxy(&url(&up), &[]);
+    let bytes = exchange(
+        &p.addr,
+        "POST /trailers HTTP/1.1\r\nHost: test\r\nConnection: close\r\nTransfer-Encoding: chunked\r\n\
+         Trailer: x-req-sum\r\nTE: trailers\r\n\r\n5\r\nhello\r\n0\r\nx-req-sum: abc123\r\n\r\n",
+    );
+    let r = parse(&bytes);
+    assert_eq!(r.status, 200);
+    assert!(r.chunked());
+    assert_eq!(r.header("trailer"), Some("x-checksum"));
+    assert_eq!(r.body(), b"hello");
+    let text = String::from_utf8_lossy(&r.raw);
+    assert!(
+        text.ends_with("0\r\nx-checksum: abc123\r\n\r\n"),
+        "the request's trailer came back as the upstream's: {text:?}"
+    );
+}
+
+/// A raw-TCP upstream that switches to an echo protocol on any request and echoes bytes until
+/// the client closes; it reports the request head it saw.
+fn echo_upstream() -> (String, mpsc::UnboundedReceiver<String>) {
+    let listener = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let addr = format!("http://{}", listener.local_addr().unwrap());
+    let (tx, rx) = mpsc::unbounded_channel();
+    std::thread::spawn(move || {
+        for stream in listener.incoming() {
+            let Ok(mut stream) = stream else { continue };
+            let tx = tx.clone();
+            std::thread::spawn(move || {
+                let mut head = Vec::new();
+                let mut byte = [0u8; 1];
+                while !head.ends_with(b"\r\n\r\n") {
+                    if stream.read(&mut byte).unwrap_or(0) == 0 {
+                        return;
+                    }
+                    head.push(byte[0]);
+                }
+                let _ = tx.send(String::from_utf8_lossy(&head).into_owned());
+                let _ = stream
+                    .write_all(b"HTTP/1.1 101 Switching Protocols\r\nConnection: Upgrade\r\nUpgrade: echo\r\n\r\n");
+                let mut buf = [0u8; 1024];
+                loop {
+                    match stream.read(&mut buf) {
+                        Ok(0) | Err(_) => return,
+                        Ok(n) => {
+                            if stream.write_all(&buf[..n]).is_err() {
+                                return;
+                            }
+                        }
+                    }
+                }
+            });
+        }
+    });
+    (addr, rx)
+}
+
+#[test]
+fn an_upgrade_the_upstream_accepts_becomes_a_tunnel() {
+    let (upstream, mut heads) = echo_upstream();
+    let p = proxy(&upstream, &[]);
+    let mut stream = TcpStream::connect(&p.addr).unwrap();
+    stream
+        .write_all(b"GET /ws HTTP/1.1\r\nHost: test\r\nConnection: keep-alive, Upgrade\r\nUpgrade: echo\r\n\r\n")
+        .unwrap();
+    let mut seen = Vec::new();
+    read_until(&mut stream, &mut seen, b"\r\n\r\n");
+    let r = parse(&seen);
+    assert_eq!(r.status, 101, "{:?}", r.headers);
+    assert_eq!(r.header("upgrade"), Some("echo"));
+    assert!(r.header("connection").is_some_and(|v| v.eq_ignore_ascii_case("upgrade")));
+    let head = heads.blocking_recv().unwrap().to_ascii_lowercase();
+    assert!(head.contains("\r\nupgrade: echo\r\n") && head.contains("\r\nconnection: upgrade\r\n"), "{head}");
+    assert!(!head.contains("keep-alive"), "the client's other connection options stay on its hop: {head}");
+    for message in [&b"ping"[..], b"a longer message, twice", &[0u8, 255, 13, 10]] {
+        stream.write_all(message).unwrap();
+        let mut echoed = vec![0u8; message.len()];
+        stream.read_exact(&mut echoed).unwrap();
+        assert_eq!(echoed, message);
+    }
+    drop(stream);
+    let text = String::from_utf8(get(&p.admin, "/metrics", &[]).body()).unwrap();
+    assert_eq!(metric(&text, "tower_delta_upgrades_total"), 1);
+}
+
+#[test]
+fn an_upgrade_the_upstream_ignores_is_an_ordinary_response() {
+    let up = upstream();
+    let p = proxy(&url(&up), &[]);
+    let r = get(&p.addr, "/echo", &["Connection: Upgrade", "Upgrade: websocket"]);
+    assert_eq!(r.status, 200);
+    let seen = String::from_utf8(r.body()).unwrap();
+    assert!(seen.contains("upgrade: websocket\n"), "the upgrade was asked for: {seen}");
+    assert_eq!(r.header("upgrade"), None);
 }

@@ -268,7 +268,8 @@ async fn serve(args: ProxyArgs) -> Result<(), String> {
                     request.extensions_mut().insert(ClientAddr(peer));
                     handle(service.clone(), observed.clone(), request)
                 });
-                let connection = server.serve_connection(TokioIo::new(stream), handler).into_owned();
+                // With upgrades: a WebSocket handshake the upstream accepts becomes a tunnel.
+                let connection = server.serve_connection_with_upgrades(TokioIo::new(stream), handler).into_owned();
                 let connection = graceful.watch(connection);
                 tokio::spawn(async move {
                     if let Err(error) = connection.await {

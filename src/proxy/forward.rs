@@ -1,16 +1,18 @@
 //! One request's trip to the upstream and back.
 
 use super::body::ProxyBody;
-use super::headers::{Origin, add_forwarded, append_via, strip_hop_by_hop};
+use super::headers::{Origin, accepts_trailers, add_forwarded, append_via, strip_hop_by_hop, upgrade_protocol};
 use super::stats::ProxyCounters;
 use super::{ClientAddr, Shared, UpstreamError, UpstreamLatency};
 use crate::delta::BoxError;
 use bytes::Bytes;
-use http::header::{CACHE_CONTROL, CONTENT_TYPE, EXPECT, HOST, HeaderValue};
+use http::header::{CACHE_CONTROL, CONNECTION, CONTENT_TYPE, EXPECT, HOST, HeaderValue, TE, UPGRADE};
 use http::uri::{PathAndQuery, Uri};
 use http::{Request, Response, StatusCode, Version};
 use http_body::Body;
 use http_body_util::BodyExt;
+use hyper::upgrade::OnUpgrade;
+use hyper_util::rt::TokioIo;
 use std::time::Instant;
 
 pub(crate) async fn forward<B>(shared: &Shared, request: Request<B>) -> Response<ProxyBody>
@@ -34,7 +36,30 @@ where
         return local(StatusCode::BAD_REQUEST, "request target cannot be forwarded\n", None);
     };
 
+    // RFC 9110 §7.8: `Upgrade` is hop-by-hop, so the proxy takes part in the switch itself: it
+    // asks the upstream for the same protocol and, on `101`, joins the two connections. The
+    // server puts `OnUpgrade` in the request only on connections that can switch (HTTP/1.1).
+    let upgrade = upgrade_protocol(&parts.headers, received)
+        .and_then(|protocol| Some((protocol, parts.extensions.remove::<OnUpgrade>()?)));
+    // HTTP/2 clients always take trailers (RFC 9113 §8.1); HTTP/1.1 ones say so in `TE`.
+    let trailers = received == Version::HTTP_2 || accepts_trailers(&parts.headers);
     strip_hop_by_hop(&mut parts.headers);
+    if trailers {
+        parts.headers.insert(TE, HeaderValue::from_static("trailers"));
+    }
+    // `Connection` names this hop's own hop-by-hop fields (RFC 9110 §7.6.1).
+    let connection = match (&upgrade, trailers) {
+        (Some(_), true) => Some("te, upgrade"),
+        (Some(_), false) => Some("upgrade"),
+        (None, true) => Some("te"),
+        (None, false) => None,
+    };
+    if let Some(connection) = connection {
+        parts.headers.insert(CONNECTION, HeaderValue::from_static(connection));
+    }
+    if let Some((protocol, _)) = &upgrade {
+        parts.headers.insert(UPGRADE, protocol.clone());
+    }
     // The server in front already answered `100-continue` when the body was first read; the
     // upstream connection is ours, with its own flow.
     parts.headers.remove(EXPECT);
@@ -77,9 +102,21 @@ where
             ProxyCounters::add(&counters.other, 1);
             local(StatusCode::BAD_GATEWAY, "upstream failed\n", Some(UpstreamError::Other))
         }
-        Ok(Ok(response)) => {
+        Ok(Ok(mut response)) => {
+            let switched = match upgrade {
+                Some((_, client)) if response.status() == StatusCode::SWITCHING_PROTOCOLS => {
+                    let protocol = response.headers().get(UPGRADE).cloned();
+                    tunnel(client, hyper::upgrade::on(&mut response), counters.clone());
+                    protocol
+                }
+                _ => None,
+            };
             let (mut parts, body) = response.into_parts();
             strip_hop_by_hop(&mut parts.headers);
+            if let Some(protocol) = switched {
+                parts.headers.insert(CONNECTION, HeaderValue::from_static("upgrade"));
+                parts.headers.insert(UPGRADE, protocol);
+            }
             let version = parts.version;
             append_via(&mut parts.headers, version);
             Response::from_parts(parts, ProxyBody::upstream(body, shared.stats.0.clone()))
@@ -87,6 +124,32 @@ where
     };
     response.extensions_mut().insert(latency);
     response
+}
+
+/// Joins the client's and the upstream's connections once both have switched protocols, and
+/// copies bytes both ways until either side closes. The tunnel outlives the request: graceful
+/// shutdown does not wait for it.
+fn tunnel(client: OnUpgrade, upstream: OnUpgrade, counters: std::sync::Arc<ProxyCounters>) {
+    tokio::spawn(async move {
+        let (client, upstream) = tokio::join!(client, upstream);
+        match (client, upstream) {
+            (Ok(client), Ok(upstream)) => {
+                ProxyCounters::add(&counters.upgrades, 1);
+                let (mut client, mut upstream) = (TokioIo::new(client), TokioIo::new(upstream));
+                match tokio::io::copy_bidirectional(&mut client, &mut upstream).await {
+                    Ok((up, down)) => tracing::debug!(up, down, "proxy: upgraded connection closed"),
+                    Err(error) => tracing::debug!(%error, "proxy: upgraded connection failed"),
+                }
+            }
+            (client, upstream) => {
+                tracing::debug!(
+                    client = client.is_ok(),
+                    upstream = upstream.is_ok(),
+                    "proxy: upgrade did not complete"
+                );
+            }
+        }
+    });
 }
 
 /// The upstream's scheme and authority, its base path, then the request's path and query.

@@ -1,7 +1,7 @@
 //! Header surgery of a forwarding proxy: hop-by-hop fields, `Via`, `Forwarded` and
 //! `X-Forwarded-*`.
 
-use http::header::{CONNECTION, HeaderName, HeaderValue, TE, TRAILER, TRANSFER_ENCODING, UPGRADE, VIA};
+use http::header::{CONNECTION, HeaderName, HeaderValue, TE, TRANSFER_ENCODING, UPGRADE, VIA};
 use http::{HeaderMap, Version};
 use std::net::SocketAddr;
 
@@ -20,7 +20,8 @@ const PSEUDONYM: &str = "tower-delta";
 /// every field named in `Connection`, then `Connection` itself and the fields the RFC lists.
 ///
 /// `Proxy-Connection` is not standard but old clients send it, and forwarding it would let them
-/// steer the upstream connection's persistence.
+/// steer the upstream connection's persistence. `Trailer` is kept: RFC 2616 called it
+/// hop-by-hop, RFC 9110 (§6.6.2) does not, and hyper sends only the trailer fields it names.
 pub(crate) fn strip_hop_by_hop(headers: &mut HeaderMap) {
     // Names first, removal after: removing while iterating `get_all` is not possible, and the
     // names may include `Connection` itself.
@@ -33,9 +34,36 @@ pub(crate) fn strip_hop_by_hop(headers: &mut HeaderMap) {
     for name in named {
         headers.remove(name);
     }
-    for name in [&CONNECTION, &KEEP_ALIVE, &PROXY_CONNECTION, &TE, &TRAILER, &TRANSFER_ENCODING, &UPGRADE] {
+    for name in [&CONNECTION, &KEEP_ALIVE, &PROXY_CONNECTION, &TE, &TRANSFER_ENCODING, &UPGRADE] {
         headers.remove(name);
     }
+}
+
+/// The protocol an HTTP/1.1 request asks to switch to (RFC 9110 §7.8): its `Upgrade` value
+/// when `Connection` lists the `upgrade` token. HTTP/1.0 cannot switch, and HTTP/2 has no
+/// `Upgrade` (RFC 9113 §8.2.2).
+pub(crate) fn upgrade_protocol(headers: &HeaderMap, version: Version) -> Option<HeaderValue> {
+    if version != Version::HTTP_11 {
+        return None;
+    }
+    let listed = headers
+        .get_all(CONNECTION)
+        .iter()
+        .flat_map(|v| v.as_bytes().split(|&b| b == b','))
+        .any(|token| crate::negotiate::trim(token).eq_ignore_ascii_case(b"upgrade"));
+    listed.then(|| headers.get(UPGRADE).cloned()).flatten()
+}
+
+/// Whether `TE` lists `trailers` (RFC 9110 §10.1.4): the client will take trailer fields, so
+/// the proxy may ask the upstream for them too (some servers, hyper's among them, send
+/// trailers only to requests that say so).
+pub(crate) fn accepts_trailers(headers: &HeaderMap) -> bool {
+    headers
+        .get_all(TE)
+        .iter()
+        .flat_map(|v| v.as_bytes().split(|&b| b == b','))
+        .filter_map(|member| member.split(|&b| b == b';').next())
+        .any(|token| crate::negotiate::trim(token).eq_ignore_ascii_case(b"trailers"))
 }
 
 /// Appends this hop to `Via` (RFC 9110 §7.6.3), naming the protocol version the message was
@@ -144,7 +172,25 @@ mod tests {
         strip_hop_by_hop(&mut h);
         let mut left: Vec<&str> = h.keys().map(HeaderName::as_str).collect();
         left.sort_unstable();
-        assert_eq!(left, ["content-length", "content-type"]);
+        assert_eq!(left, ["content-length", "content-type", "trailer"]);
+    }
+
+    #[test]
+    fn te_trailers_is_a_token_of_the_list() {
+        assert!(accepts_trailers(&map(&[("te", "gzip;q=0.5, Trailers")])));
+        assert!(!accepts_trailers(&map(&[("te", "gzip, x-trailers")])));
+        assert!(!accepts_trailers(&HeaderMap::new()));
+    }
+
+    #[test]
+    fn an_upgrade_needs_the_connection_token_and_http_1_1() {
+        let asks = map(&[("connection", "keep-alive, Upgrade"), ("upgrade", "websocket")]);
+        assert_eq!(upgrade_protocol(&asks, Version::HTTP_11).unwrap(), "websocket");
+        assert_eq!(upgrade_protocol(&asks, Version::HTTP_10), None);
+        assert_eq!(upgrade_protocol(&asks, Version::HTTP_2), None);
+        assert_eq!(upgrade_protocol(&map(&[("upgrade", "websocket")]), Version::HTTP_11), None);
+        assert_eq!(upgrade_protocol(&map(&[("connection", "upgraded"), ("upgrade", "h2c")]), Version::HTTP_11), None);
+        assert_eq!(upgrade_protocol(&map(&[("connection", "upgrade")]), Version::HTTP_11), None);
     }
 
     #[test]

@@ -38,7 +38,11 @@
 //! # }).unwrap();
 //! ```
 //!
-//! Not in this slice: HTTPS upstreams, protocol upgrades (WebSocket), forwarding trailers.
+//! Trailers pass both ways (hyper sends the fields `Trailer` names, on chunked messages). A
+//! request asking to switch protocols (`Connection: upgrade`, `Upgrade: websocket`, HTTP/1.1)
+//! is forwarded with its `Upgrade`; when the upstream answers `101`, the proxy joins the two
+//! connections and copies bytes both ways (the server must serve connections with
+//! upgrades, as hyper-util's `serve_connection_with_upgrades` does). Not yet: HTTPS upstreams.
 //!
 //! [`DeltaLayer`]: crate::delta::DeltaLayer
 
