@@ -230,9 +230,17 @@ impl Drop for ProxyProcess {
 }
 
 fn proxy(upstream: &str, extra: &[&str]) -> ProxyProcess {
+    let mut args = vec!["--upstream", upstream, "--listen", "127.0.0.1:0", "--admin", "127.0.0.1:0"];
+    args.extend(extra);
+    proxy_with(&args, &[])
+}
+
+/// `tower-delta proxy ARGS` with the environment variables `envs`, once it listens.
+fn proxy_with(args: &[&str], envs: &[(&str, &str)]) -> ProxyProcess {
     let mut child = Command::new(env!("CARGO_BIN_EXE_tower-delta"))
-        .args(["proxy", "--upstream", upstream, "--listen", "127.0.0.1:0", "--admin", "127.0.0.1:0"])
-        .args(extra)
+        .arg("proxy")
+        .args(args)
+        .envs(envs.iter().copied())
         .env("RUST_LOG", "warn")
         .stdout(Stdio::piped())
         .spawn()
@@ -891,4 +899,89 @@ fn an_upgrade_the_upstream_ignores_is_an_ordinary_response() {
     let seen = String::from_utf8(r.body()).unwrap();
     assert!(seen.contains("upgrade: websocket\n"), "the upgrade was asked for: {seen}");
     assert_eq!(r.header("upgrade"), None);
+}
+
+#[test]
+fn a_config_file_sets_every_flag_and_flags_and_environment_override_it() {
+    let up = upstream();
+    let dir = Scratch::new("proxy-config");
+    let config = dir.file(
+        "proxy.toml",
+        format!(
+            "upstream = \"{}\"\nlisten = \"127.0.0.1:0\"\nadmin = \"127.0.0.1:0\"\nstore-bytes = 100000\n\
+             delta-cache-bytes = 200000\nmax-body = 1000000\nupstream-timeout = \"5s\"\nrewrite-host = true\n\
+             shutdown-grace = 2\ndictionaries = \"loopback\"\nuse-as-dictionary = [\"/lod/*\"]\n\
+             dictionary-bytes = 300000\n",
+            url(&up)
+        )
+        .as_bytes(),
+    );
+    let config = config.to_str().unwrap();
+    let p = proxy_with(&["--config", config], &[]);
+    let echo = String::from_utf8(get(&p.addr, "/echo", &[]).body()).unwrap();
+    assert!(echo.contains(&format!("host: {}\n", up.addr)), "rewrite-host from the file: {echo}");
+    let first = get_from(&p.addr, "localhost", "/lod/1", &[]);
+    assert_eq!(first.header("use-as-dictionary"), Some("match=\"/lod/*\""));
+    let text = String::from_utf8(get(&p.admin, "/metrics", &[]).body()).unwrap();
+    assert_eq!(metric(&text, "tower_delta_store_max_bytes"), 100000);
+    drop(p);
+
+    // A flag beats the file, and so does the environment.
+    let p = proxy_with(&["--config", config, "--store-bytes", "5000", "--rewrite-host=false"], &[]);
+    let text = String::from_utf8(get(&p.admin, "/metrics", &[]).body()).unwrap();
+    assert_eq!(metric(&text, "tower_delta_store_max_bytes"), 5000);
+    assert!(String::from_utf8(get(&p.addr, "/echo", &[]).body()).unwrap().contains("host: test\n"));
+    drop(p);
+    let p =
+        proxy_with(&["--config", config], &[("TOWER_DELTA_STORE_BYTES", "7000"), ("TOWER_DELTA_DICTIONARIES", "off")]);
+    let text = String::from_utf8(get(&p.admin, "/metrics", &[]).body()).unwrap();
+    assert_eq!(metric(&text, "tower_delta_store_max_bytes"), 7000);
+    assert!(!text.contains("tower_delta_dictionary_"), "dictionaries off from the environment");
+}
+
+#[test]
+fn a_config_file_with_an_unknown_key_or_a_bad_value_is_refused_by_name() {
+    let dir = Scratch::new("proxy-config-bad");
+    for (text, names) in [
+        ("upstream = \"http://127.0.0.1:9\"\nstore-byte = 1\n", vec!["unknown field `store-byte`"]),
+        ("upstream = \"http://127.0.0.1:9\"\nuse-as-dictionary = [\"/a/:id\"]\n", vec!["use-as-dictionary", "/a/:id"]),
+        ("upstream = \"http://127.0.0.1:9\"\nupstream-timeout = \"5 fortnights\"\n", vec!["upstream-timeout"]),
+        ("upstream = \"http://127.0.0.1:9\"\ndictionaries = \"sometimes\"\n", vec!["dictionaries", "sometimes"]),
+        ("listen = \"127.0.0.1:0\"\n", vec!["no upstream"]),
+    ] {
+        let path = dir.file("bad.toml", text.as_bytes());
+        let out = Command::new(env!("CARGO_BIN_EXE_tower-delta"))
+            .args(["proxy", "--config", path.to_str().unwrap()])
+            .env_remove("TOWER_DELTA_UPSTREAM")
+            .output()
+            .unwrap();
+        assert!(!out.status.success(), "{text} accepted");
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        for name in names {
+            assert!(stderr.contains(name), "{text}: {stderr}");
+        }
+    }
+}
+
+#[test]
+fn help_names_every_environment_variable() {
+    let out = Command::new(env!("CARGO_BIN_EXE_tower-delta")).args(["proxy", "--help"]).output().unwrap();
+    let help = String::from_utf8_lossy(&out.stdout);
+    for var in [
+        "TOWER_DELTA_CONFIG",
+        "TOWER_DELTA_UPSTREAM",
+        "TOWER_DELTA_LISTEN",
+        "TOWER_DELTA_ADMIN",
+        "TOWER_DELTA_MAX_BODY",
+        "TOWER_DELTA_STORE_BYTES",
+        "TOWER_DELTA_DELTA_CACHE_BYTES",
+        "TOWER_DELTA_UPSTREAM_TIMEOUT",
+        "TOWER_DELTA_REWRITE_HOST",
+        "TOWER_DELTA_SHUTDOWN_GRACE",
+        "TOWER_DELTA_DICTIONARIES",
+        "TOWER_DELTA_USE_AS_DICTIONARY",
+        "TOWER_DELTA_DICTIONARY_BYTES",
+    ] {
+        assert!(help.contains(&format!("[env: {var}")), "{var} in\n{help}");
+    }
 }

@@ -10,6 +10,7 @@
 
 use std::convert::Infallible;
 use std::net::SocketAddr;
+use std::path::PathBuf;
 use std::pin::pin;
 use std::sync::Arc;
 use std::sync::atomic::Ordering;
@@ -34,48 +35,59 @@ use tower_service::Service;
 
 use super::signal::shutdown_signal;
 
+mod config;
 mod metrics;
+use config::Settings;
 use metrics::{DictionaryObserved, Observed, Traffic};
 
+/// Flags and environment variables. Every setting is optional here: what is not given comes
+/// from the `--config` file, then from the defaults the help text names (see [`Settings`]).
 #[derive(Debug, Args)]
 pub(crate) struct ProxyArgs {
+    /// A TOML file with any of the settings below, keys spelt as the flags without `--`
+    /// (`upstream = "http://127.0.0.1:8000"`, `use-as-dictionary = ["/feed/*"]`). Flags and
+    /// environment variables override it; an unknown key is an error.
+    #[arg(long, env = "TOWER_DELTA_CONFIG", value_name = "FILE")]
+    config: Option<PathBuf>,
     /// The origin to forward to, as an http:// URL with an optional base path (https is not
-    /// supported yet).
-    #[arg(long, env = "TOWER_DELTA_UPSTREAM")]
-    upstream: String,
-    /// Address of the public listener (HTTP/1.1 and h2c).
-    #[arg(long, env = "TOWER_DELTA_LISTEN", default_value = "127.0.0.1:8081")]
-    listen: SocketAddr,
-    /// Address of the admin listener: /healthz, /readyz, /metrics.
-    #[arg(long, env = "TOWER_DELTA_ADMIN", default_value = "127.0.0.1:9091")]
-    admin: SocketAddr,
-    /// Largest upstream response the delta layer buffers and deltas, in bytes; bigger or
-    /// unknown-length ones stream through as they come.
-    #[arg(long, env = "TOWER_DELTA_MAX_BODY", default_value_t = 8 << 20)]
-    max_body: u64,
-    /// Bytes of earlier response instances kept as delta bases.
-    #[arg(long, env = "TOWER_DELTA_STORE_BYTES", default_value_t = 256 << 20)]
-    store_bytes: u64,
-    /// Bytes of computed deltas kept for reuse.
-    #[arg(long, env = "TOWER_DELTA_DELTA_CACHE_BYTES", default_value_t = 64 << 20)]
-    delta_cache_bytes: u64,
+    /// supported yet). Required, here or in the config file.
+    #[arg(long, env = "TOWER_DELTA_UPSTREAM", value_name = "URL")]
+    upstream: Option<String>,
+    /// Address of the public listener (HTTP/1.1 and h2c) [default: 127.0.0.1:8081].
+    #[arg(long, env = "TOWER_DELTA_LISTEN", value_name = "ADDR")]
+    listen: Option<SocketAddr>,
+    /// Address of the admin listener: /healthz, /readyz, /metrics [default: 127.0.0.1:9091].
+    #[arg(long, env = "TOWER_DELTA_ADMIN", value_name = "ADDR")]
+    admin: Option<SocketAddr>,
+    /// Largest upstream response the layers buffer, delta and compress, in bytes; bigger or
+    /// unknown-length ones stream through as they come [default: 8388608, 8 MiB].
+    #[arg(long, env = "TOWER_DELTA_MAX_BODY", value_name = "BYTES")]
+    max_body: Option<u64>,
+    /// Bytes of earlier response instances kept as delta bases [default: 268435456, 256 MiB].
+    #[arg(long, env = "TOWER_DELTA_STORE_BYTES", value_name = "BYTES")]
+    store_bytes: Option<u64>,
+    /// Bytes of computed deltas kept for reuse; the same again for dcz/dcb bodies [default:
+    /// 67108864, 64 MiB].
+    #[arg(long, env = "TOWER_DELTA_DELTA_CACHE_BYTES", value_name = "BYTES")]
+    delta_cache_bytes: Option<u64>,
     /// How long the upstream may take to accept a connection and send a response head, e.g.
-    /// 30s, 1500ms, 2m; then the client gets 504. Bodies are not timed.
-    #[arg(long, env = "TOWER_DELTA_UPSTREAM_TIMEOUT", default_value = "30s", value_parser = parse_duration)]
-    upstream_timeout: Duration,
-    /// Send the upstream's host:port as Host instead of the client's.
-    #[arg(long, env = "TOWER_DELTA_REWRITE_HOST")]
-    rewrite_host: bool,
-    /// Seconds in-flight requests get to finish after SIGTERM or ctrl-c.
-    #[arg(long, env = "TOWER_DELTA_SHUTDOWN_GRACE", default_value_t = 10)]
-    shutdown_grace: u64,
-    /// Where RFC 9842 dictionary compression may be used. The proxy listens on plain HTTP, so
-    /// `loopback` (the default) compresses only for clients that reach it as localhost /
-    /// 127.0.0.1 / [::1], which browsers treat as a secure context; `always` is for a proxy
-    /// behind a TLS terminator that accepts nothing else; `tls` never applies here (the proxy
-    /// does not terminate TLS) and equals `off` in effect.
-    #[arg(long, env = "TOWER_DELTA_DICTIONARIES", value_enum, default_value_t = Dictionaries::Loopback)]
-    dictionaries: Dictionaries,
+    /// 30s, 1500ms, 2m; then the client gets 504. Bodies are not timed [default: 30s].
+    #[arg(long, env = "TOWER_DELTA_UPSTREAM_TIMEOUT", value_name = "DUR", value_parser = parse_duration)]
+    upstream_timeout: Option<Duration>,
+    /// Send the upstream's host:port as Host instead of the client's [default: false].
+    #[arg(long, env = "TOWER_DELTA_REWRITE_HOST", num_args = 0..=1, default_missing_value = "true",
+          value_parser = clap::builder::BoolishValueParser::new())]
+    rewrite_host: Option<bool>,
+    /// Seconds in-flight requests get to finish after SIGTERM or ctrl-c [default: 10].
+    #[arg(long, env = "TOWER_DELTA_SHUTDOWN_GRACE", value_name = "SECONDS")]
+    shutdown_grace: Option<u64>,
+    /// Where RFC 9842 dictionary compression may be used [default: loopback]. The proxy
+    /// listens on plain HTTP, so `loopback` compresses only for clients that reach it as
+    /// localhost / 127.0.0.1 / [::1], which browsers treat as a secure context; `always` is for
+    /// a proxy behind a TLS terminator that accepts nothing else; `tls` never applies here (the
+    /// proxy does not terminate TLS) and equals `off` in effect.
+    #[arg(long, env = "TOWER_DELTA_DICTIONARIES", value_enum)]
+    dictionaries: Option<Dictionaries>,
     /// Responses whose request path matches PATTERN are announced as RFC 9842 dictionaries
     /// with `Use-As-Dictionary: match="PATTERN"`. Only a literal path prefix ending in `*` is
     /// supported (`/feed/*`, `/static/app-*`); the longest matching pattern wins. Repeatable;
@@ -83,14 +95,14 @@ pub(crate) struct ProxyArgs {
     /// Use-As-Dictionary is honoured either way.
     #[arg(long = "use-as-dictionary", value_name = "PATTERN", env = "TOWER_DELTA_USE_AS_DICTIONARY", value_delimiter = ',', value_parser = parse_pattern)]
     use_as_dictionary: Vec<DictionaryPattern>,
-    /// Bytes of responses kept as RFC 9842 dictionaries.
-    #[arg(long, env = "TOWER_DELTA_DICTIONARY_BYTES", default_value_t = 128 << 20)]
-    dictionary_bytes: u64,
+    /// Bytes of responses kept as RFC 9842 dictionaries [default: 134217728, 128 MiB].
+    #[arg(long, env = "TOWER_DELTA_DICTIONARY_BYTES", value_name = "BYTES")]
+    dictionary_bytes: Option<u64>,
 }
 
 /// Where the proxy uses RFC 9842 dictionary compression (as `serve --dictionaries`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
-enum Dictionaries {
+pub(super) enum Dictionaries {
     /// Requests over HTTPS only: never, on the proxy's plain-HTTP listener.
     Tls,
     /// Plain HTTP to a loopback host.
@@ -116,7 +128,7 @@ impl Dictionaries {
 /// path prefix followed by `*`, so that the proxy's own match and the browser's agree without
 /// a URL Pattern engine.
 #[derive(Debug, Clone, PartialEq, Eq)]
-struct DictionaryPattern {
+pub(super) struct DictionaryPattern {
     /// The whole pattern, as sent in `match`.
     pattern: String,
 }
@@ -131,7 +143,7 @@ impl DictionaryPattern {
 /// Characters with a meaning in URL Pattern pathnames, and `#` (a fragment is no path).
 const PATTERN_SYNTAX: &[char] = &['*', ':', '(', ')', '{', '}', '?', '+', '\\', '#'];
 
-fn parse_pattern(text: &str) -> Result<DictionaryPattern, String> {
+pub(super) fn parse_pattern(text: &str) -> Result<DictionaryPattern, String> {
     let refuse = |why: &str| Err(format!("{text:?}: {why}; only a literal path prefix ending in * is supported"));
     if !text.starts_with('/') {
         return refuse("a pattern must be a path starting with /");
@@ -161,7 +173,7 @@ fn dictionary_for(patterns: &[DictionaryPattern], path: &str) -> Option<UseAsDic
 }
 
 /// `30s`, `1500ms`, `2m`, `1h`, or a bare number of seconds.
-fn parse_duration(text: &str) -> Result<Duration, String> {
+pub(super) fn parse_duration(text: &str) -> Result<Duration, String> {
     let text = text.trim();
     let split = text.find(|c: char| !c.is_ascii_digit()).unwrap_or(text.len());
     let (number, unit) = text.split_at(split);
@@ -180,6 +192,7 @@ fn parse_duration(text: &str) -> Result<Duration, String> {
 }
 
 pub(crate) fn run(args: ProxyArgs) -> Result<(), String> {
+    let args = config::resolve(args)?;
     let filter = tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into());
     tracing_subscriber::fmt().with_env_filter(filter).with_target(false).init();
     let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build().map_err(|e| e.to_string())?;
@@ -197,7 +210,7 @@ enum Public {
     Dictionaries(Compressing),
 }
 
-async fn serve(args: ProxyArgs) -> Result<(), String> {
+async fn serve(args: Settings) -> Result<(), String> {
     let proxy = Proxy::builder(&args.upstream)
         .map_err(|e| format!("--upstream {}: {e}", args.upstream))?
         .timeout(args.upstream_timeout)

@@ -1,0 +1,128 @@
+//! The proxy's settings: flags and environment variables over an optional TOML file over the
+//! defaults.
+
+use std::net::SocketAddr;
+use std::path::Path;
+use std::time::Duration;
+
+use serde::Deserialize;
+
+use super::{Dictionaries, DictionaryPattern, ProxyArgs, parse_duration, parse_pattern};
+
+/// The `--config` file: every setting optional, keys spelt as the flags. Durations, patterns
+/// and the `dictionaries` mode are strings, parsed as their flags are.
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields, rename_all = "kebab-case")]
+struct File {
+    upstream: Option<String>,
+    listen: Option<SocketAddr>,
+    admin: Option<SocketAddr>,
+    max_body: Option<u64>,
+    store_bytes: Option<u64>,
+    delta_cache_bytes: Option<u64>,
+    upstream_timeout: Option<String>,
+    rewrite_host: Option<bool>,
+    shutdown_grace: Option<u64>,
+    dictionaries: Option<String>,
+    use_as_dictionary: Option<Vec<String>>,
+    dictionary_bytes: Option<u64>,
+}
+
+/// What the proxy runs with.
+#[derive(Debug)]
+pub(super) struct Settings {
+    pub(super) upstream: String,
+    pub(super) listen: SocketAddr,
+    pub(super) admin: SocketAddr,
+    pub(super) max_body: u64,
+    pub(super) store_bytes: u64,
+    pub(super) delta_cache_bytes: u64,
+    pub(super) upstream_timeout: Duration,
+    pub(super) rewrite_host: bool,
+    pub(super) shutdown_grace: u64,
+    pub(super) dictionaries: Dictionaries,
+    pub(super) use_as_dictionary: Vec<DictionaryPattern>,
+    pub(super) dictionary_bytes: u64,
+}
+
+fn read(path: &Path) -> Result<File, String> {
+    let text = std::fs::read_to_string(path).map_err(|e| format!("--config {}: {e}", path.display()))?;
+    // toml names the key and its line: "unknown field `store-byte`, expected one of ...".
+    toml::from_str(&text).map_err(|e| format!("--config {}: {e}", path.display()))
+}
+
+/// Flags and environment variables win over the file, the file over the defaults.
+pub(super) fn resolve(args: ProxyArgs) -> Result<Settings, String> {
+    let file = match &args.config {
+        Some(path) => read(path)?,
+        None => File::default(),
+    };
+    let in_file = |key: &str, e: String| format!("--config: {key}: {e}");
+    let upstream_timeout = match (args.upstream_timeout, file.upstream_timeout) {
+        (Some(d), _) => d,
+        (None, Some(text)) => parse_duration(&text).map_err(|e| in_file("upstream-timeout", e))?,
+        (None, None) => Duration::from_secs(30),
+    };
+    let dictionaries = match (args.dictionaries, file.dictionaries) {
+        (Some(d), _) => d,
+        (None, Some(text)) => {
+            <Dictionaries as clap::ValueEnum>::from_str(&text, false).map_err(|e| in_file("dictionaries", e))?
+        }
+        (None, None) => Dictionaries::Loopback,
+    };
+    let use_as_dictionary = if !args.use_as_dictionary.is_empty() {
+        args.use_as_dictionary
+    } else {
+        let patterns = file.use_as_dictionary.unwrap_or_default();
+        patterns
+            .iter()
+            .map(|p| parse_pattern(p))
+            .collect::<Result<_, _>>()
+            .map_err(|e| in_file("use-as-dictionary", e))?
+    };
+    let upstream = args
+        .upstream
+        .or(file.upstream)
+        .ok_or("no upstream: give --upstream URL, TOWER_DELTA_UPSTREAM or `upstream` in --config")?;
+    Ok(Settings {
+        upstream,
+        listen: args.listen.or(file.listen).unwrap_or(SocketAddr::from(([127, 0, 0, 1], 8081))),
+        admin: args.admin.or(file.admin).unwrap_or(SocketAddr::from(([127, 0, 0, 1], 9091))),
+        max_body: args.max_body.or(file.max_body).unwrap_or(8 << 20),
+        store_bytes: args.store_bytes.or(file.store_bytes).unwrap_or(256 << 20),
+        delta_cache_bytes: args.delta_cache_bytes.or(file.delta_cache_bytes).unwrap_or(64 << 20),
+        upstream_timeout,
+        rewrite_host: args.rewrite_host.or(file.rewrite_host).unwrap_or(false),
+        shutdown_grace: args.shutdown_grace.or(file.shutdown_grace).unwrap_or(10),
+        dictionaries,
+        use_as_dictionary,
+        dictionary_bytes: args.dictionary_bytes.or(file.dictionary_bytes).unwrap_or(128 << 20),
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::File;
+
+    #[test]
+    fn every_flag_is_a_key_and_unknown_keys_are_named() {
+        let all = r#"
+            upstream = "http://127.0.0.1:8000"
+            listen = "127.0.0.1:1"
+            admin = "127.0.0.1:2"
+            max-body = 1
+            store-bytes = 2
+            delta-cache-bytes = 3
+            upstream-timeout = "2s"
+            rewrite-host = true
+            shutdown-grace = 4
+            dictionaries = "always"
+            use-as-dictionary = ["/a/*"]
+            dictionary-bytes = 5
+        "#;
+        let file: File = toml::from_str(all).unwrap();
+        assert_eq!(file.dictionary_bytes, Some(5));
+        let error = toml::from_str::<File>("store-byte = 3\n").unwrap_err().to_string();
+        assert!(error.contains("unknown field `store-byte`"), "{error}");
+    }
+}
