@@ -187,3 +187,77 @@ pub fn metric(admin: &str, name: &str) -> u64 {
         .find_map(|l| l.strip_prefix(name)?.strip_prefix(' ')?.parse().ok())
         .unwrap_or_else(|| panic!("{name} in\n{text}"))
 }
+
+/// A persistent HTTP/1.1 connection: requests one after another, each response read by its
+/// framing (Content-Length, chunked, or none for 304), so many requests share one socket.
+pub struct KeepAlive {
+    reader: BufReader<TcpStream>,
+}
+
+impl KeepAlive {
+    pub fn connect(addr: &str) -> KeepAlive {
+        let stream = TcpStream::connect(addr).unwrap();
+        stream.set_nodelay(true).unwrap();
+        stream.set_read_timeout(Some(Duration::from_secs(10))).unwrap();
+        KeepAlive { reader: BufReader::new(stream) }
+    }
+
+    /// `GET path` with `Host: host` and the `extra` header lines; the body comes de-chunked.
+    pub fn get(&mut self, host: &str, path: &str, extra: &[String]) -> std::io::Result<Wire> {
+        let mut request = format!("GET {path} HTTP/1.1\r\nHost: {host}\r\n");
+        for h in extra {
+            request.push_str(h);
+            request.push_str("\r\n");
+        }
+        request.push_str("\r\n");
+        self.reader.get_mut().write_all(request.as_bytes())?;
+        self.read_response()
+    }
+
+    fn line(&mut self) -> std::io::Result<String> {
+        let mut line = String::new();
+        if self.reader.read_line(&mut line)? == 0 {
+            return Err(std::io::ErrorKind::UnexpectedEof.into());
+        }
+        Ok(line.trim_end_matches(['\r', '\n']).to_owned())
+    }
+
+    fn read_response(&mut self) -> std::io::Result<Wire> {
+        let bad = |what: &str| std::io::Error::new(std::io::ErrorKind::InvalidData, what.to_owned());
+        let status_line = self.line()?;
+        let status: u16 =
+            status_line.split(' ').nth(1).and_then(|s| s.parse().ok()).ok_or_else(|| bad(&status_line))?;
+        let mut headers = Vec::new();
+        loop {
+            let line = self.line()?;
+            if line.is_empty() {
+                break;
+            }
+            let (name, value) = line.split_once(':').ok_or_else(|| bad(&line))?;
+            headers.push((name.to_owned(), value.trim().to_owned()));
+        }
+        let mut wire = Wire { status, headers, body: Vec::new() };
+        if status == 304 || status == 204 || status < 200 {
+            return Ok(wire);
+        }
+        if wire.header("transfer-encoding").is_some_and(|v| v.contains("chunked")) {
+            loop {
+                let size = usize::from_str_radix(self.line()?.split(';').next().unwrap_or("").trim(), 16)
+                    .map_err(|_| bad("chunk size"))?;
+                if size == 0 {
+                    while !self.line()?.is_empty() {}
+                    return Ok(wire);
+                }
+                let start = wire.body.len();
+                wire.body.resize(start + size, 0);
+                self.reader.read_exact(&mut wire.body[start..])?;
+                self.line()?;
+            }
+        }
+        let length: usize =
+            wire.header("content-length").ok_or_else(|| bad("no length"))?.parse().map_err(|_| bad("length"))?;
+        wire.body.resize(length, 0);
+        self.reader.read_exact(&mut wire.body)?;
+        Ok(wire)
+    }
+}
