@@ -16,10 +16,14 @@ use tower_delta::lod::model::{LoadOptions, Lod, Model};
 use tower_delta::lod::x3d::{self, GeometryKind};
 use tower_delta::vcdiff::Encoder;
 
+mod proxy;
+
 #[derive(Debug, Subcommand)]
 pub(crate) enum BenchCommand {
     /// Bytes per LOD step for discrete (as made and aligned) and continuous LODs.
     Lod(LodArgs),
+    /// `tower-delta proxy` in front of nginx against nginx direct: req/s, latency, bytes.
+    Proxy(proxy::ProxyArgs),
 }
 
 #[derive(Debug, Args)]
@@ -43,6 +47,7 @@ pub(crate) struct LodArgs {
 pub(crate) fn run(command: BenchCommand) -> Result<(), String> {
     match command {
         BenchCommand::Lod(args) => bench_lod(&args),
+        BenchCommand::Proxy(args) => proxy::bench_proxy(&args),
     }
 }
 
