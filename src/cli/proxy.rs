@@ -26,8 +26,8 @@ use hyper_util::rt::{TokioExecutor, TokioIo};
 use hyper_util::server::conn::auto;
 use hyper_util::server::graceful::GracefulShutdown;
 use tokio::net::TcpListener;
-use tower_delta::delta::{BoxError, DefaultPredicate, Delta, DeltaLayer};
-use tower_delta::dictionary::{DictionaryCompression, DictionaryLayer, SecureContext, UseAsDictionary};
+use tower_delta::delta::{BoxError, DeltaLayer};
+use tower_delta::dictionary::{DictionaryLayer, SecureContext, UseAsDictionary};
 use tower_delta::proxy::{ClientAddr, Proxy, UpstreamError, UpstreamLatency};
 use tower_delta::store::{MemoryDeltaCache, MemoryDictionaryStore, MemoryStore, ResourceKey};
 use tower_layer::Layer;
@@ -199,17 +199,6 @@ pub(crate) fn run(args: ProxyArgs) -> Result<(), String> {
     runtime.block_on(serve(args))
 }
 
-type Forward = Delta<Proxy, MemoryStore, MemoryDeltaCache, DefaultPredicate>;
-type Compressing = DictionaryCompression<Forward, MemoryDictionaryStore, MemoryDeltaCache, DefaultPredicate>;
-
-/// The public service: the delta layer over the proxy, with or without the dictionary layer
-/// outside it.
-#[derive(Clone)]
-enum Public {
-    Deltas(Forward),
-    Dictionaries(Compressing),
-}
-
 async fn serve(args: Settings) -> Result<(), String> {
     let proxy = Proxy::builder(&args.upstream)
         .map_err(|e| format!("--upstream {}: {e}", args.upstream))?
@@ -231,8 +220,8 @@ async fn serve(args: Settings) -> Result<(), String> {
     let upstream = proxy.upstream_authority().to_owned();
     let probe_timeout = args.upstream_timeout.min(Duration::from_secs(2));
     let forward = layer.layer(proxy);
-    let (service, dictionary) = match args.dictionaries.secure_context() {
-        None => (Public::Deltas(forward), None),
+    let (dictionary_layer, dictionary) = match args.dictionaries.secure_context() {
+        None => (None, None),
         Some(secure) => {
             let store = MemoryDictionaryStore::new(args.dictionary_bytes);
             let encoded = MemoryDeltaCache::new(args.delta_cache_bytes);
@@ -248,7 +237,7 @@ async fn serve(args: Settings) -> Result<(), String> {
                     .use_as_dictionary(move |parts: &http::request::Parts| dictionary_for(&patterns, parts.uri.path()));
             }
             let observed = DictionaryObserved { stats: layer.stats(), store, encoded };
-            (Public::Dictionaries(layer.layer(forward)), Some(observed))
+            (Some(layer), Some(observed))
         }
     };
     let observed = Arc::new(Observed {
@@ -260,7 +249,29 @@ async fn serve(args: Settings) -> Result<(), String> {
         cache,
         dictionary,
     });
+    let upstream = Upstream { authority: upstream, probe_timeout };
+    // One accept loop per stack, so that neither pays for the other's type at run time.
+    match dictionary_layer {
+        None => listen(forward, &args, observed, upstream).await,
+        Some(layer) => listen(layer.layer(forward), &args, observed, upstream).await,
+    }
+}
 
+/// What `/readyz` probes.
+#[derive(Clone)]
+struct Upstream {
+    authority: String,
+    probe_timeout: Duration,
+}
+
+/// The public and admin listeners, until a shutdown signal and the drain after it.
+async fn listen<S, B>(service: S, args: &Settings, observed: Arc<Observed>, upstream: Upstream) -> Result<(), String>
+where
+    S: Service<Request<Incoming>, Response = Response<B>, Error = Infallible> + Clone + Send + 'static,
+    S::Future: Send + 'static,
+    B: http_body::Body<Data = Bytes> + Send + 'static,
+    B::Error: Into<BoxError>,
+{
     let public = TcpListener::bind(args.listen).await.map_err(|e| format!("{}: {e}", args.listen))?;
     let admin = TcpListener::bind(args.admin).await.map_err(|e| format!("{}: {e}", args.admin))?;
     let public_addr = public.local_addr().map_err(|e| e.to_string())?;
@@ -295,7 +306,7 @@ async fn serve(args: Settings) -> Result<(), String> {
                 let observed = observed.clone();
                 let upstream = upstream.clone();
                 let handler = hyper::service::service_fn(move |request: Request<Incoming>| {
-                    admin_response(request, observed.clone(), upstream.clone(), probe_timeout)
+                    admin_response(request, observed.clone(), upstream.clone())
                 });
                 let connection = graceful.watch(server.serve_connection(TokioIo::new(stream), handler).into_owned());
                 tokio::spawn(async move {
@@ -353,31 +364,21 @@ fn host_scope(parts: &http::request::Parts) -> ResourceKey {
 
 type ClientBody = http_body_util::combinators::UnsyncBoxBody<Bytes, BoxError>;
 
-/// Calls `service` and boxes its body: the two stacks of [`Public`] differ in body type only.
-async fn call<S, B>(mut service: S, request: Request<Incoming>) -> Response<ClientBody>
+async fn handle<S, B>(
+    mut service: S,
+    observed: Arc<Observed>,
+    request: Request<Incoming>,
+) -> Result<Response<ClientBody>, Infallible>
 where
     S: Service<Request<Incoming>, Response = Response<B>, Error = Infallible>,
     B: http_body::Body<Data = Bytes> + Send + 'static,
     B::Error: Into<BoxError>,
 {
-    let ready = std::future::poll_fn(|cx| service.poll_ready(cx)).await;
-    let Ok(()) = ready;
-    let Ok(response) = service.call(request).await;
-    response.map(|body| body.map_err(Into::into).boxed_unsync())
-}
-
-async fn handle(
-    service: Public,
-    observed: Arc<Observed>,
-    request: Request<Incoming>,
-) -> Result<Response<ClientBody>, Infallible> {
     let started = Instant::now();
     let method = request.method().clone();
     let path = request.uri().path().to_owned();
-    let response = match service {
-        Public::Deltas(s) => call(s, request).await,
-        Public::Dictionaries(s) => call(s, request).await,
-    };
+    std::future::poll_fn(|cx| service.poll_ready(cx)).await?;
+    let response = service.call(request).await?;
     let status = response.status();
     let class = usize::from(status.as_u16() / 100).clamp(1, 5) - 1;
     observed.traffic.by_class[class].fetch_add(1, Ordering::Relaxed);
@@ -396,13 +397,14 @@ async fn handle(
     // Counted as frames leave for the socket; a client that disconnects early is charged for
     // what hyper took, which is as close as a body adapter can see.
     let body = response.map(|body| {
-        body.map_frame(move |frame| {
-            if let Some(data) = frame.data_ref() {
-                counted.traffic.bytes_to_clients.fetch_add(data.len() as u64, Ordering::Relaxed);
-            }
-            frame
-        })
-        .boxed_unsync()
+        body.map_err(Into::into)
+            .map_frame(move |frame| {
+                if let Some(data) = frame.data_ref() {
+                    counted.traffic.bytes_to_clients.fetch_add(data.len() as u64, Ordering::Relaxed);
+                }
+                frame
+            })
+            .boxed_unsync()
     });
     Ok(body)
 }
@@ -410,13 +412,16 @@ async fn handle(
 async fn admin_response(
     request: Request<Incoming>,
     observed: Arc<Observed>,
-    upstream: String,
-    probe_timeout: Duration,
+    upstream: Upstream,
 ) -> Result<Response<Full<Bytes>>, Infallible> {
     let (status, content_type, body) = match request.uri().path() {
         "/healthz" => (StatusCode::OK, "text/plain; charset=utf-8", "ok\n".to_owned()),
         "/readyz" => {
-            let connect = tokio::time::timeout(probe_timeout, tokio::net::TcpStream::connect(upstream.as_str())).await;
+            let connect = tokio::time::timeout(
+                upstream.probe_timeout,
+                tokio::net::TcpStream::connect(upstream.authority.as_str()),
+            )
+            .await;
             match connect {
                 Ok(Ok(_)) => (StatusCode::OK, "text/plain; charset=utf-8", "ready\n".to_owned()),
                 _ => {

@@ -327,6 +327,9 @@ struct FeedBytes {
     wire_bytes: u64,
 }
 
+/// What a feed client holds: the tag and bytes of its last answer.
+type Held = Option<(String, Vec<u8>)>;
+
 /// Every client fetches every version once, holding what it got; the proxy clients' deltas
 /// are decoded and checked against the version written.
 async fn changing_feed(
@@ -353,7 +356,7 @@ async fn changing_feed(
         conns.push(per_kind);
     }
     // Per kind and client: the tag and bytes held.
-    let mut held: Vec<Vec<Option<(String, Vec<u8>)>>> = vec![vec![None; clients]; kinds.len()];
+    let mut held: Vec<Vec<Held>> = vec![vec![None; clients]; kinds.len()];
     for v in 1..=versions {
         let current = feed(v);
         std::fs::write(www.join("feed.json"), &current).map_err(|e| e.to_string())?;
