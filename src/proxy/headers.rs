@@ -51,7 +51,10 @@ pub(crate) fn upgrade_protocol(headers: &HeaderMap, version: Version) -> Option<
         .iter()
         .flat_map(|v| v.as_bytes().split(|&b| b == b','))
         .any(|token| crate::negotiate::trim(token).eq_ignore_ascii_case(b"upgrade"));
-    listed.then(|| headers.get(UPGRADE).cloned()).flatten()
+    // `h2c` would switch this hop to HTTP/2 (RFC 7540 §3.2, removed by RFC 9113): the client
+    // and the proxy speak what they speak, and the request goes on as an ordinary one.
+    let protocol = headers.get(UPGRADE).filter(|v| listed && !v.as_bytes().eq_ignore_ascii_case(b"h2c"))?;
+    Some(protocol.clone())
 }
 
 /// Whether `TE` lists `trailers` (RFC 9110 §10.1.4): the client will take trailer fields, so
@@ -191,6 +194,7 @@ mod tests {
         assert_eq!(upgrade_protocol(&map(&[("upgrade", "websocket")]), Version::HTTP_11), None);
         assert_eq!(upgrade_protocol(&map(&[("connection", "upgraded"), ("upgrade", "h2c")]), Version::HTTP_11), None);
         assert_eq!(upgrade_protocol(&map(&[("connection", "upgrade")]), Version::HTTP_11), None);
+        assert_eq!(upgrade_protocol(&map(&[("connection", "Upgrade"), ("upgrade", "H2C")]), Version::HTTP_11), None);
     }
 
     #[test]
