@@ -131,7 +131,9 @@ where
 /// shutdown does not wait for it.
 fn tunnel(client: OnUpgrade, upstream: OnUpgrade, counters: std::sync::Arc<ProxyCounters>) {
     tokio::spawn(async move {
-        let (client, upstream) = tokio::join!(client, upstream);
+        // The upstream's side is ready as soon as its 101 arrived; the client's once the server
+        // has written ours.
+        let (upstream, client) = (upstream.await, client.await);
         match (client, upstream) {
             (Ok(client), Ok(upstream)) => {
                 ProxyCounters::add(&counters.upgrades, 1);
