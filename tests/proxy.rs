@@ -13,7 +13,8 @@ use std::task::{Context, Poll};
 use std::time::{Duration, Instant};
 
 mod common;
-use common::xdelta3_apply;
+use common::dictionary_peers::zstd_cli_decode_dcz;
+use common::{Scratch, xdelta3_apply};
 
 use bytes::Bytes;
 use http::{Request, Response, StatusCode};
@@ -53,6 +54,20 @@ fn feed(version: u64) -> Vec<u8> {
     s.into_bytes()
 }
 
+/// LOD `n` of a made-up model: LOD n+1 repeats most of LOD n, as aligned LODs do.
+fn lod(n: u32) -> Vec<u8> {
+    let mut body = String::from("<X3D><Scene><Shape><IndexedFaceSet coordIndex=\"");
+    for i in 0..1500 + n * 300 {
+        body.push_str(&format!("{} {} {} -1 ", i, i + 1, (i * 7) % 3000));
+    }
+    body.push_str("\"><Coordinate point=\"");
+    for i in 0..1000 + n * 200 {
+        body.push_str(&format!("{:.4} {:.4} {:.4} ", (i as f64).sin(), (i as f64).cos(), i as f64 * 0.001));
+    }
+    body.push_str("\"/></IndexedFaceSet></Shape></Scene></X3D>");
+    body.into_bytes()
+}
+
 fn gzipped() -> Vec<u8> {
     let mut encoder = flate2::write::GzEncoder::new(Vec::new(), flate2::Compression::default());
     encoder.write_all(&b"already compressed by the origin. ".repeat(50)).unwrap();
@@ -87,7 +102,32 @@ fn streamed(state: Arc<State>, parts: Vec<Option<&'static str>>, fail: bool) -> 
 
 async fn route(request: Request<Incoming>, state: Arc<State>) -> Result<Response<UpBody>, Infallible> {
     let mut builder = Response::builder();
-    let body = match request.uri().path() {
+    let path = request.uri().path().to_owned();
+    if let Some(n) = path.strip_prefix("/lod/").and_then(|n| n.parse().ok()) {
+        return Ok(builder.header("content-type", "model/x3d+xml").body(full(lod(n))).unwrap());
+    }
+    if let Some(n) = path.strip_prefix("/own/").and_then(|n| n.parse().ok()) {
+        // An upstream that announces its own dictionaries.
+        builder = builder
+            .header("use-as-dictionary", "match=\"/own/*\", id=\"upstream\"")
+            .header("cache-control", "max-age=60");
+        return Ok(builder.body(full(lod(n))).unwrap());
+    }
+    if path == "/trailers" {
+        // Echoes the request's `x-req-sum` trailer as its own `x-checksum` trailer.
+        let collected = request.into_body().collect().await.unwrap();
+        let sum = collected.trailers().and_then(|t| t.get("x-req-sum")).cloned();
+        let body = collected.to_bytes();
+        let (tx, rx) = mpsc::channel(4);
+        tokio::spawn(async move {
+            let _ = tx.send(Ok(Frame::data(body))).await;
+            let mut trailers = http::HeaderMap::new();
+            trailers.insert("x-checksum", sum.unwrap_or(http::HeaderValue::from_static("none")));
+            let _ = tx.send(Ok(Frame::trailers(trailers))).await;
+        });
+        return Ok(builder.header("trailer", "x-checksum").body(ChanBody(rx).boxed()).unwrap());
+    }
+    let body = match path.as_str() {
         "/feed" => full(feed(state.version.load(Ordering::SeqCst))),
         "/echo" => {
             let mut text = String::new();
@@ -190,9 +230,17 @@ impl Drop for ProxyProcess {
 }
 
 fn proxy(upstream: &str, extra: &[&str]) -> ProxyProcess {
+    let mut args = vec!["--upstream", upstream, "--listen", "127.0.0.1:0", "--admin", "127.0.0.1:0"];
+    args.extend(extra);
+    proxy_with(&args, &[])
+}
+
+/// `tower-delta proxy ARGS` with the environment variables `envs`, once it listens.
+fn proxy_with(args: &[&str], envs: &[(&str, &str)]) -> ProxyProcess {
     let mut child = Command::new(env!("CARGO_BIN_EXE_tower-delta"))
-        .args(["proxy", "--upstream", upstream, "--listen", "127.0.0.1:0", "--admin", "127.0.0.1:0"])
-        .args(extra)
+        .arg("proxy")
+        .args(args)
+        .envs(envs.iter().copied())
         .env("RUST_LOG", "warn")
         .stdout(Stdio::piped())
         .spawn()
@@ -319,7 +367,8 @@ fn hop_by_hop_fields_stay_on_their_hop_and_forwarding_fields_arrive() {
             "X-Hop-Req: secret",
             "Keep-Alive: 300",
             "Proxy-Connection: keep-alive",
-            "TE: trailers",
+            // Not `trailers`: that one the proxy asks the upstream for on its own hop.
+            "TE: deflate",
             "Trailer: x-checksum",
             "Upgrade: websocket",
             "X-Forwarded-For: 203.0.113.9",
@@ -330,12 +379,13 @@ fn hop_by_hop_fields_stay_on_their_hop_and_forwarding_fields_arrive() {
     let seen = String::from_utf8(r.body()).unwrap();
     let seen: Vec<(&str, &str)> = seen.lines().filter_map(|l| l.split_once(": ")).collect();
     let value = |name: &str| seen.iter().find(|(n, _)| *n == name).map(|(_, v)| *v);
-    for hop in ["x-hop-req", "keep-alive", "proxy-connection", "te", "trailer", "upgrade", "transfer-encoding"] {
+    for hop in ["x-hop-req", "keep-alive", "proxy-connection", "te", "upgrade", "transfer-encoding"] {
         assert_eq!(value(hop), None, "{hop} must not reach the upstream: {seen:?}");
     }
     // hyper's client sends its own `connection` only to close; ours must not be forwarded.
     assert!(value("connection").is_none_or(|v| !v.contains("x-hop-req")), "{seen:?}");
     assert_eq!(value("x-end-to-end"), Some("kept"));
+    assert_eq!(value("trailer"), Some("x-checksum"), "end to end since RFC 9110");
     assert_eq!(value("host"), Some("test"), "Host is kept by default");
     assert_eq!(value("via"), Some("1.1 tower-delta"));
     assert_eq!(value("x-forwarded-for"), Some("203.0.113.9, 127.0.0.1"));
@@ -408,6 +458,30 @@ fn a_changed_resource_comes_back_as_a_226_that_xdelta3_decodes_to_what_the_upstr
     // moka weighs the delta cache lazily: the gauge is there, its value may lag.
     assert!(text.contains("\ntower_delta_delta_cache_bytes "), "{text}");
     assert!(value("tower_delta_bytes_saved_total") > 0);
+    assert_eq!(value("tower_delta_delta_bases_total{result=\"hit\"}"), 1);
+    assert_eq!(value("tower_delta_deltas_total{source=\"computed\"}"), 1);
+    // One upstream latency per forwarded request, in a histogram with fixed buckets.
+    assert_eq!(value("tower_delta_upstream_latency_seconds_count"), 3);
+    assert_eq!(value("tower_delta_upstream_latency_seconds_bucket{le=\"+Inf\"}"), 3);
+    assert_eq!(value("tower_delta_upstream_latency_seconds_bucket{le=\"10\"}"), 3, "a loopback upstream is fast");
+    assert!(text.contains("# TYPE tower_delta_upstream_latency_seconds histogram\n"), "{text}");
+    assert!(text.contains("\ntower_delta_upstream_latency_seconds_sum "), "{text}");
+    assert_eq!(value("tower_delta_store_max_bytes"), 256 << 20);
+}
+
+#[test]
+fn the_store_stays_within_its_bound_and_counts_evictions() {
+    let up = upstream();
+    up.state.version.store(3, Ordering::SeqCst);
+    let p = proxy(&url(&up), &["--store-bytes", "30000"]);
+    for i in 0..20 {
+        assert_eq!(get(&p.addr, &format!("/feed?copy={i}"), &[]).body(), feed(3));
+    }
+    let text = String::from_utf8(get(&p.admin, "/metrics", &[]).body()).unwrap();
+    assert!(metric(&text, "tower_delta_store_bytes") <= 30000, "{text}");
+    assert_eq!(metric(&text, "tower_delta_store_max_bytes"), 30000);
+    assert!(metric(&text, "tower_delta_store_evictions_total") >= 15, "{text}");
+    assert!(text.contains("\ntower_delta_delta_cache_evictions_total 0\n"), "{text}");
 }
 
 #[test]
@@ -604,4 +678,310 @@ fn a_body_cut_off_by_the_upstream_is_never_kept_as_a_delta_base() {
     let whole = r.header("etag").unwrap().to_owned();
     let r = get(&p.addr, "/flaky", &["A-IM: vcdiff", &format!("If-None-Match: {whole}")]);
     assert_eq!(r.status, 304);
+}
+
+fn dictionary_headers(dictionary: &[u8]) -> [String; 2] {
+    [
+        format!("Available-Dictionary: {}", tower_delta::dictionary::DictionaryHash::of(dictionary).to_header_value()),
+        "Accept-Encoding: gzip, br, zstd, dcb, dcz".to_owned(),
+    ]
+}
+
+fn get_from(addr: &str, host: &str, path: &str, extra: &[String]) -> Wire {
+    let mut request = format!("GET {path} HTTP/1.1\r\nHost: {host}\r\nConnection: close\r\n");
+    for h in extra {
+        request.push_str(h);
+        request.push_str("\r\n");
+    }
+    request.push_str("\r\n");
+    send(addr, &request)
+}
+
+fn metric(text: &str, name: &str) -> u64 {
+    text.lines()
+        .find_map(|l| l.strip_prefix(name)?.strip_prefix(' ')?.parse().ok())
+        .unwrap_or_else(|| panic!("{name} in\n{text}"))
+}
+
+#[test]
+fn a_use_as_dictionary_pattern_makes_dictionaries_and_the_next_lod_comes_dcz_compressed_for_the_zstd_cli() {
+    let up = upstream();
+    let p = proxy(&url(&up), &["--use-as-dictionary", "/lod/*", "--use-as-dictionary", "/lod/special/*"]);
+    let first = get_from(&p.addr, "localhost", "/lod/1", &[]);
+    assert_eq!(first.status, 200);
+    assert_eq!(first.body(), lod(1));
+    assert_eq!(first.header("use-as-dictionary"), Some("match=\"/lod/*\""));
+    assert!(first.all("cache-control").iter().any(|v| v.contains("max-age=")), "a dictionary needs freshness");
+    assert!(first.all("vary").iter().any(|v| v.contains("available-dictionary")), "{:?}", first.headers);
+    // Not matching any pattern: no announcement.
+    assert_eq!(get_from(&p.addr, "localhost", "/feed", &[]).header("use-as-dictionary"), None);
+
+    let dir = Scratch::new("proxy-dcz");
+    let r = get_from(&p.addr, "localhost:8081", "/lod/2", &dictionary_headers(&lod(1)));
+    assert_eq!(r.status, 200, "{:?}", r.headers);
+    assert_eq!(r.header("content-encoding"), Some("dcz"));
+    assert!(r.all("cache-control").iter().any(|v| v.contains("private")), "{:?}", r.headers);
+    let direct = get(&up.addr.to_string(), "/lod/2", &[]).body();
+    let encoded = r.body();
+    assert!(encoded.len() < direct.len() / 4, "{} of {}", encoded.len(), direct.len());
+    assert_eq!(zstd_cli_decode_dcz(&dir, &lod(1), &encoded).unwrap(), direct);
+
+    // The same request from a host that is not loopback, over plain HTTP: identity.
+    let r = get_from(&p.addr, "example.com", "/lod/2", &dictionary_headers(&lod(1)));
+    assert_eq!(r.header("content-encoding"), None);
+    assert_eq!(r.body(), direct);
+    // A dictionary the proxy never served: identity, counted as a miss.
+    let r = get_from(&p.addr, "localhost", "/lod/3", &dictionary_headers(b"never served"));
+    assert_eq!(r.header("content-encoding"), None);
+
+    let text = String::from_utf8(get(&p.admin, "/metrics", &[]).body()).unwrap();
+    assert_eq!(metric(&text, "tower_delta_dictionary_responses_total{outcome=\"dcz\"}"), 1);
+    assert_eq!(metric(&text, "tower_delta_dictionary_lookups_total{result=\"hit\"}"), 1);
+    assert_eq!(metric(&text, "tower_delta_dictionary_lookups_total{result=\"miss\"}"), 1);
+    assert_eq!(metric(&text, "tower_delta_dictionary_lookups_total{result=\"refused\"}"), 1);
+    assert!(metric(&text, "tower_delta_dictionaries_registered_total") >= 3);
+    assert_eq!(metric(&text, "tower_delta_dictionary_bytes_saved_total"), (direct.len() - encoded.len()) as u64);
+}
+
+#[test]
+fn an_upstreams_own_use_as_dictionary_is_honoured_and_deltas_still_pass_through() {
+    let up = upstream();
+    let p = proxy(&url(&up), &["--dictionaries", "always"]);
+    let first = get_from(&p.addr, "example.com", "/own/1", &[]);
+    assert_eq!(first.header("use-as-dictionary"), Some("match=\"/own/*\", id=\"upstream\""));
+    let dir = Scratch::new("proxy-own");
+    let r = get_from(&p.addr, "example.com", "/own/2", &dictionary_headers(&first.body()));
+    assert_eq!(r.header("content-encoding"), Some("dcz"), "`always` trusts a TLS terminator in front");
+    assert_eq!(zstd_cli_decode_dcz(&dir, &lod(1), &r.body()).unwrap(), lod(2));
+
+    // A 226 is not a 200: the dictionary layer leaves it alone, even when a dictionary is
+    // offered too.
+    let v1 = get_from(&p.addr, "example.com", "/feed", &[]);
+    up.state.version.store(2, Ordering::SeqCst);
+    let mut extra = dictionary_headers(&lod(1)).to_vec();
+    extra.extend(["A-IM: vcdiff".to_owned(), format!("If-None-Match: {}", v1.header("etag").unwrap())]);
+    let r = get_from(&p.addr, "example.com", "/feed", &extra);
+    assert_eq!(r.status, 226);
+    assert_eq!(r.header("content-encoding"), None);
+    assert_eq!(xdelta3_apply(&v1.body(), &r.body()), feed(2));
+}
+
+#[test]
+fn dictionaries_off_leaves_the_layer_out() {
+    let up = upstream();
+    let p = proxy(&url(&up), &["--dictionaries", "off", "--use-as-dictionary", "/lod/*"]);
+    let first = get_from(&p.addr, "localhost", "/lod/1", &[]);
+    assert_eq!(first.header("use-as-dictionary"), None);
+    let r = get_from(&p.addr, "localhost", "/lod/2", &dictionary_headers(&lod(1)));
+    assert_eq!(r.header("content-encoding"), None);
+    assert_eq!(r.body(), lod(2));
+    let text = String::from_utf8(get(&p.admin, "/metrics", &[]).body()).unwrap();
+    assert!(!text.contains("tower_delta_dictionary_"), "{text}");
+}
+
+#[test]
+fn a_pattern_that_is_not_a_literal_prefix_is_refused_by_name() {
+    for (pattern, why) in [
+        ("/lod/:id", "does not end in *"),
+        ("/lod/:id/*", "\':\' is URL Pattern syntax"),
+        ("/lod/(\\d+)*", "\'(\' is URL Pattern syntax"),
+        ("lod/*", "starting with /"),
+        ("/a b/*", "cannot appear in a URL path"),
+    ] {
+        let out = Command::new(env!("CARGO_BIN_EXE_tower-delta"))
+            .args(["proxy", "--upstream", "http://127.0.0.1:9", "--listen", "127.0.0.1:0", "--admin", "127.0.0.1:0"])
+            .args(["--use-as-dictionary", pattern])
+            .output()
+            .unwrap();
+        assert!(!out.status.success(), "{pattern} accepted");
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(
+            stderr.contains(why) && stderr.contains("only a literal path prefix ending in *"),
+            "{pattern}: {stderr}"
+        );
+    }
+}
+
+#[test]
+fn trailers_pass_both_ways() {
+    let up = upstream();
+    let p = proxy(&url(&up), &[]);
+    let bytes = exchange(
+        &p.addr,
+        "POST /trailers HTTP/1.1\r\nHost: test\r\nConnection: close\r\nTransfer-Encoding: chunked\r\n\
+         Trailer: x-req-sum\r\nTE: trailers\r\n\r\n5\r\nhello\r\n0\r\nx-req-sum: abc123\r\n\r\n",
+    );
+    let r = parse(&bytes);
+    assert_eq!(r.status, 200);
+    assert!(r.chunked());
+    assert_eq!(r.header("trailer"), Some("x-checksum"));
+    assert_eq!(r.body(), b"hello");
+    let text = String::from_utf8_lossy(&r.raw);
+    assert!(
+        text.ends_with("0\r\nx-checksum: abc123\r\n\r\n"),
+        "the request's trailer came back as the upstream's: {text:?}"
+    );
+}
+
+/// A raw-TCP upstream that switches to an echo protocol on any request and echoes bytes until
+/// the client closes; it reports the request head it saw.
+fn echo_upstream() -> (String, mpsc::UnboundedReceiver<String>) {
+    let listener = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let addr = format!("http://{}", listener.local_addr().unwrap());
+    let (tx, rx) = mpsc::unbounded_channel();
+    std::thread::spawn(move || {
+        for stream in listener.incoming() {
+            let Ok(mut stream) = stream else { continue };
+            let tx = tx.clone();
+            std::thread::spawn(move || {
+                let mut head = Vec::new();
+                let mut byte = [0u8; 1];
+                while !head.ends_with(b"\r\n\r\n") {
+                    if stream.read(&mut byte).unwrap_or(0) == 0 {
+                        return;
+                    }
+                    head.push(byte[0]);
+                }
+                let _ = tx.send(String::from_utf8_lossy(&head).into_owned());
+                let _ = stream
+                    .write_all(b"HTTP/1.1 101 Switching Protocols\r\nConnection: Upgrade\r\nUpgrade: echo\r\n\r\n");
+                let mut buf = [0u8; 1024];
+                loop {
+                    match stream.read(&mut buf) {
+                        Ok(0) | Err(_) => return,
+                        Ok(n) => {
+                            if stream.write_all(&buf[..n]).is_err() {
+                                return;
+                            }
+                        }
+                    }
+                }
+            });
+        }
+    });
+    (addr, rx)
+}
+
+#[test]
+fn an_upgrade_the_upstream_accepts_becomes_a_tunnel() {
+    let (upstream, mut heads) = echo_upstream();
+    let p = proxy(&upstream, &[]);
+    let mut stream = TcpStream::connect(&p.addr).unwrap();
+    stream
+        .write_all(b"GET /ws HTTP/1.1\r\nHost: test\r\nConnection: keep-alive, Upgrade\r\nUpgrade: echo\r\n\r\n")
+        .unwrap();
+    let mut seen = Vec::new();
+    read_until(&mut stream, &mut seen, b"\r\n\r\n");
+    let r = parse(&seen);
+    assert_eq!(r.status, 101, "{:?}", r.headers);
+    assert_eq!(r.header("upgrade"), Some("echo"));
+    assert!(r.header("connection").is_some_and(|v| v.eq_ignore_ascii_case("upgrade")));
+    let head = heads.blocking_recv().unwrap().to_ascii_lowercase();
+    assert!(head.contains("\r\nupgrade: echo\r\n") && head.contains("\r\nconnection: upgrade\r\n"), "{head}");
+    assert!(!head.contains("keep-alive"), "the client's other connection options stay on its hop: {head}");
+    for message in [&b"ping"[..], b"a longer message, twice", &[0u8, 255, 13, 10]] {
+        stream.write_all(message).unwrap();
+        let mut echoed = vec![0u8; message.len()];
+        stream.read_exact(&mut echoed).unwrap();
+        assert_eq!(echoed, message);
+    }
+    drop(stream);
+    let text = String::from_utf8(get(&p.admin, "/metrics", &[]).body()).unwrap();
+    assert_eq!(metric(&text, "tower_delta_upgrades_total"), 1);
+}
+
+#[test]
+fn an_upgrade_the_upstream_ignores_is_an_ordinary_response() {
+    let up = upstream();
+    let p = proxy(&url(&up), &[]);
+    let r = get(&p.addr, "/echo", &["Connection: Upgrade", "Upgrade: websocket"]);
+    assert_eq!(r.status, 200);
+    let seen = String::from_utf8(r.body()).unwrap();
+    assert!(seen.contains("upgrade: websocket\n"), "the upgrade was asked for: {seen}");
+    assert_eq!(r.header("upgrade"), None);
+}
+
+#[test]
+fn a_config_file_sets_every_flag_and_flags_and_environment_override_it() {
+    let up = upstream();
+    let dir = Scratch::new("proxy-config");
+    let config = dir.file(
+        "proxy.toml",
+        format!(
+            "upstream = \"{}\"\nlisten = \"127.0.0.1:0\"\nadmin = \"127.0.0.1:0\"\nstore-bytes = 100000\n\
+             delta-cache-bytes = 200000\nmax-body = 1000000\nupstream-timeout = \"5s\"\nrewrite-host = true\n\
+             shutdown-grace = 2\ndictionaries = \"loopback\"\nuse-as-dictionary = [\"/lod/*\"]\n\
+             dictionary-bytes = 300000\n",
+            url(&up)
+        )
+        .as_bytes(),
+    );
+    let config = config.to_str().unwrap();
+    let p = proxy_with(&["--config", config], &[]);
+    let echo = String::from_utf8(get(&p.addr, "/echo", &[]).body()).unwrap();
+    assert!(echo.contains(&format!("host: {}\n", up.addr)), "rewrite-host from the file: {echo}");
+    let first = get_from(&p.addr, "localhost", "/lod/1", &[]);
+    assert_eq!(first.header("use-as-dictionary"), Some("match=\"/lod/*\""));
+    let text = String::from_utf8(get(&p.admin, "/metrics", &[]).body()).unwrap();
+    assert_eq!(metric(&text, "tower_delta_store_max_bytes"), 100000);
+    drop(p);
+
+    // A flag beats the file, and so does the environment.
+    let p = proxy_with(&["--config", config, "--store-bytes", "5000", "--rewrite-host=false"], &[]);
+    let text = String::from_utf8(get(&p.admin, "/metrics", &[]).body()).unwrap();
+    assert_eq!(metric(&text, "tower_delta_store_max_bytes"), 5000);
+    assert!(String::from_utf8(get(&p.addr, "/echo", &[]).body()).unwrap().contains("host: test\n"));
+    drop(p);
+    let p =
+        proxy_with(&["--config", config], &[("TOWER_DELTA_STORE_BYTES", "7000"), ("TOWER_DELTA_DICTIONARIES", "off")]);
+    let text = String::from_utf8(get(&p.admin, "/metrics", &[]).body()).unwrap();
+    assert_eq!(metric(&text, "tower_delta_store_max_bytes"), 7000);
+    assert!(!text.contains("tower_delta_dictionary_"), "dictionaries off from the environment");
+}
+
+#[test]
+fn a_config_file_with_an_unknown_key_or_a_bad_value_is_refused_by_name() {
+    let dir = Scratch::new("proxy-config-bad");
+    for (text, names) in [
+        ("upstream = \"http://127.0.0.1:9\"\nstore-byte = 1\n", vec!["unknown field `store-byte`"]),
+        ("upstream = \"http://127.0.0.1:9\"\nuse-as-dictionary = [\"/a/:id\"]\n", vec!["use-as-dictionary", "/a/:id"]),
+        ("upstream = \"http://127.0.0.1:9\"\nupstream-timeout = \"5 fortnights\"\n", vec!["upstream-timeout"]),
+        ("upstream = \"http://127.0.0.1:9\"\ndictionaries = \"sometimes\"\n", vec!["dictionaries", "sometimes"]),
+        ("listen = \"127.0.0.1:0\"\n", vec!["no upstream"]),
+    ] {
+        let path = dir.file("bad.toml", text.as_bytes());
+        let out = Command::new(env!("CARGO_BIN_EXE_tower-delta"))
+            .args(["proxy", "--config", path.to_str().unwrap()])
+            .env_remove("TOWER_DELTA_UPSTREAM")
+            .output()
+            .unwrap();
+        assert!(!out.status.success(), "{text} accepted");
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        for name in names {
+            assert!(stderr.contains(name), "{text}: {stderr}");
+        }
+    }
+}
+
+#[test]
+fn help_names_every_environment_variable() {
+    let out = Command::new(env!("CARGO_BIN_EXE_tower-delta")).args(["proxy", "--help"]).output().unwrap();
+    let help = String::from_utf8_lossy(&out.stdout);
+    for var in [
+        "TOWER_DELTA_CONFIG",
+        "TOWER_DELTA_UPSTREAM",
+        "TOWER_DELTA_LISTEN",
+        "TOWER_DELTA_ADMIN",
+        "TOWER_DELTA_MAX_BODY",
+        "TOWER_DELTA_STORE_BYTES",
+        "TOWER_DELTA_DELTA_CACHE_BYTES",
+        "TOWER_DELTA_UPSTREAM_TIMEOUT",
+        "TOWER_DELTA_REWRITE_HOST",
+        "TOWER_DELTA_SHUTDOWN_GRACE",
+        "TOWER_DELTA_DICTIONARIES",
+        "TOWER_DELTA_USE_AS_DICTIONARY",
+        "TOWER_DELTA_DICTIONARY_BYTES",
+    ] {
+        assert!(help.contains(&format!("[env: {var}")), "{var} in\n{help}");
+    }
 }

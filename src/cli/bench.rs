@@ -16,6 +16,8 @@ use tower_delta::lod::model::{LoadOptions, Lod, Model};
 use tower_delta::lod::x3d::{self, GeometryKind};
 use tower_delta::vcdiff::Encoder;
 
+mod proxy;
+
 #[derive(Debug, Subcommand)]
 pub(crate) enum BenchCommand {
     /// Bytes per LOD step for discrete (as made and aligned) and continuous LODs.
@@ -23,6 +25,8 @@ pub(crate) enum BenchCommand {
     /// Bytes per LOD step for every scheme: RFC 3229, SDCH (model and trained dictionaries),
     /// RFC 9842 dcz and dcb, and brotli/zstd of the whole file.
     Dictionaries(super::bench_dictionaries::DictionariesArgs),
+    /// `tower-delta proxy` in front of nginx against nginx direct: req/s, latency, bytes.
+    Proxy(proxy::ProxyArgs),
 }
 
 #[derive(Debug, Args)]
@@ -47,6 +51,7 @@ pub(crate) fn run(command: BenchCommand) -> Result<(), String> {
     match command {
         BenchCommand::Lod(args) => bench_lod(&args),
         BenchCommand::Dictionaries(args) => super::bench_dictionaries::bench_dictionaries(&args),
+        BenchCommand::Proxy(args) => proxy::bench_proxy(&args),
     }
 }
 

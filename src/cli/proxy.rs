@@ -1,15 +1,19 @@
-//! `tower-delta proxy`: the reverse-proxy sidecar, RFC 3229 deltas in front of any origin.
+//! `tower-delta proxy`: the reverse-proxy sidecar, RFC 3229 deltas and RFC 9842 dictionary
+//! compression in front of any origin.
 //!
-//! Public listener (HTTP/1.1 and h2c) → per-request log and metrics → [`DeltaLayer`] →
-//! [`Proxy`] → upstream. A separate admin listener serves `/healthz`, `/readyz` and
-//! `/metrics`, so probes and scrapes never mix with client traffic.
+//! Public listener (HTTP/1.1 and h2c) → per-request log and metrics → [`DictionaryLayer`]
+//! (unless `--dictionaries off`) → [`DeltaLayer`] → [`Proxy`] → upstream. The dictionary layer
+//! sits outside the delta layer, as in `serve`: 226 answers are not 200 and pass through it,
+//! and it compresses the 200s the delta layer has already tagged. A separate admin listener
+//! serves `/healthz`, `/readyz` and `/metrics`, so probes and scrapes never mix with client
+//! traffic.
 
 use std::convert::Infallible;
-use std::fmt::Write as _;
 use std::net::SocketAddr;
+use std::path::PathBuf;
 use std::pin::pin;
 use std::sync::Arc;
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
 
 use bytes::Bytes;
@@ -22,50 +26,154 @@ use hyper_util::rt::{TokioExecutor, TokioIo};
 use hyper_util::server::conn::auto;
 use hyper_util::server::graceful::GracefulShutdown;
 use tokio::net::TcpListener;
-use tower_delta::delta::{BoxError, DeltaLayer, DeltaStats};
-use tower_delta::proxy::{ClientAddr, Proxy, ProxyStats, UpstreamError, UpstreamLatency};
-use tower_delta::store::{MemoryDeltaCache, MemoryStore, ResourceKey};
+use tower_delta::delta::{BoxError, DeltaLayer};
+use tower_delta::dictionary::{DictionaryLayer, SecureContext, UseAsDictionary};
+use tower_delta::proxy::{ClientAddr, Proxy, UpstreamError, UpstreamLatency};
+use tower_delta::store::{MemoryDeltaCache, MemoryDictionaryStore, MemoryStore, ResourceKey};
 use tower_layer::Layer;
 use tower_service::Service;
 
 use super::signal::shutdown_signal;
 
+mod config;
+mod metrics;
+use config::Settings;
+use metrics::{DictionaryObserved, Observed, Traffic};
+
+/// Flags and environment variables. Every setting is optional here: what is not given comes
+/// from the `--config` file, then from the defaults the help text names (see [`Settings`]).
 #[derive(Debug, Args)]
 pub(crate) struct ProxyArgs {
+    /// A TOML file with any of the settings below, keys spelt as the flags without `--`
+    /// (`upstream = "http://127.0.0.1:8000"`, `use-as-dictionary = ["/feed/*"]`). Flags and
+    /// environment variables override it; an unknown key is an error.
+    #[arg(long, env = "TOWER_DELTA_CONFIG", value_name = "FILE")]
+    config: Option<PathBuf>,
     /// The origin to forward to, as an http:// URL with an optional base path (https is not
-    /// supported yet).
-    #[arg(long, env = "TOWER_DELTA_UPSTREAM")]
-    upstream: String,
-    /// Address of the public listener (HTTP/1.1 and h2c).
-    #[arg(long, env = "TOWER_DELTA_LISTEN", default_value = "127.0.0.1:8081")]
-    listen: SocketAddr,
-    /// Address of the admin listener: /healthz, /readyz, /metrics.
-    #[arg(long, env = "TOWER_DELTA_ADMIN", default_value = "127.0.0.1:9091")]
-    admin: SocketAddr,
-    /// Largest upstream response the delta layer buffers and deltas, in bytes; bigger or
-    /// unknown-length ones stream through as they come.
-    #[arg(long, env = "TOWER_DELTA_MAX_BODY", default_value_t = 8 << 20)]
-    max_body: u64,
-    /// Bytes of earlier response instances kept as delta bases.
-    #[arg(long, env = "TOWER_DELTA_STORE_BYTES", default_value_t = 256 << 20)]
-    store_bytes: u64,
-    /// Bytes of computed deltas kept for reuse.
-    #[arg(long, env = "TOWER_DELTA_DELTA_CACHE_BYTES", default_value_t = 64 << 20)]
-    delta_cache_bytes: u64,
+    /// supported yet). Required, here or in the config file.
+    #[arg(long, env = "TOWER_DELTA_UPSTREAM", value_name = "URL")]
+    upstream: Option<String>,
+    /// Address of the public listener (HTTP/1.1 and h2c) [default: 127.0.0.1:8081].
+    #[arg(long, env = "TOWER_DELTA_LISTEN", value_name = "ADDR")]
+    listen: Option<SocketAddr>,
+    /// Address of the admin listener: /healthz, /readyz, /metrics [default: 127.0.0.1:9091].
+    #[arg(long, env = "TOWER_DELTA_ADMIN", value_name = "ADDR")]
+    admin: Option<SocketAddr>,
+    /// Largest upstream response the layers buffer, delta and compress, in bytes; bigger or
+    /// unknown-length ones stream through as they come [default: 8388608, 8 MiB].
+    #[arg(long, env = "TOWER_DELTA_MAX_BODY", value_name = "BYTES")]
+    max_body: Option<u64>,
+    /// Bytes of earlier response instances kept as delta bases [default: 268435456, 256 MiB].
+    #[arg(long, env = "TOWER_DELTA_STORE_BYTES", value_name = "BYTES")]
+    store_bytes: Option<u64>,
+    /// Bytes of computed deltas kept for reuse; the same again for dcz/dcb bodies [default:
+    /// 67108864, 64 MiB].
+    #[arg(long, env = "TOWER_DELTA_DELTA_CACHE_BYTES", value_name = "BYTES")]
+    delta_cache_bytes: Option<u64>,
     /// How long the upstream may take to accept a connection and send a response head, e.g.
-    /// 30s, 1500ms, 2m; then the client gets 504. Bodies are not timed.
-    #[arg(long, env = "TOWER_DELTA_UPSTREAM_TIMEOUT", default_value = "30s", value_parser = parse_duration)]
-    upstream_timeout: Duration,
-    /// Send the upstream's host:port as Host instead of the client's.
-    #[arg(long, env = "TOWER_DELTA_REWRITE_HOST")]
-    rewrite_host: bool,
-    /// Seconds in-flight requests get to finish after SIGTERM or ctrl-c.
-    #[arg(long, env = "TOWER_DELTA_SHUTDOWN_GRACE", default_value_t = 10)]
-    shutdown_grace: u64,
+    /// 30s, 1500ms, 2m; then the client gets 504. Bodies are not timed [default: 30s].
+    #[arg(long, env = "TOWER_DELTA_UPSTREAM_TIMEOUT", value_name = "DUR", value_parser = parse_duration)]
+    upstream_timeout: Option<Duration>,
+    /// Send the upstream's host:port as Host instead of the client's [default: false].
+    #[arg(long, env = "TOWER_DELTA_REWRITE_HOST", num_args = 0..=1, default_missing_value = "true",
+          value_parser = clap::builder::BoolishValueParser::new())]
+    rewrite_host: Option<bool>,
+    /// Seconds in-flight requests get to finish after SIGTERM or ctrl-c [default: 10].
+    #[arg(long, env = "TOWER_DELTA_SHUTDOWN_GRACE", value_name = "SECONDS")]
+    shutdown_grace: Option<u64>,
+    /// Where RFC 9842 dictionary compression may be used [default: loopback]. The proxy
+    /// listens on plain HTTP, so `loopback` compresses only for clients that reach it as
+    /// localhost / 127.0.0.1 / [::1], which browsers treat as a secure context; `always` is for
+    /// a proxy behind a TLS terminator that accepts nothing else; `tls` never applies here (the
+    /// proxy does not terminate TLS) and equals `off` in effect.
+    #[arg(long, env = "TOWER_DELTA_DICTIONARIES", value_enum)]
+    dictionaries: Option<Dictionaries>,
+    /// Responses whose request path matches PATTERN are announced as RFC 9842 dictionaries
+    /// with `Use-As-Dictionary: match="PATTERN"`. Only a literal path prefix ending in `*` is
+    /// supported (`/feed/*`, `/static/app-*`); the longest matching pattern wins. Repeatable;
+    /// the environment variable takes a comma-separated list. An upstream's own
+    /// Use-As-Dictionary is honoured either way.
+    #[arg(long = "use-as-dictionary", value_name = "PATTERN", env = "TOWER_DELTA_USE_AS_DICTIONARY", value_delimiter = ',', value_parser = parse_pattern)]
+    use_as_dictionary: Vec<DictionaryPattern>,
+    /// Bytes of responses kept as RFC 9842 dictionaries [default: 134217728, 128 MiB].
+    #[arg(long, env = "TOWER_DELTA_DICTIONARY_BYTES", value_name = "BYTES")]
+    dictionary_bytes: Option<u64>,
+}
+
+/// Where the proxy uses RFC 9842 dictionary compression (as `serve --dictionaries`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub(super) enum Dictionaries {
+    /// Requests over HTTPS only: never, on the proxy's plain-HTTP listener.
+    Tls,
+    /// Plain HTTP to a loopback host.
+    Loopback,
+    /// Every request (behind a TLS terminator).
+    Always,
+    /// Never: the dictionary layer is left out.
+    Off,
+}
+
+impl Dictionaries {
+    fn secure_context(self) -> Option<SecureContext> {
+        match self {
+            Dictionaries::Tls => Some(SecureContext::Tls),
+            Dictionaries::Loopback => Some(SecureContext::TlsOrLoopback),
+            Dictionaries::Always => Some(SecureContext::Always),
+            Dictionaries::Off => None,
+        }
+    }
+}
+
+/// A `--use-as-dictionary` pattern: a URL Pattern (RFC 9842 §2.1.1) restricted to a literal
+/// path prefix followed by `*`, so that the proxy's own match and the browser's agree without
+/// a URL Pattern engine.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub(super) struct DictionaryPattern {
+    /// The whole pattern, as sent in `match`.
+    pattern: String,
+}
+
+impl DictionaryPattern {
+    /// The literal part, before the final `*`.
+    fn prefix(&self) -> &str {
+        &self.pattern[..self.pattern.len() - 1]
+    }
+}
+
+/// Characters with a meaning in URL Pattern pathnames, and `#` (a fragment is no path).
+const PATTERN_SYNTAX: &[char] = &['*', ':', '(', ')', '{', '}', '?', '+', '\\', '#'];
+
+pub(super) fn parse_pattern(text: &str) -> Result<DictionaryPattern, String> {
+    let refuse = |why: &str| Err(format!("{text:?}: {why}; only a literal path prefix ending in * is supported"));
+    if !text.starts_with('/') {
+        return refuse("a pattern must be a path starting with /");
+    }
+    let Some(prefix) = text.strip_suffix('*') else {
+        return refuse("the pattern does not end in *");
+    };
+    if let Some(c) = prefix.chars().find(|c| PATTERN_SYNTAX.contains(c)) {
+        return refuse(&format!("{c:?} is URL Pattern syntax"));
+    }
+    // A URL path is visible ASCII (anything else travels percent-encoded), and `"` would have
+    // to be escaped inside the structured-field string.
+    if let Some(c) = prefix.chars().find(|c| !c.is_ascii_graphic() || *c == '"') {
+        return refuse(&format!("{c:?} cannot appear in a URL path (percent-encode it)"));
+    }
+    Ok(DictionaryPattern { pattern: text.to_owned() })
+}
+
+/// The `Use-As-Dictionary` of the longest pattern matching `path` (RFC 9842 §2.2.3 has clients
+/// prefer the longest `match` too).
+fn dictionary_for(patterns: &[DictionaryPattern], path: &str) -> Option<UseAsDictionary> {
+    patterns
+        .iter()
+        .filter(|p| path.starts_with(p.prefix()))
+        .max_by_key(|p| p.prefix().len())
+        .map(|p| UseAsDictionary::new(p.pattern.clone()))
 }
 
 /// `30s`, `1500ms`, `2m`, `1h`, or a bare number of seconds.
-fn parse_duration(text: &str) -> Result<Duration, String> {
+pub(super) fn parse_duration(text: &str) -> Result<Duration, String> {
     let text = text.trim();
     let split = text.find(|c: char| !c.is_ascii_digit()).unwrap_or(text.len());
     let (number, unit) = text.split_at(split);
@@ -84,30 +192,14 @@ fn parse_duration(text: &str) -> Result<Duration, String> {
 }
 
 pub(crate) fn run(args: ProxyArgs) -> Result<(), String> {
+    let args = config::resolve(args)?;
     let filter = tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into());
     tracing_subscriber::fmt().with_env_filter(filter).with_target(false).init();
     let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build().map_err(|e| e.to_string())?;
     runtime.block_on(serve(args))
 }
 
-/// Requests by status class and bytes written to clients, counted outside the delta layer so
-/// they describe what clients actually got.
-#[derive(Debug, Default)]
-struct Traffic {
-    by_class: [AtomicU64; 5],
-    bytes_to_clients: AtomicU64,
-}
-
-/// Everything `/metrics` reports.
-struct Observed {
-    traffic: Traffic,
-    delta: DeltaStats,
-    proxy: ProxyStats,
-    store: MemoryStore,
-    cache: MemoryDeltaCache,
-}
-
-async fn serve(args: ProxyArgs) -> Result<(), String> {
+async fn serve(args: Settings) -> Result<(), String> {
     let proxy = Proxy::builder(&args.upstream)
         .map_err(|e| format!("--upstream {}: {e}", args.upstream))?
         .timeout(args.upstream_timeout)
@@ -123,12 +215,63 @@ async fn serve(args: ProxyArgs) -> Result<(), String> {
         // the scope: the layer hashes the bodies itself.
         .trust_inner_etag(false)
         .scope(host_scope);
-    let observed =
-        Arc::new(Observed { traffic: Traffic::default(), delta: layer.stats(), proxy: proxy.stats(), store, cache });
+    let delta_stats = layer.stats();
+    let proxy_stats = proxy.stats();
     let upstream = proxy.upstream_authority().to_owned();
     let probe_timeout = args.upstream_timeout.min(Duration::from_secs(2));
-    let service = layer.layer(proxy);
+    let forward = layer.layer(proxy);
+    let (dictionary_layer, dictionary) = match args.dictionaries.secure_context() {
+        None => (None, None),
+        Some(secure) => {
+            let store = MemoryDictionaryStore::new(args.dictionary_bytes);
+            let encoded = MemoryDeltaCache::new(args.delta_cache_bytes);
+            let mut layer = DictionaryLayer::new()
+                .with_dictionary_store(store.clone())
+                .with_encoded_cache(encoded.clone())
+                .secure_context(secure)
+                .max_body(args.max_body)
+                .max_dictionary(args.max_body);
+            if !args.use_as_dictionary.is_empty() {
+                let patterns = args.use_as_dictionary.clone();
+                layer = layer
+                    .use_as_dictionary(move |parts: &http::request::Parts| dictionary_for(&patterns, parts.uri.path()));
+            }
+            let observed = DictionaryObserved { stats: layer.stats(), store, encoded };
+            (Some(layer), Some(observed))
+        }
+    };
+    let observed = Arc::new(Observed {
+        traffic: Traffic::default(),
+        delta: delta_stats,
+        proxy: proxy_stats,
+        store,
+        store_max_bytes: args.store_bytes,
+        cache,
+        dictionary,
+    });
+    let upstream = Upstream { authority: upstream, probe_timeout };
+    // One accept loop per stack, so that neither pays for the other's type at run time.
+    match dictionary_layer {
+        None => listen(forward, &args, observed, upstream).await,
+        Some(layer) => listen(layer.layer(forward), &args, observed, upstream).await,
+    }
+}
 
+/// What `/readyz` probes.
+#[derive(Clone)]
+struct Upstream {
+    authority: String,
+    probe_timeout: Duration,
+}
+
+/// The public and admin listeners, until a shutdown signal and the drain after it.
+async fn listen<S, B>(service: S, args: &Settings, observed: Arc<Observed>, upstream: Upstream) -> Result<(), String>
+where
+    S: Service<Request<Incoming>, Response = Response<B>, Error = Infallible> + Clone + Send + 'static,
+    S::Future: Send + 'static,
+    B: http_body::Body<Data = Bytes> + Send + 'static,
+    B::Error: Into<BoxError>,
+{
     let public = TcpListener::bind(args.listen).await.map_err(|e| format!("{}: {e}", args.listen))?;
     let admin = TcpListener::bind(args.admin).await.map_err(|e| format!("{}: {e}", args.admin))?;
     let public_addr = public.local_addr().map_err(|e| e.to_string())?;
@@ -149,7 +292,8 @@ async fn serve(args: ProxyArgs) -> Result<(), String> {
                     request.extensions_mut().insert(ClientAddr(peer));
                     handle(service.clone(), observed.clone(), request)
                 });
-                let connection = server.serve_connection(TokioIo::new(stream), handler).into_owned();
+                // With upgrades: a WebSocket handshake the upstream accepts becomes a tunnel.
+                let connection = server.serve_connection_with_upgrades(TokioIo::new(stream), handler).into_owned();
                 let connection = graceful.watch(connection);
                 tokio::spawn(async move {
                     if let Err(error) = connection.await {
@@ -162,7 +306,7 @@ async fn serve(args: ProxyArgs) -> Result<(), String> {
                 let observed = observed.clone();
                 let upstream = upstream.clone();
                 let handler = hyper::service::service_fn(move |request: Request<Incoming>| {
-                    admin_response(request, observed.clone(), upstream.clone(), probe_timeout)
+                    admin_response(request, observed.clone(), upstream.clone())
                 });
                 let connection = graceful.watch(server.serve_connection(TokioIo::new(stream), handler).into_owned());
                 tokio::spawn(async move {
@@ -218,28 +362,33 @@ fn host_scope(parts: &http::request::Parts) -> ResourceKey {
     ResourceKey::new(format!("{host}{target}"))
 }
 
-type Public = tower_delta::delta::Delta<Proxy, MemoryStore, MemoryDeltaCache, tower_delta::delta::DefaultPredicate>;
 type ClientBody = http_body_util::combinators::UnsyncBoxBody<Bytes, BoxError>;
 
-async fn handle(
-    mut service: Public,
+async fn handle<S, B>(
+    mut service: S,
     observed: Arc<Observed>,
     request: Request<Incoming>,
-) -> Result<Response<ClientBody>, Infallible> {
+) -> Result<Response<ClientBody>, Infallible>
+where
+    S: Service<Request<Incoming>, Response = Response<B>, Error = Infallible>,
+    B: http_body::Body<Data = Bytes> + Send + 'static,
+    B::Error: Into<BoxError>,
+{
     let started = Instant::now();
     let method = request.method().clone();
     let path = request.uri().path().to_owned();
-    std::future::poll_fn(|cx| Service::<Request<Incoming>>::poll_ready(&mut service, cx)).await?;
+    std::future::poll_fn(|cx| service.poll_ready(cx)).await?;
     let response = service.call(request).await?;
     let status = response.status();
     let class = usize::from(status.as_u16() / 100).clamp(1, 5) - 1;
     observed.traffic.by_class[class].fetch_add(1, Ordering::Relaxed);
     let headers = response.headers();
     let im = headers.get("im").and_then(|v| v.to_str().ok()).unwrap_or("-");
+    let coding = headers.get(http::header::CONTENT_ENCODING).and_then(|v| v.to_str().ok()).unwrap_or("-");
     let upstream_ms = response.extensions().get::<UpstreamLatency>().map(|l| l.0.as_millis());
     let error = response.extensions().get::<UpstreamError>().map_or("-", |e| e.as_str());
     tracing::info!(
-        "{method} {path} {} im={im} upstream={} error={error} total={}ms",
+        "{method} {path} {} im={im} content-encoding={coding} upstream={} error={error} total={}ms",
         status.as_u16(),
         upstream_ms.map_or_else(|| "-".to_owned(), |ms| format!("{ms}ms")),
         started.elapsed().as_millis()
@@ -248,13 +397,14 @@ async fn handle(
     // Counted as frames leave for the socket; a client that disconnects early is charged for
     // what hyper took, which is as close as a body adapter can see.
     let body = response.map(|body| {
-        body.map_frame(move |frame| {
-            if let Some(data) = frame.data_ref() {
-                counted.traffic.bytes_to_clients.fetch_add(data.len() as u64, Ordering::Relaxed);
-            }
-            frame
-        })
-        .boxed_unsync()
+        body.map_err(Into::into)
+            .map_frame(move |frame| {
+                if let Some(data) = frame.data_ref() {
+                    counted.traffic.bytes_to_clients.fetch_add(data.len() as u64, Ordering::Relaxed);
+                }
+                frame
+            })
+            .boxed_unsync()
     });
     Ok(body)
 }
@@ -262,13 +412,16 @@ async fn handle(
 async fn admin_response(
     request: Request<Incoming>,
     observed: Arc<Observed>,
-    upstream: String,
-    probe_timeout: Duration,
+    upstream: Upstream,
 ) -> Result<Response<Full<Bytes>>, Infallible> {
     let (status, content_type, body) = match request.uri().path() {
         "/healthz" => (StatusCode::OK, "text/plain; charset=utf-8", "ok\n".to_owned()),
         "/readyz" => {
-            let connect = tokio::time::timeout(probe_timeout, tokio::net::TcpStream::connect(upstream.as_str())).await;
+            let connect = tokio::time::timeout(
+                upstream.probe_timeout,
+                tokio::net::TcpStream::connect(upstream.authority.as_str()),
+            )
+            .await;
             match connect {
                 Ok(Ok(_)) => (StatusCode::OK, "text/plain; charset=utf-8", "ready\n".to_owned()),
                 _ => {
@@ -276,7 +429,7 @@ async fn admin_response(
                 }
             }
         }
-        "/metrics" => (StatusCode::OK, "text/plain; version=0.0.4; charset=utf-8", render_metrics(&observed).await),
+        "/metrics" => (StatusCode::OK, "text/plain; version=0.0.4; charset=utf-8", metrics::render(&observed).await),
         _ => (StatusCode::NOT_FOUND, "text/plain; charset=utf-8", "not found\n".to_owned()),
     };
     let mut response = Response::new(Full::new(Bytes::from(body)));
@@ -285,107 +438,32 @@ async fn admin_response(
     Ok(response)
 }
 
-/// The Prometheus text exposition format, written by hand: a dozen counters read from atomics
-/// need no registry, and the library's counters stay free of a global recorder.
-async fn render_metrics(observed: &Observed) -> String {
-    // moka updates weighted sizes lazily; run its pending work so the gauges are current.
-    observed.store.run_pending_tasks().await;
-    let mut out = String::new();
-    let mut family = |name: &str, kind: &str, help: &str, samples: &[(&str, u64)]| {
-        let _ = writeln!(out, "# HELP {name} {help}\n# TYPE {name} {kind}");
-        for (labels, value) in samples {
-            let _ = writeln!(out, "{name}{labels} {value}");
-        }
-    };
-    let t = &observed.traffic;
-    let class = |i: usize| t.by_class[i].load(Ordering::Relaxed);
-    family(
-        "tower_delta_requests_total",
-        "counter",
-        "Requests answered, by status class.",
-        &[
-            ("{class=\"1xx\"}", class(0)),
-            ("{class=\"2xx\"}", class(1)),
-            ("{class=\"3xx\"}", class(2)),
-            ("{class=\"4xx\"}", class(3)),
-            ("{class=\"5xx\"}", class(4)),
-        ],
-    );
-    let d = observed.delta.snapshot();
-    family(
-        "tower_delta_responses_total",
-        "counter",
-        "Responses by delta-layer outcome: delta (226), not_modified (304), full (200 buffered), passthrough (not eligible), not_acceptable (406).",
-        &[
-            ("{outcome=\"delta\"}", d.delta),
-            ("{outcome=\"not_modified\"}", d.not_modified),
-            ("{outcome=\"full\"}", d.full),
-            ("{outcome=\"passthrough\"}", d.passthrough),
-            ("{outcome=\"not_acceptable\"}", d.not_acceptable),
-        ],
-    );
-    family(
-        "tower_delta_bytes_saved_total",
-        "counter",
-        "Body bytes not sent thanks to 226 responses.",
-        &[("", d.bytes_saved)],
-    );
-    family(
-        "tower_delta_delta_bases_total",
-        "counter",
-        "Delta requests by whether an offered base was held.",
-        &[("{result=\"hit\"}", d.base_hits), ("{result=\"miss\"}", d.base_misses)],
-    );
-    family(
-        "tower_delta_deltas_total",
-        "counter",
-        "Deltas by whether they were computed or taken from the cache.",
-        &[("{source=\"computed\"}", d.deltas_computed), ("{source=\"cache\"}", d.delta_cache_hits)],
-    );
-    let p = observed.proxy.snapshot();
-    family("tower_delta_upstream_requests_total", "counter", "Requests sent to the upstream.", &[("", p.forwarded)]);
-    family(
-        "tower_delta_upstream_errors_total",
-        "counter",
-        "Upstream failures by kind.",
-        &[
-            ("{kind=\"connect\"}", p.connect_errors),
-            ("{kind=\"timeout\"}", p.timeouts),
-            ("{kind=\"reset\"}", p.resets),
-            ("{kind=\"other\"}", p.other_errors),
-        ],
-    );
-    family(
-        "tower_delta_upstream_bytes_total",
-        "counter",
-        "Body bytes received from the upstream.",
-        &[("", p.bytes_from_upstream)],
-    );
-    family(
-        "tower_delta_client_bytes_total",
-        "counter",
-        "Body bytes handed to client connections.",
-        &[("", t.bytes_to_clients.load(Ordering::Relaxed))],
-    );
-    family(
-        "tower_delta_store_bytes",
-        "gauge",
-        "Weighted size of the instance store.",
-        &[("", observed.store.weighted_size())],
-    );
-    family(
-        "tower_delta_delta_cache_bytes",
-        "gauge",
-        "Weighted size of the delta cache.",
-        &[("", observed.cache.weighted_size())],
-    );
-    out
-}
-
 #[cfg(test)]
 mod tests {
-    use super::parse_duration;
+    use super::{dictionary_for, parse_duration, parse_pattern};
     use std::time::Duration;
+
+    #[test]
+    fn patterns_are_literal_prefixes_ending_in_a_star() {
+        assert!(parse_pattern("/feed/*").is_ok());
+        assert!(parse_pattern("/static/app-*").is_ok());
+        assert!(parse_pattern("/*").is_ok());
+        for bad in
+            ["/feed", "feed/*", "/a/*/b*", "/:id*", "/a{b}*", "/a?*", "/a+*", "/a\\*", "/a#*", "/a\"*", "/é*", ""]
+        {
+            assert!(parse_pattern(bad).is_err(), "{bad:?}");
+        }
+    }
+
+    #[test]
+    fn the_longest_matching_pattern_wins() {
+        let patterns: Vec<_> = ["/lod/*", "/lod/bunny/*", "/x*"].iter().map(|p| parse_pattern(p).unwrap()).collect();
+        let matched = |path| dictionary_for(&patterns, path).map(|u| u.to_header_value().unwrap());
+        assert_eq!(matched("/lod/bunny/3").as_deref(), Some(r#"match="/lod/bunny/*""#));
+        assert_eq!(matched("/lod/2").as_deref(), Some(r#"match="/lod/*""#));
+        assert_eq!(matched("/xyz").as_deref(), Some(r#"match="/x*""#));
+        assert_eq!(matched("/lo"), None);
+    }
 
     #[test]
     fn durations_take_a_unit_or_mean_seconds() {
