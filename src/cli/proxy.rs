@@ -194,7 +194,8 @@ pub(super) fn parse_duration(text: &str) -> Result<Duration, String> {
 pub(crate) fn run(args: ProxyArgs) -> Result<(), String> {
     let args = config::resolve(args)?;
     let filter = tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into());
-    tracing_subscriber::fmt().with_env_filter(filter).with_target(false).init();
+    // Logs on stderr: stdout carries only the start-up line scripts read.
+    tracing_subscriber::fmt().with_env_filter(filter).with_target(false).with_writer(std::io::stderr).init();
     let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build().map_err(|e| e.to_string())?;
     runtime.block_on(serve(args))
 }
