@@ -6,6 +6,7 @@ use std::process::ExitCode;
 mod bench;
 mod bench_dictionaries;
 mod lod;
+mod player;
 mod proxy;
 mod serve;
 mod signal;

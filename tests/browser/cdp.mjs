@@ -6,10 +6,14 @@
 //
 // Opens PAGE_URL, evaluates SCRIPT_FILE's expression there (a promise is awaited), and prints
 // one JSON object: {"result": <value>, "requests": [{url, headers}], "responses": [{url,
-// status, headers}]}. Headers are those Chromium put on the wire (the *ExtraInfo events), so
-// a test sees Available-Dictionary and Content-Encoding as they really went.
+// status, headers}], "console": [what the page logged]}. Headers are those Chromium put on the
+// wire (the *ExtraInfo events), so a test sees Available-Dictionary and Content-Encoding as they
+// really went. CDP_TIMEOUT_MS overrides the 60 s deadline.
+//
+// The page may take screenshots: `await cdpScreenshot(PATH)` (a function the driver defines in
+// every page) writes a PNG of the viewport to PATH (Page.captureScreenshot) and resolves after.
 import { spawn } from "node:child_process";
-import { mkdtempSync, readFileSync, rmSync } from "node:fs";
+import { mkdtempSync, readFileSync, rmSync, writeFileSync } from "node:fs";
 import { tmpdir } from "node:os";
 import { join } from "node:path";
 
@@ -43,7 +47,8 @@ const fail = (message) => {
   rmSync(home, { recursive: true, force: true });
   process.exit(1);
 };
-const deadline = setTimeout(() => fail("timed out after 60 s"), 60_000);
+const timeout = Number(process.env.CDP_TIMEOUT_MS) || 60_000;
+const deadline = setTimeout(() => fail(`timed out after ${timeout / 1000} s`), timeout);
 child.on("error", (e) => fail(`cannot start ${chromium}: ${e.message}`));
 
 let nextId = 1;
@@ -77,8 +82,14 @@ const send = (method, params = {}, sessionId) =>
 
 const requests = new Map();
 const responses = [];
+const consoleMessages = [];
 listeners.push((m) => {
   const p = m.params;
+  if (m.method === "Runtime.consoleAPICalled") {
+    consoleMessages.push(`${p.type}: ${p.args.map((a) => a.value ?? a.description ?? "").join(" ")}`.slice(0, 500));
+  } else if (m.method === "Runtime.exceptionThrown") {
+    consoleMessages.push(`exception: ${p.exceptionDetails.exception?.description ?? p.exceptionDetails.text}`);
+  }
   if (m.method === "Network.requestWillBeSent") {
     requests.set(p.requestId, { ...(requests.get(p.requestId) || {}), url: p.request.url });
   } else if (m.method === "Network.requestWillBeSentExtraInfo") {
@@ -99,6 +110,35 @@ try {
   const { sessionId } = await send("Target.attachToTarget", { targetId, flatten: true });
   await send("Network.enable", {}, sessionId);
   await send("Page.enable", {}, sessionId);
+  // Screenshots on the page's request: a binding carries the path out, and the page's promise
+  // is resolved by name once the file is written.
+  await send("Runtime.enable", {}, sessionId);
+  await send("Runtime.addBinding", { name: "__cdpScreenshotBinding" }, sessionId);
+  await send(
+    "Page.addScriptToEvaluateOnNewDocument",
+    {
+      source: `window.cdpScreenshot = (path) => new Promise((resolve, reject) => {
+        window.__cdpScreenshotDone = (error) => (error ? reject(new Error(error)) : resolve(path));
+        window.__cdpScreenshotBinding(path);
+      });`,
+    },
+    sessionId,
+  );
+  listeners.push(async (m) => {
+    if (m.method !== "Runtime.bindingCalled" || m.params.name !== "__cdpScreenshotBinding") return;
+    let error = null;
+    try {
+      const shot = await send("Page.captureScreenshot", { format: "png" }, m.sessionId);
+      writeFileSync(m.params.payload, Buffer.from(shot.data, "base64"));
+    } catch (e) {
+      error = String(e.message || e);
+    }
+    await send(
+      "Runtime.evaluate",
+      { expression: `window.__cdpScreenshotDone(${JSON.stringify(error)})` },
+      m.sessionId,
+    ).catch(() => {});
+  });
   const loaded = new Promise((resolve) =>
     listeners.push((m) => m.method === "Page.loadEventFired" && m.sessionId === sessionId && resolve()),
   );
@@ -110,13 +150,15 @@ try {
     { expression, awaitPromise: true, returnByValue: true },
     sessionId,
   );
-  if (evaluated.exceptionDetails) fail(`script threw: ${JSON.stringify(evaluated.exceptionDetails)}`);
+  if (evaluated.exceptionDetails)
+    fail(`script threw: ${JSON.stringify(evaluated.exceptionDetails)}\n--- console ---\n${consoleMessages.join("\n")}`);
   // Let the last ExtraInfo events arrive.
   await new Promise((r) => setTimeout(r, 200));
   const out = {
     result: evaluated.result.value,
     requests: [...requests.values()].filter((r) => r.url),
     responses: responses.filter((r) => r.url),
+    console: consoleMessages,
   };
   process.stdout.write(JSON.stringify(out) + "\n");
   await send("Browser.close").catch(() => {});

@@ -1,0 +1,532 @@
+// tower-delta's player: swaps the level of detail of models in an X3D scene in the page,
+// moving as few bytes as the browser and server allow.
+//
+//   import { Player } from "/player/player.js";
+//   import { x3domAdapter } from "/player/x3dom-adapter.js";
+//   const player = new Player({ adapter: x3domAdapter });
+//   const model = await player.register({ inline: "suzanne", mpd: "/models/suzanne/manifest.mpd" });
+//   model.changeLOD("lod100", { done: (report) => ..., error: (reason) => ... });
+//
+// Transports, best first, chosen per step:
+//  1. "dictionary": RFC 9842 done by the browser itself. Every LOD response carries
+//     Use-As-Dictionary, so a plain fetch of the next LOD arrives dcz/dcb-compressed against the
+//     one before. A HEAD of the held LOD (headers only) tells whether the browser offers it.
+//  2. "delta": RFC 3229. `A-IM: vcdiff, gzip` and `If-None-Match: <ETag held>`; a 226 is
+//     gunzipped (DecompressionStream) and decoded against the held bytes (vcdiff.js).
+//  3. "identity": the plain file.
+// Whatever arrives is checked against its ETag (tower-delta's tags are the SHA-256 of the
+// identity body) before a single attribute of the scene changes.
+
+import { decodeVcdiff } from "./vcdiff.js";
+import { applyLod, checkFits, geometryElements, geometryHash, hex, parseLod, sha256 } from "./geometry.js";
+
+export { geometryHash } from "./geometry.js";
+
+/** The renderer-neutral adapter: the model's geometry is in the page's DOM, and setAttribute is
+ * how it changes (X3D clients that expose their scene as DOM, X3DOM included). */
+export const domAdapter = {
+  name: "dom",
+  /** The element the model's geometry lives under, once it is there. */
+  async ready(element) {
+    return element;
+  },
+  geometry(root) {
+    return geometryElements(root);
+  },
+  set(element, name, value) {
+    element.setAttribute(name, value);
+  },
+  /** Resolves once the renderer has taken the change. */
+  async settle() {},
+  /** What the renderer holds, for a report (nothing to say here). */
+  inspect() {
+    return null;
+  },
+};
+
+const TRANSPORTS = ["dictionary", "delta", "identity"];
+
+/** Keeps what the player sends and checks in one place. */
+const A_IM = "vcdiff, gzip";
+
+/** A player: registers adaptive models of one page. */
+export class Player {
+  /**
+   * @param {object} [options]
+   * @param {object} [options.adapter] how the X3D client is driven (domAdapter by default)
+   * @param {string[]} [options.transports] allowed transports, best first
+   */
+  constructor(options = {}) {
+    this.adapter = options.adapter || domAdapter;
+    this.transports = options.transports || TRANSPORTS;
+    this.models = new Map();
+    // A page that steps many LODs must not lose the entries the reports are read from.
+    if (globalThis.performance && performance.setResourceTimingBufferSize) performance.setResourceTimingBufferSize(2000);
+  }
+
+  /**
+   * Registers an adaptive model.
+   * @param {object} spec
+   * @param {string} [spec.inline] DEF or id of the Inline that shows the model
+   * @param {string} [spec.shape] or: DEF or id of a Shape (or Group/Transform) holding its geometry
+   * @param {string} spec.mpd URL of the model's MPEG-DASH manifest
+   * @param {string} [spec.current] the representation the page shows now (deduced from the
+   *   Inline's url when omitted)
+   * @param {string[]} [spec.transports] allowed transports for this model
+   * @returns {Promise<AdaptiveModel>}
+   */
+  async register(spec) {
+    const key = spec.inline || spec.shape;
+    if (!key) throw new Error("register: give the DEF or id of an Inline (inline) or Shape (shape)");
+    if (!spec.mpd) throw new Error("register: give the model's MPD URL (mpd)");
+    const element = findElement(key);
+    if (!element) throw new Error(`register: no element with DEF or id "${key}"`);
+    const mpdUrl = new URL(spec.mpd, document.baseURI).href;
+    const response = await fetch(mpdUrl);
+    if (!response.ok) throw new Error(`register: ${mpdUrl}: HTTP ${response.status}`);
+    const representations = parseMpd(await response.text(), mpdUrl);
+    if (representations.length === 0) throw new Error(`register: ${mpdUrl} lists no representation`);
+    const model = new AdaptiveModel(this, key, element, representations, spec);
+    this.models.set(key, model);
+    return model;
+  }
+}
+
+/** One adaptive model: its representations, the one shown, and the way to change it. */
+export class AdaptiveModel extends EventTarget {
+  constructor(player, key, element, representations, spec) {
+    super();
+    this.player = player;
+    this.key = key;
+    this.element = element;
+    this.adapter = player.adapter;
+    this.transports = spec.transports || player.transports;
+    /** Representations, lowest first (by bandwidth, then qualityRanking). */
+    this.representations = representations;
+    /** Every step's report, oldest first. */
+    this.history = [];
+    this._queue = Promise.resolve();
+    this._held = null; // { url, etag, bytes } of the LOD shown, once the player has its bytes
+    this._dictionary = "unknown"; // or "unsupported" once a probe said the browser never offers one
+    let current = spec.current ? representations.find((r) => r.id === spec.current) : null;
+    if (!current && spec.inline) {
+      const url = inlineUrl(element);
+      if (url) current = representations.find((r) => r.url === new URL(url, document.baseURI).href) || null;
+    }
+    this._current = current || null;
+    this._auto = null;
+  }
+
+  /** The representation shown (`{ id, url, bandwidth, qualityRanking, faces, vertices, bytes }`),
+   * or null when the page shows something not in the MPD. */
+  get currentLOD() {
+    return this._current;
+  }
+
+  /** The representation named by id, or by DASH qualityRanking (a number; 1 is the best). */
+  find(which) {
+    if (typeof which === "number") return this.representations.find((r) => r.qualityRanking === which) || null;
+    return this.representations.find((r) => r.id === which) || null;
+  }
+
+  /** Steps `by` representations up (positive) or down from the current one. */
+  step(by, observer) {
+    const at = this._current ? this.representations.indexOf(this._current) : -1;
+    const to = Math.max(0, Math.min(this.representations.length - 1, at + by));
+    return this.changeLOD(this.representations[to].id, observer);
+  }
+
+  /**
+   * Changes the model to a representation (id, or qualityRanking as a number). Steps run one at
+   * a time, in call order. The observer's `done(report)` or `error(reason)` is called, and its
+   * `progress(detail)` on the way; the promise resolves to the report or rejects with an Error
+   * whose message is the reason. On error the scene is left as it was.
+   */
+  changeLOD(representationOrQualityRanking, observer = {}) {
+    const run = () => this._change(representationOrQualityRanking, observer);
+    const result = this._queue.then(run, run);
+    this._queue = result.catch(() => {});
+    // With an observer to hear it, a failure needs no catch of the author's.
+    if (observer.error) result.catch(() => {});
+    return result;
+  }
+
+  async _change(which, observer) {
+    const started = performance.now();
+    const progress = (phase, detail = {}) => {
+      const event = { phase, ...detail };
+      if (observer.progress) observer.progress(event);
+      this.dispatchEvent(new CustomEvent("progress", { detail: event }));
+    };
+    try {
+      const target = this.find(which);
+      if (!target) throw new Error(`no representation ${JSON.stringify(which)} in the MPD`);
+      const from = this._current;
+      if (from === target) return this._finish(observer, { from: from.id, to: target.id, transport: "none", bytes: 0 });
+      progress("locate");
+      const root = await this.adapter.ready(this.element);
+      const elements = this.adapter.geometry(root);
+      if (elements.length === 0) throw new Error(`no geometry under "${this.key}" yet`);
+
+      const fetched = await this._fetch(target, progress);
+      progress("decode");
+      const text = new TextDecoder().decode(fetched.bytes);
+      const lod = parseLod(text);
+      checkFits(elements, lod);
+      progress("apply");
+      applyLod(elements, lod, (element, name, value) => this.adapter.set(element, name, value));
+      await this.adapter.settle(root);
+      this._current = target;
+      this._held = { url: target.url, etag: fetched.etag, bytes: fetched.bytes };
+      const report = {
+        from: from ? from.id : null,
+        to: target.id,
+        transport: fetched.transport,
+        encoding: fetched.encoding,
+        status: fetched.status,
+        bytes: fetched.bytes_moved,
+        transferSize: fetched.transferSize,
+        fullBytes: fetched.bytes.length,
+        probeBytes: fetched.probeBytes,
+        baseBytes: fetched.baseBytes,
+        why: fetched.why,
+        ms: Math.round(performance.now() - started),
+        renderer: this.adapter.inspect(root),
+      };
+      return this._finish(observer, report);
+    } catch (e) {
+      const reason = e && e.message ? e.message : String(e);
+      const failure = { reason, to: typeof which === "number" ? `qualityRanking ${which}` : which };
+      this.history.push({ error: reason, to: failure.to });
+      if (observer.error) observer.error(reason);
+      this.dispatchEvent(new CustomEvent("error", { detail: failure }));
+      throw new Error(reason);
+    }
+  }
+
+  _finish(observer, report) {
+    this.history.push(report);
+    this.dispatchEvent(new CustomEvent("lodchange", { detail: report }));
+    if (observer.done) observer.done(report);
+    return report;
+  }
+
+  /** Fetches `target` by the best transport this page has; checks it against its ETag. */
+  async _fetch(target, progress) {
+    const allowed = (t) => this.transports.includes(t);
+    const result = { probeBytes: 0, baseBytes: 0 };
+    let why = "";
+    if (allowed("dictionary") && this._current) {
+      const probe = await this._probeDictionary(target);
+      result.probeBytes = probe.bytes;
+      why = probe.why;
+      if (probe.ok) {
+        const got = await fetchBody(target.url, {}, progress, target.bytes);
+        return this._checked({ ...result, ...got, why, transport: transportOf(got) }, target);
+      }
+    }
+    if (allowed("delta") && this._current) {
+      const base = await this._base();
+      result.baseBytes = base.moved;
+      const headers = { "A-IM": A_IM, "If-None-Match": base.etag };
+      const got = await fetchBody(target.url, { headers, cache: "no-store" }, progress, null);
+      if (got.status === 226) {
+        const bytes = await undelta(got, base);
+        return this._checked({ ...result, ...got, bytes, why, transport: "delta", encoding: got.im }, target);
+      }
+      why = (why ? why + "; " : "") + `the server answered ${got.status}, not a delta`;
+      return this._checked({ ...result, ...got, why, transport: transportOf(got) }, target);
+    }
+    const got = await fetchBody(target.url, {}, progress, target.bytes);
+    return this._checked({ ...result, ...got, why, transport: transportOf(got) }, target);
+  }
+
+  /**
+   * Does the browser offer a dictionary for this model's LODs? A HEAD of the held LOD answers
+   * with headers only: `Content-Encoding: dcz` or `dcb` there means the browser sent
+   * Available-Dictionary, so the plain GET of the next LOD will be dictionary-compressed too.
+   */
+  async _probeDictionary(target) {
+    if (this._dictionary === "unsupported") return { ok: false, bytes: 0, why: "no dictionary offered earlier" };
+    if (!globalThis.isSecureContext)
+      return { ok: false, bytes: 0, why: "not a secure context: browsers use RFC 9842 only over https or on localhost" };
+    const url = this._current.url;
+    // A dictionary is usable a few milliseconds after its body was read: a second look if the
+    // first one came too soon after the last step.
+    for (let attempt = 0; attempt < 2; attempt++) {
+      const t0 = performance.now();
+      const response = await fetch(url, { method: "HEAD", cache: "no-store" });
+      const timing = await timingOf(url, t0);
+      const bytes = timing ? timing.transferSize : 0;
+      const coding = (response.headers.get("content-encoding") || "").toLowerCase();
+      const pattern = response.headers.get("use-as-dictionary");
+      if (coding === "dcz" || coding === "dcb") {
+        if (!pattern || matchesDictionary(pattern, url, target.url)) return { ok: true, bytes, why: "" };
+        return { ok: false, bytes, why: "the held LOD is not a dictionary for the next one" };
+      }
+      if (!pattern) {
+        this._dictionary = "unsupported";
+        return { ok: false, bytes, why: "the server offers no dictionaries" };
+      }
+      if (attempt === 0) await new Promise((r) => setTimeout(r, 100));
+      else {
+        this._dictionary = "unsupported";
+        return { ok: false, bytes, why: "the browser offered no dictionary" };
+      }
+    }
+    return { ok: false, bytes: 0, why: "" };
+  }
+
+  /** The held LOD's bytes and strong ETag: the base of an RFC 3229 request. */
+  async _base() {
+    if (this._held) return { ...this._held, moved: 0 };
+    // The LOD the page was loaded with: fetched once (usually from the HTTP cache, or a
+    // few dozen dictionary-compressed bytes against itself).
+    const got = await fetchBody(this._current.url, {}, () => {}, this._current.bytes);
+    if (got.status !== 200) throw new Error(`fetching the held LOD ${this._current.url}: HTTP ${got.status}`);
+    const checked = await this._checked({ ...got }, this._current);
+    this._held = { url: this._current.url, etag: checked.etag, bytes: checked.bytes };
+    return { ...this._held, moved: got.transferSize || 0 };
+  }
+
+  /** Checks `got.bytes` against its ETag when the tag is a SHA-256 (tower-delta's); returns
+   * the result with its strong ETag. */
+  async _checked(got, target) {
+    if (got.status !== 200 && got.status !== 226) throw new Error(`${target.url}: HTTP ${got.status}`);
+    const opaque = (got.etag || "").replace(/^W\//, "");
+    const tag = /^"([A-Za-z0-9_-]{43})"$/.exec(opaque);
+    if (tag) {
+      const digest = await sha256(got.bytes);
+      if (base64url(digest) !== tag[1])
+        throw new Error(`${got.transport || "response"}: what arrived for ${target.id} does not match its ETag`);
+    }
+    return { ...got, etag: opaque || null };
+  }
+
+  /**
+   * The optional automatic policy: every `interval` ms, while the page is visible and the
+   * model's canvas on screen, step up one representation if the last transfer was fast
+   * enough, that is, if its throughput (bits per second) reached the next representation's
+   * DASH bandwidth (or nothing has been measured yet). Stops at `max` (an id) or the top.
+   * @returns {() => void} stops the policy
+   */
+  auto(options = {}) {
+    this.stopAuto();
+    const interval = options.interval ?? 1000;
+    const max = options.max ? this.find(options.max) : null;
+    const canvas = options.visibilityTarget || this.element.closest("x3d") || this.element;
+    let onScreen = true;
+    let observer = null;
+    if (globalThis.IntersectionObserver) {
+      observer = new IntersectionObserver((entries) => (onScreen = entries.some((e) => e.isIntersecting)));
+      observer.observe(canvas);
+    }
+    let busy = false;
+    const tick = async () => {
+      if (busy || document.visibilityState === "hidden" || !onScreen) return;
+      const at = this._current ? this.representations.indexOf(this._current) : -1;
+      const top = max ? this.representations.indexOf(max) : this.representations.length - 1;
+      if (at >= top) return this.stopAuto();
+      const next = this.representations[at + 1];
+      const last = [...this.history].reverse().find((h) => h.ms && h.bytes);
+      const throughput = last ? (last.bytes * 8 * 1000) / Math.max(1, last.ms) : Infinity;
+      if (throughput < next.bandwidth) return;
+      busy = true;
+      try {
+        await this.changeLOD(next.id, { error: () => {} });
+      } catch {
+        // Reported through the "error" event; the policy tries again on the next tick.
+      } finally {
+        busy = false;
+      }
+    };
+    const timer = setInterval(tick, interval);
+    this._auto = () => {
+      clearInterval(timer);
+      if (observer) observer.disconnect();
+    };
+    tick();
+    return this._auto;
+  }
+
+  stopAuto() {
+    if (this._auto) {
+      const stop = this._auto;
+      this._auto = null;
+      stop();
+      this.dispatchEvent(new CustomEvent("autostop"));
+    }
+  }
+
+  /** SHA-256 (hex) of the geometry the page holds for this model (see geometry.js). */
+  async geometryHash() {
+    const root = await this.adapter.ready(this.element);
+    return geometryHash(this.adapter.geometry(root));
+  }
+}
+
+function transportOf(got) {
+  const coding = got.encoding || "";
+  if (coding === "dcz" || coding === "dcb") return "dictionary";
+  if (got.transferSize === 0 && got.bytes_moved === 0) return "cache";
+  return "identity";
+}
+
+/**
+ * GETs `url`, reading the body chunk by chunk for progress events. Returns the body, status,
+ * ETag, Content-Encoding, IM, and what resource timing says moved: `bytes_moved` is the body
+ * as it was on the wire (encodedBodySize), `transferSize` adds the headers (0 from cache).
+ */
+async function fetchBody(url, init, progress, decodedTotal) {
+  const t0 = performance.now();
+  progress("request", { url });
+  const response = await fetch(url, init);
+  const encoding = (response.headers.get("content-encoding") || "").toLowerCase() || null;
+  const length = Number(response.headers.get("content-length")) || null;
+  const total = encoding ? decodedTotal : length;
+  const chunks = [];
+  let loaded = 0;
+  if (response.body) {
+    const reader = response.body.getReader();
+    for (;;) {
+      const { done, value } = await reader.read();
+      if (done) break;
+      chunks.push(value);
+      loaded += value.length;
+      progress("transfer", { url, loaded, total });
+    }
+  }
+  const bytes = new Uint8Array(loaded);
+  let at = 0;
+  for (const c of chunks) {
+    bytes.set(c, at);
+    at += c.length;
+  }
+  const timing = await timingOf(url, t0);
+  return {
+    status: response.status,
+    bytes,
+    etag: response.headers.get("etag"),
+    deltaBase: response.headers.get("delta-base"),
+    im: (response.headers.get("im") || "").toLowerCase() || null,
+    encoding,
+    bytes_moved: timing ? timing.encodedBodySize : null,
+    transferSize: timing ? timing.transferSize : null,
+  };
+}
+
+/** The resource timing entry of the fetch of `url` started at `t0` (it can trail the body). */
+async function timingOf(url, t0) {
+  const href = new URL(url, document.baseURI).href;
+  for (let i = 0; i < 40; i++) {
+    const entries = performance.getEntriesByName(href, "resource").filter((e) => e.startTime >= t0 - 1);
+    if (entries.length) return entries[entries.length - 1];
+    await new Promise((r) => setTimeout(r, 5));
+  }
+  return null;
+}
+
+/** Rebuilds the target of a 226: undoes the IM list right to left, then checks Delta-Base. */
+async function undelta(got, base) {
+  const ims = (got.im || "")
+    .split(",")
+    .map((s) => s.trim())
+    .filter(Boolean);
+  if (ims[0] !== "vcdiff") throw new Error(`delta: unsupported IM "${got.im}"`);
+  if (got.deltaBase && got.deltaBase.replace(/^W\//, "") !== base.etag)
+    throw new Error("delta: the server used a base the page does not hold");
+  let body = got.bytes;
+  for (const coding of ims.slice(1).reverse()) {
+    if (coding !== "gzip" && coding !== "deflate") throw new Error(`delta: unsupported IM "${coding}"`);
+    try {
+      const stream = new Blob([body]).stream().pipeThrough(new DecompressionStream(coding));
+      body = new Uint8Array(await new Response(stream).arrayBuffer());
+    } catch (e) {
+      throw new Error(`delta: the ${coding} layer does not decompress (${e.message})`);
+    }
+  }
+  try {
+    return decodeVcdiff(base.bytes, body);
+  } catch (e) {
+    throw new Error(`delta: ${e.message}`);
+  }
+}
+
+/** Does Use-As-Dictionary's `match` (a URL pattern; `*` matches anything) cover `url`? */
+function matchesDictionary(header, dictionaryUrl, url) {
+  const m = /(?:^|[;,\s])match="((?:[^"\\]|\\.)*)"/.exec(header);
+  if (!m) return false;
+  const pattern = new URL(m[1].replace(/\\(.)/g, "$1"), dictionaryUrl);
+  const target = new URL(url, document.baseURI);
+  if (pattern.origin !== target.origin) return false;
+  const escaped = decodeURI(pattern.pathname + pattern.search)
+    .split("*")
+    .map((s) => s.replace(/[.+?^${}()|[\]\\]/g, "\\$&"))
+    .join(".*");
+  return new RegExp(`^${escaped}$`).test(decodeURI(target.pathname + target.search));
+}
+
+function base64url(bytes) {
+  let s = "";
+  for (const b of bytes) s += String.fromCharCode(b);
+  return btoa(s).replace(/\+/g, "-").replace(/\//g, "_").replace(/=+$/, "");
+}
+
+/** An element by id, or by DEF (X3D's name; HTML attribute names are case-insensitive). */
+function findElement(key) {
+  return document.getElementById(key) || document.querySelector(`[DEF="${CSS.escape(key)}"]`);
+}
+
+/** The first URL of an Inline's MFString `url` field. */
+function inlineUrl(element) {
+  const raw = (element.getAttribute("url") || "").trim();
+  const quoted = /^"([^"]*)"/.exec(raw) || /^'([^']*)'/.exec(raw);
+  return quoted ? quoted[1] : raw.split(/\s+/)[0] || null;
+}
+
+/**
+ * The representations of an MPD, lowest first, with absolute URLs (BaseURLs resolved from the
+ * MPD down to the Representation, as DASH does) and tower-delta's face/vertex/byte counts
+ * where the SupplementalProperty gives them.
+ */
+export function parseMpd(text, mpdUrl) {
+  const doc = new DOMParser().parseFromString(text, "application/xml");
+  if (doc.getElementsByTagName("parsererror")[0]) throw new Error("the MPD is not well-formed XML");
+  const childBase = (element, base) => {
+    for (let c = element.firstElementChild; c; c = c.nextElementSibling)
+      if (c.localName === "BaseURL") return new URL(c.textContent.trim(), base).href;
+    return base;
+  };
+  const out = [];
+  const mpd = doc.documentElement;
+  const mpdBase = childBase(mpd, mpdUrl);
+  for (const period of mpd.getElementsByTagName("Period")) {
+    const periodBase = childBase(period, mpdBase);
+    for (const set of period.getElementsByTagName("AdaptationSet")) {
+      const setBase = childBase(set, periodBase);
+      for (const rep of set.getElementsByTagName("Representation")) {
+        const r = {
+          id: rep.getAttribute("id"),
+          url: childBase(rep, setBase),
+          bandwidth: Number(rep.getAttribute("bandwidth")) || 0,
+          qualityRanking: Number(rep.getAttribute("qualityRanking")) || 0,
+          faces: null,
+          vertices: null,
+          bytes: null,
+        };
+        for (const p of rep.getElementsByTagName("SupplementalProperty")) {
+          if (!(p.getAttribute("schemeIdUri") || "").startsWith("urn:tower-delta:lod:")) continue;
+          for (const kv of (p.getAttribute("value") || "").split(",")) {
+            const [k, v] = kv.split("=");
+            if (k in r && r[k] === null) r[k] = Number(v);
+          }
+        }
+        out.push(r);
+      }
+    }
+  }
+  out.sort((a, b) => a.bandwidth - b.bandwidth || b.qualityRanking - a.qualityRanking);
+  return out;
+}
+
+export { hex };
