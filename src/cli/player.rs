@@ -297,7 +297,7 @@ with the bytes it moved.</p>
 (<code>transport</code>, <code>encoding</code>, <code>bytes</code> moved, <code>fullBytes</code>, …);
 <code>model.currentLOD</code>, <code>model.representations</code>, <code>model.step(±1)</code>, events
 <code>progress</code>, <code>lodchange</code>, <code>error</code>; <code>model.auto({{ interval, max }})</code> refines
-while the model is on screen and the last transfer kept up with the next representation's bandwidth.</p>
+while the model is on screen and the last step was fast (<code>fastMs</code>).</p>
 </body></html>
 "#,
         snippet = snippet("ID", "LOWEST")

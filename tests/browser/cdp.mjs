@@ -5,8 +5,8 @@
 //   node cdp.mjs CHROMIUM PAGE_URL SCRIPT_FILE [chromium flags...]
 //
 // Opens PAGE_URL, evaluates SCRIPT_FILE's expression there (a promise is awaited), and prints
-// one JSON object: {"result": <value>, "requests": [{url, headers}], "responses": [{url,
-// status, headers}], "console": [what the page logged]}. Headers are those Chromium put on the
+// one JSON object: {"result": <value>, "requests": [{url, method, headers}], "responses": [{url,
+// method, status, headers}], "console": [what the page logged]}. Headers are those Chromium put on the
 // wire (the *ExtraInfo events), so a test sees Available-Dictionary and Content-Encoding as they
 // really went. CDP_TIMEOUT_MS overrides the 60 s deadline.
 //
@@ -91,13 +91,14 @@ listeners.push((m) => {
     consoleMessages.push(`exception: ${p.exceptionDetails.exception?.description ?? p.exceptionDetails.text}`);
   }
   if (m.method === "Network.requestWillBeSent") {
-    requests.set(p.requestId, { ...(requests.get(p.requestId) || {}), url: p.request.url });
+    requests.set(p.requestId, { ...(requests.get(p.requestId) || {}), url: p.request.url, method: p.request.method });
   } else if (m.method === "Network.requestWillBeSentExtraInfo") {
     requests.set(p.requestId, { ...(requests.get(p.requestId) || {}), headers: p.headers });
   } else if (m.method === "Network.responseReceived") {
     const r = responses.find((x) => x.requestId === p.requestId);
-    if (r) r.url = p.response.url;
-    else responses.push({ requestId: p.requestId, url: p.response.url });
+    const method = (requests.get(p.requestId) || {}).method;
+    if (r) Object.assign(r, { url: p.response.url, method });
+    else responses.push({ requestId: p.requestId, url: p.response.url, method });
   } else if (m.method === "Network.responseReceivedExtraInfo") {
     const r = responses.find((x) => x.requestId === p.requestId);
     if (r) Object.assign(r, { status: p.statusCode, headers: p.headers });

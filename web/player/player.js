@@ -305,14 +305,15 @@ export class AdaptiveModel extends EventTarget {
 
   /**
    * The optional automatic policy: every `interval` ms, while the page is visible and the
-   * model's canvas on screen, step up one representation if the last transfer was fast
-   * enough, that is, if its throughput (bits per second) reached the next representation's
-   * DASH bandwidth (or nothing has been measured yet). Stops at `max` (an id) or the top.
+   * model's canvas on screen, step up one representation if the last step was fast, that is,
+   * finished within `fastMs` (a slow link or a slow renderer both make steps slow, and both
+   * are reasons to stop refining). Stops at `max` (an id) or the top.
    * @returns {() => void} stops the policy
    */
   auto(options = {}) {
     this.stopAuto();
     const interval = options.interval ?? 1000;
+    const fastMs = options.fastMs ?? 1000;
     const max = options.max ? this.find(options.max) : null;
     const canvas = options.visibilityTarget || this.element.closest("x3d") || this.element;
     let onScreen = true;
@@ -328,9 +329,8 @@ export class AdaptiveModel extends EventTarget {
       const top = max ? this.representations.indexOf(max) : this.representations.length - 1;
       if (at >= top) return this.stopAuto();
       const next = this.representations[at + 1];
-      const last = [...this.history].reverse().find((h) => h.ms && h.bytes);
-      const throughput = last ? (last.bytes * 8 * 1000) / Math.max(1, last.ms) : Infinity;
-      if (throughput < next.bandwidth) return;
+      const last = this.history[this.history.length - 1];
+      if (last && !last.error && last.ms > fastMs) return;
       busy = true;
       try {
         await this.changeLOD(next.id, { error: () => {} });

@@ -1,0 +1,481 @@
+//! The player and the viewer in a real browser: Debian's headless Chromium, driven over the
+//! DevTools protocol (`tests/browser/cdp.mjs`), against `tower-delta serve` as a process.
+//!
+//! The page's view is checked against the server's: after every step the SHA-256 of the
+//! geometry the page's DOM holds (computed in the page) equals that of the LOD the server
+//! serves (computed here from curl's bytes by a string scan, not by the page's XML parser),
+//! X3DOM's own nodes hold as many indices and points, and the bytes the player reports having
+//! moved equal both the Content-Length Chromium saw on the wire and the one the server logged.
+//! Screenshots of the viewer at two LODs are written under `target/tmp/player-screenshots/`.
+//! `.ci/run` installs `chromium`; without it these tests fail with a hint, never skip.
+
+use sha2::{Digest, Sha256};
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::{Arc, Mutex};
+
+mod common;
+use common::Scratch;
+
+const CHROMIUM: &str = "/usr/bin/chromium";
+
+struct Server {
+    child: Child,
+    base: String,
+    log: Arc<Mutex<Vec<String>>>,
+}
+
+impl Drop for Server {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+fn shared_models() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/models")
+}
+
+/// Starts `serve` with `models` (ID=PATH) and `extra` flags; its log is collected line by line.
+fn start(models: &[(&str, PathBuf)], extra: &[&str]) -> Server {
+    let mut command = Command::new(env!("CARGO_BIN_EXE_tower-delta"));
+    command.args(["serve", "--listen", "127.0.0.1:0"]);
+    for (id, path) in models {
+        command.arg("--model").arg(format!("{id}={}", path.display()));
+    }
+    let mut child = command
+        .args(extra)
+        .env("RUST_LOG", "info")
+        .env("NO_COLOR", "1")
+        .env_remove("TOWER_DELTA_WEB_DIR")
+        .stdout(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut lines = BufReader::new(child.stdout.take().unwrap()).lines();
+    let mut base = None;
+    for line in lines.by_ref() {
+        let line = line.unwrap();
+        if let Some(url) = line.strip_prefix("tower-delta serve: ").filter(|u| u.starts_with("http://")) {
+            base = Some(url.trim_end_matches('/').to_owned());
+            break;
+        }
+    }
+    let log = Arc::new(Mutex::new(Vec::new()));
+    let sink = log.clone();
+    std::thread::spawn(move || {
+        for line in lines.map_while(Result::ok) {
+            sink.lock().unwrap().push(line);
+        }
+    });
+    Server { child, base: base.expect("the start-up line"), log }
+}
+
+fn suzanne() -> Server {
+    start(&[("suzanne", shared_models().join("suzanne/dlod"))], &[])
+}
+
+/// WebGL in headless Chromium without a GPU: SwiftShader, which Chromium now wants asked for.
+fn flags(extra: &[&str]) -> Vec<String> {
+    let mut flags = vec!["--enable-unsafe-swiftshader".to_owned(), "--window-size=1280,900".to_owned()];
+    flags.extend(extra.iter().map(|s| s.to_string()));
+    flags
+}
+
+fn run_chromium(page: &str, script: &str, flags: &[String]) -> serde_json::Value {
+    assert!(
+        Path::new(CHROMIUM).exists(),
+        "headless Chromium is required for the player tests: apt-get install -y chromium (.ci/run does)"
+    );
+    let dir = Scratch::new("player");
+    let file = dir.file("script.js", script.as_bytes());
+    let driver = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/browser/cdp.mjs");
+    let out = Command::new("node")
+        .arg(driver)
+        .arg(CHROMIUM)
+        .arg(page)
+        .arg(&file)
+        .args(flags)
+        .env("CDP_TIMEOUT_MS", "150000")
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "the DevTools driver failed:\n{}", String::from_utf8_lossy(&out.stderr));
+    serde_json::from_slice(&out.stdout).unwrap_or_else(|e| panic!("{e}: {}", String::from_utf8_lossy(&out.stdout)))
+}
+
+fn get(base: &str, path: &str) -> Vec<u8> {
+    let out = Command::new("curl").args(["-sS", "--fail"]).arg(format!("{base}{path}")).output().unwrap();
+    assert!(out.status.success(), "{path}: {}", String::from_utf8_lossy(&out.stderr));
+    out.stdout
+}
+
+fn sha256_hex(bytes: &[u8]) -> String {
+    Sha256::digest(bytes).iter().map(|b| format!("{b:02x}")).collect()
+}
+
+/// The value of the first `name="..."` at or after `from` in `text`, and where it ends.
+fn attribute<'a>(text: &'a str, from: usize, name: &str) -> Option<(&'a str, usize)> {
+    let needle = format!(" {name}=\"");
+    let start = from + text[from..].find(&needle)? + needle.len();
+    let end = start + text[start..].find('"')?;
+    Some((&text[start..end], end))
+}
+
+/// A LOD's geometry as the page hashes it: per IndexedFaceSet, in document order, its
+/// `coordIndex`, a newline, its Coordinate's `point`, a newline. Also the count of indices
+/// and of points, for comparison with X3DOM's nodes.
+struct Geometry {
+    sha256: String,
+    per_node: Vec<(usize, usize)>,
+}
+
+fn geometry(x3d: &[u8]) -> Geometry {
+    let text = std::str::from_utf8(x3d).unwrap();
+    let mut hashed = String::new();
+    let mut per_node = Vec::new();
+    let mut at = 0;
+    while let Some(found) = text[at..].find("<IndexedFaceSet") {
+        let (index, end) = attribute(text, at + found, "coordIndex").expect("coordIndex");
+        let (point, end) = attribute(text, end, "point").expect("point");
+        hashed.push_str(&format!("{index}\n{point}\n"));
+        per_node.push((index.split_whitespace().count(), point.split_whitespace().count() / 3));
+        at = end;
+    }
+    assert!(!per_node.is_empty(), "no IndexedFaceSet in the LOD");
+    Geometry { sha256: sha256_hex(hashed.as_bytes()), per_node }
+}
+
+/// The model's representations, lowest first, from the server's /models listing.
+fn representations(base: &str, model: &str) -> Vec<String> {
+    let list: serde_json::Value = serde_json::from_slice(&get(base, "/models")).unwrap();
+    let entry = list.as_array().unwrap().iter().find(|m| m["id"] == model).unwrap();
+    let mut reps: Vec<(u64, String)> = entry["representations"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|r| (r["bandwidth"].as_u64().unwrap(), r["id"].as_str().unwrap().to_owned()))
+        .collect();
+    reps.sort();
+    reps.into_iter().map(|(_, id)| id).collect()
+}
+
+/// The wire headers of the last GET response for `path`, names lower-cased.
+fn wire_response(report: &serde_json::Value, path: &str) -> serde_json::Map<String, serde_json::Value> {
+    let response = report["responses"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .rev()
+        .find(|r| r["url"].as_str().unwrap().ends_with(path) && r["method"] == "GET" && r["headers"].is_object())
+        .unwrap_or_else(|| panic!("no GET response for {path}"));
+    let mut headers: serde_json::Map<_, _> =
+        response["headers"].as_object().unwrap().iter().map(|(k, v)| (k.to_ascii_lowercase(), v.clone())).collect();
+    headers.insert(":status".into(), response["status"].clone());
+    headers
+}
+
+/// `bytes=` of the server's last log line for `GET path` answered with `status` and
+/// `marker` (`content-encoding=dcz`, `im=vcdiff, gzip`, ...).
+fn logged_bytes(server: &Server, path: &str, status: u16, marker: &str) -> Option<u64> {
+    let needle = format!("GET {path} {status} bytes=");
+    let log = server.log.lock().unwrap();
+    let line = log.iter().rev().find(|l| l.contains(&needle) && l.contains(marker))?;
+    let rest = &line[line.find(&needle)? + needle.len()..];
+    rest.split_whitespace().next()?.parse().ok()
+}
+
+fn screenshot_dir() -> PathBuf {
+    let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join("player-screenshots");
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+/// The page script that walks a model from its lowest LOD to its highest, reporting each
+/// step with the page's geometry hash; screenshots at the lowest and the highest LOD.
+fn walk_script(low_png: &Path, high_png: &Path) -> String {
+    format!(
+        r#"(async () => {{
+  const model = await window.viewer.ready;
+  const out = {{ start: model.currentLOD && model.currentLOD.id, steps: [] }};
+  out.startHash = await model.geometryHash();
+  out.startRenderer = window.viewer.player.adapter.inspect(model.element);
+  // X3DOM draws its download spinner for a second after an Inline arrives.
+  await new Promise((r) => setTimeout(r, 1500));
+  await cdpScreenshot({low});
+  const progress = [];
+  model.addEventListener("progress", (e) => progress.push(e.detail.phase));
+  for (const r of model.representations.slice(1)) {{
+    const report = await model.changeLOD(r.id);
+    out.steps.push({{ ...report, hash: await model.geometryHash(), current: model.currentLOD.id }});
+  }}
+  out.phases = [...new Set(progress)];
+  await new Promise((r) => setTimeout(r, 300));
+  await cdpScreenshot({high});
+  out.readout = document.getElementById("total-moved").textContent;
+  return out;
+}})()"#,
+        low = serde_json::to_string(&low_png.display().to_string()).unwrap(),
+        high = serde_json::to_string(&high_png.display().to_string()).unwrap(),
+    )
+}
+
+/// Checks every step of a walk against the server; returns the steps.
+fn check_walk(server: &Server, model: &str, report: &serde_json::Value) -> Vec<serde_json::Value> {
+    let result = &report["result"];
+    let reps = representations(&server.base, model);
+    assert_eq!(result["start"].as_str(), Some(reps[0].as_str()), "the viewer starts at the lowest LOD: {result}");
+    let lowest = geometry(&get(&server.base, &format!("/models/{model}/lod/{}", reps[0])));
+    assert_eq!(result["startHash"].as_str(), Some(lowest.sha256.as_str()), "the page holds the lowest LOD");
+    let steps = result["steps"].as_array().unwrap().clone();
+    assert_eq!(steps.len(), reps.len() - 1, "{result}");
+    for (step, rep) in steps.iter().zip(&reps[1..]) {
+        let path = format!("/models/{model}/lod/{rep}");
+        let served = get(&server.base, &path);
+        let expected = geometry(&served);
+        assert_eq!(step["to"].as_str(), Some(rep.as_str()));
+        assert_eq!(step["current"].as_str(), Some(rep.as_str()), "currentLOD follows");
+        assert_eq!(step["hash"].as_str(), Some(expected.sha256.as_str()), "the page's geometry is {rep}: {step}");
+        assert_eq!(step["fullBytes"].as_u64(), Some(served.len() as u64), "{step}");
+        // X3DOM's own nodes took it too, not just the DOM attributes.
+        let renderer = step["renderer"].as_array().unwrap();
+        assert_eq!(renderer.len(), expected.per_node.len());
+        for (node, (indices, points)) in renderer.iter().zip(&expected.per_node) {
+            assert_eq!(node["indices"].as_u64(), Some(*indices as u64), "{rep}: {node}");
+            assert_eq!(node["points"].as_u64(), Some(*points as u64), "{rep}: {node}");
+        }
+        // The bytes the player says moved are what Chromium saw and what the server sent.
+        let wire = wire_response(report, &path);
+        let length: u64 = wire["content-length"].as_str().unwrap().parse().unwrap();
+        assert_eq!(step["bytes"].as_u64(), Some(length), "{rep}: reported vs on the wire: {step}");
+        let status = wire[":status"].as_u64().unwrap() as u16;
+        assert_eq!(step["status"].as_u64(), Some(status as u64));
+        let marker = match wire.get("content-encoding").and_then(|v| v.as_str()) {
+            Some(coding) => format!("content-encoding={coding} "),
+            None => format!("im={} ", wire.get("im").and_then(|v| v.as_str()).unwrap_or("-")),
+        };
+        std::thread::sleep(std::time::Duration::from_millis(50));
+        let logged = logged_bytes(server, &path, status, &marker);
+        assert_eq!(logged, Some(length), "{rep}: reported vs the server's log ({marker})");
+    }
+    steps
+}
+
+fn check_png(path: &Path) -> Vec<u8> {
+    let png = std::fs::read(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    assert!(png.starts_with(b"\x89PNG\r\n\x1a\n"), "{} is not a PNG", path.display());
+    assert!(png.len() > 10_000, "{} is too small to show the viewer", path.display());
+    png
+}
+
+#[test]
+fn the_viewer_walks_up_every_lod_with_dictionaries_and_the_page_holds_each_one() {
+    let server = suzanne();
+    let dir = screenshot_dir();
+    let (low, high) = (dir.join("suzanne-lod030.png"), dir.join("suzanne-lod100.png"));
+    let report =
+        run_chromium(&format!("{}/models/suzanne/viewer", server.base), &walk_script(&low, &high), &flags(&[]));
+    let steps = check_walk(&server, "suzanne", &report);
+    for step in &steps {
+        assert_eq!(step["transport"], "dictionary", "{step}");
+        let coding = step["encoding"].as_str().unwrap();
+        assert!(coding == "dcz" || coding == "dcb", "{step}");
+        let wire = wire_response(&report, &format!("/models/suzanne/lod/{}", step["to"].as_str().unwrap()));
+        assert_eq!(wire["content-encoding"].as_str(), Some(coding));
+        assert!(step["bytes"].as_u64().unwrap() * 3 < step["fullBytes"].as_u64().unwrap(), "{step}");
+    }
+    let phases: Vec<&str> = report["result"]["phases"].as_array().unwrap().iter().filter_map(|p| p.as_str()).collect();
+    for phase in ["locate", "request", "transfer", "decode", "apply"] {
+        assert!(phases.contains(&phase), "progress events: {phases:?}");
+    }
+    assert!(report["result"]["readout"].as_str().unwrap().ends_with(" B"), "{}", report["result"]["readout"]);
+    assert_ne!(check_png(&low), check_png(&high), "the two LODs look alike");
+    println!("screenshots: {} and {}", low.display(), high.display());
+}
+
+#[test]
+fn with_dictionaries_off_the_player_uses_rfc3229_deltas() {
+    let server = start(&[("suzanne", shared_models().join("suzanne/dlod"))], &["--dictionaries", "off"]);
+    let dir = screenshot_dir();
+    let (low, high) = (dir.join("suzanne-delta-lod030.png"), dir.join("suzanne-delta-lod100.png"));
+    let report =
+        run_chromium(&format!("{}/models/suzanne/viewer", server.base), &walk_script(&low, &high), &flags(&[]));
+    for step in check_walk(&server, "suzanne", &report) {
+        assert_eq!(step["transport"], "delta", "{step}");
+        assert_eq!(step["status"], 226, "{step}");
+        assert_eq!(step["encoding"], "vcdiff, gzip", "{step}");
+        let wire = wire_response(&report, &format!("/models/suzanne/lod/{}", step["to"].as_str().unwrap()));
+        assert_eq!(wire["im"].as_str(), Some("vcdiff, gzip"));
+    }
+    // What the page sent for the second step: the delta request, naming the LOD it held.
+    let sent = report["requests"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|r| r["url"].as_str().unwrap().ends_with("/lod/lod060"))
+        .unwrap()["headers"]
+        .as_object()
+        .unwrap()
+        .iter()
+        .map(|(k, v)| (k.to_ascii_lowercase(), v.as_str().unwrap_or_default().to_owned()))
+        .collect::<std::collections::HashMap<_, _>>();
+    assert_eq!(sent["a-im"], "vcdiff, gzip");
+    let lod040 = get(&server.base, "/models/suzanne/lod/lod040");
+    assert_eq!(sent["if-none-match"], tower_delta::store::StrongTag::of(&lod040).header_value());
+    check_png(&high);
+}
+
+#[test]
+fn on_plain_http_to_a_host_name_the_player_falls_back_to_rfc3229() {
+    // Not a secure context: browsers use no dictionaries there, and SubtleCrypto is missing
+    // (the player's own SHA-256 checks the ETags instead).
+    let server = suzanne();
+    let port = server.base.rsplit(':').next().unwrap().to_owned();
+    let page = format!("http://tower-delta.test:{port}/models/suzanne/viewer");
+    let dir = screenshot_dir();
+    let script = walk_script(&dir.join("suzanne-hostname-low.png"), &dir.join("suzanne-hostname-high.png"));
+    let report = run_chromium(&page, &script, &flags(&["--host-resolver-rules=MAP tower-delta.test 127.0.0.1"]));
+    for step in check_walk(&server, "suzanne", &report) {
+        assert_eq!(step["transport"], "delta", "{step}");
+        assert!(step["why"].as_str().unwrap().contains("not a secure context"), "{step}");
+    }
+}
+
+/// Replaces `window.fetch` so that every 226 arrives broken by `how`: "truncate" cuts the gzip
+/// stream short; "flip" changes one byte of the VCDIFF delta inside an intact gzip layer.
+const CORRUPT: &str = r#"
+const corrupt = (how) => {
+  const real = window.__realFetch || (window.__realFetch = window.fetch);
+  window.fetch = async (...args) => {
+    const res = await real(...args);
+    if (res.status !== 226) return res;
+    let body = new Uint8Array(await res.arrayBuffer());
+    if (how === "truncate") body = body.slice(0, body.length - 9);
+    else {
+      const plain = new Uint8Array(await new Response(new Blob([body]).stream().pipeThrough(new DecompressionStream("gzip"))).arrayBuffer());
+      plain[plain.length - 2] ^= 0x5a;
+      body = new Uint8Array(await new Response(new Blob([plain]).stream().pipeThrough(new CompressionStream("gzip"))).arrayBuffer());
+    }
+    return new Response(body, { status: 226, statusText: "IM Used", headers: res.headers });
+  };
+};
+const heal = () => { if (window.__realFetch) window.fetch = window.__realFetch; };
+"#;
+
+#[test]
+fn a_delta_that_fails_to_apply_is_reported_and_leaves_the_scene_intact() {
+    let server = start(&[("suzanne", shared_models().join("suzanne/dlod"))], &["--dictionaries", "off"]);
+    let script = format!(
+        r#"(async () => {{
+  {CORRUPT}
+  const model = await window.viewer.ready;
+  await model.changeLOD("lod040");
+  const out = {{ attempts: [] }};
+  for (const how of ["truncate", "flip"]) {{
+    const before = await model.geometryHash();
+    const renderer = JSON.stringify(window.viewer.player.adapter.inspect(model.element));
+    corrupt(how);
+    let observed = null, thrown = null, event = null;
+    model.addEventListener("error", (e) => (event = e.detail.reason), {{ once: true }});
+    try {{ await model.changeLOD("lod060", {{ error: (reason) => (observed = reason) }}); }} catch (e) {{ thrown = e.message; }}
+    heal();
+    out.attempts.push({{
+      how, observed, thrown, event,
+      current: model.currentLOD.id,
+      intact: before === (await model.geometryHash()),
+      rendererIntact: renderer === JSON.stringify(window.viewer.player.adapter.inspect(model.element)),
+    }});
+  }}
+  // And the next step, with nothing broken, works.
+  const after = await model.changeLOD("lod060");
+  out.after = {{ transport: after.transport, hash: await model.geometryHash() }};
+  return out;
+}})()"#
+    );
+    let report = run_chromium(&format!("{}/models/suzanne/viewer", server.base), &script, &flags(&[]));
+    let result = &report["result"];
+    for attempt in result["attempts"].as_array().unwrap() {
+        let reason = attempt["observed"].as_str().unwrap_or_else(|| panic!("no error reported: {attempt}"));
+        assert!(reason.starts_with("delta:") || reason.contains("ETag"), "{attempt}");
+        assert_eq!(attempt["thrown"].as_str(), Some(reason), "the promise rejects with the reason");
+        assert_eq!(attempt["event"].as_str(), Some(reason), "the error event carries it");
+        assert_eq!(attempt["current"], "lod040", "{attempt}");
+        assert_eq!(attempt["intact"], true, "the scene's geometry is untouched: {attempt}");
+        assert_eq!(attempt["rendererIntact"], true, "X3DOM's nodes are untouched: {attempt}");
+        println!("{}: {reason}", attempt["how"]);
+    }
+    let lod060 = geometry(&get(&server.base, "/models/suzanne/lod/lod060"));
+    assert_eq!(result["after"]["transport"], "delta");
+    assert_eq!(result["after"]["hash"].as_str(), Some(lod060.sha256.as_str()));
+}
+
+#[test]
+fn a_continuous_model_walks_its_listed_ratios_and_the_automatic_policy_refines_it() {
+    let server = start(&[("monkey", shared_models().join("suzanne/subdiv1.obj"))], &["--ratios", "0.25,0.5,1.0"]);
+    let script = r#"(async () => {
+  const model = await window.viewer.ready;
+  const start = model.currentLOD.id;
+  const top = model.representations[model.representations.length - 1].id;
+  const stop = model.auto({ interval: 100 });
+  const deadline = performance.now() + 20000;
+  while (model.currentLOD.id !== top && performance.now() < deadline) await new Promise((r) => setTimeout(r, 100));
+  stop();
+  return { start, top, reached: model.currentLOD.id, hash: await model.geometryHash(),
+           steps: model.history.map((h) => [h.to, h.transport, h.error || null]) };
+})()"#;
+    let report = run_chromium(&format!("{}/models/monkey/viewer", server.base), script, &flags(&[]));
+    let result = &report["result"];
+    let reps = representations(&server.base, "monkey");
+    assert_eq!(result["start"].as_str(), Some(reps[0].as_str()));
+    assert_eq!(result["reached"].as_str(), Some(reps[reps.len() - 1].as_str()), "{result}");
+    let top = geometry(&get(&server.base, &format!("/models/monkey/lod/{}", reps[reps.len() - 1])));
+    assert_eq!(result["hash"].as_str(), Some(top.sha256.as_str()));
+    for step in result["steps"].as_array().unwrap() {
+        assert_eq!(step[1], "dictionary", "{step}");
+    }
+}
+
+/// Status, header block (as sent) and body of a curl request with `headers`.
+fn curl(base: &str, path: &str, headers: &[&str]) -> (u16, String, Vec<u8>) {
+    let dir = Scratch::new("player-curl");
+    let head = dir.file("head", b"");
+    let mut command = Command::new("curl");
+    command.args(["-sS", "-D"]).arg(&head);
+    for h in headers {
+        command.args(["-H", h]);
+    }
+    let out = command.arg(format!("{base}{path}")).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let head = std::fs::read_to_string(&head).unwrap();
+    let status = head.split_whitespace().nth(1).unwrap().parse().unwrap();
+    (status, head, out.stdout)
+}
+
+#[test]
+fn the_player_routes_serve_modules_x3dom_and_viewers() {
+    let server = suzanne();
+    let (status, head, body) = curl(&server.base, "/player/player.js", &[]);
+    assert_eq!(status, 200);
+    assert!(head.to_ascii_lowercase().contains("content-type: text/javascript"), "{head}");
+    assert!(String::from_utf8_lossy(&body).contains("export class Player"));
+    let etag = head.lines().find_map(|l| l.strip_prefix("etag: ")).expect("an ETag").trim().to_owned();
+    let (status, _, body) = curl(&server.base, "/player/player.js", &[&format!("If-None-Match: {etag}")]);
+    assert_eq!((status, body.len()), (304, 0));
+    // X3DOM, from npm at build time: gzip-coded for a client that accepts it.
+    let (status, head, gz) = curl(&server.base, "/player/x3dom/x3dom.js", &["Accept-Encoding: gzip"]);
+    assert_eq!(status, 200, "X3DOM is built in (build.rs runs npm ci)");
+    assert!(head.to_ascii_lowercase().contains("content-encoding: gzip"), "{head}");
+    let mut js = String::new();
+    std::io::Read::read_to_string(&mut flate2::read::GzDecoder::new(&gz[..]), &mut js).unwrap();
+    assert!(js.contains("X3DOM 1.8.3"), "the locked version");
+    let (status, _, body) = curl(&server.base, "/models/suzanne/viewer", &[]);
+    assert_eq!(status, 200);
+    let page = String::from_utf8(body).unwrap();
+    assert!(page.contains("/player/x3dom/x3dom.js") && page.contains("/player/viewer.js"));
+    assert!(page.contains("url=\"/models/suzanne/lod/lod030\""), "the embedding snippet names the lowest LOD");
+    assert!(!page.contains("X3DOM is missing"));
+    assert_eq!(curl(&server.base, "/models/nothing/viewer", &[]).0, 404);
+    assert_eq!(curl(&server.base, "/player/nothing.js", &[]).0, 404);
+    let (status, _, body) = curl(&server.base, "/player/", &[]);
+    assert_eq!(status, 200);
+    assert!(String::from_utf8_lossy(&body).contains("/models/suzanne/viewer"));
+}
