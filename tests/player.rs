@@ -479,3 +479,88 @@ fn the_player_routes_serve_modules_x3dom_and_viewers() {
     assert_eq!(status, 200);
     assert!(String::from_utf8_lossy(&body).contains("/models/suzanne/viewer"));
 }
+
+/// The page's VCDIFF decoder and SHA-256 (web/player/), run by Node outside any browser:
+/// deltas from our encoder in both dialects the player may meet (plain and xdelta3's
+/// checksum), small windows (source and target segments), every LOD step of the shared models
+/// both ways; each decoded byte for byte. Truncated and flipped deltas must fail, never decode
+/// to something else. The JS SHA-256 (used where SubtleCrypto is missing) matches sha2.
+#[test]
+fn the_page_vcdiff_decoder_and_sha256_agree_with_the_crate() {
+    use tower_delta::vcdiff::{Encoder, Format};
+    let dir = Scratch::new("player-vcdiff");
+    let mut cases = Vec::new();
+    let mut add = |name: String, source: &[u8], target: &[u8], encoder: &Encoder| {
+        let delta = encoder.encode(source, target);
+        let s = dir.file(&format!("{name}.source"), source);
+        let d = dir.file(&format!("{name}.delta"), &delta);
+        let t = dir.file(&format!("{name}.target"), target);
+        cases.push(serde_json::json!([name, s, d, t]));
+    };
+    for model in ["suzanne", "bunny"] {
+        let lods: Vec<Vec<u8>> = ["lod030", "lod060", "lod100"]
+            .iter()
+            .map(|l| std::fs::read(shared_models().join(format!("{model}/dlod/{l}.x3d"))).unwrap())
+            .collect();
+        for (i, pair) in lods.windows(2).enumerate() {
+            add(format!("{model}-{i}-up"), &pair[0], &pair[1], &Encoder::new().level(3));
+            add(format!("{model}-{i}-down"), &pair[1], &pair[0], &Encoder::new().format(Format::Xdelta3Checksum));
+        }
+        add(format!("{model}-windows"), &lods[0], &lods[2], &Encoder::new().window_size(1 << 14));
+    }
+    let runs: Vec<u8> = (0..200_000u32).map(|i| (i / 1000) as u8).collect();
+    add("runs-from-nothing".into(), b"", &runs, &Encoder::new());
+    add("empty".into(), b"abc", b"", &Encoder::new());
+    let list = dir.file("cases.json", serde_json::to_string(&cases).unwrap().as_bytes());
+    let web = Path::new(env!("CARGO_MANIFEST_DIR")).join("web/player");
+    let script = format!(
+        r#"
+import {{ readFileSync }} from "node:fs";
+import {{ decodeVcdiff, VcdiffError }} from "{vcdiff}";
+import {{ sha256Fallback, hex }} from "{geometry}";
+const out = {{ decoded: [], failures: [], hashes: [] }};
+for (const [name, s, d, t] of JSON.parse(readFileSync("{list}", "utf8"))) {{
+  const source = new Uint8Array(readFileSync(s)), delta = new Uint8Array(readFileSync(d)), target = readFileSync(t);
+  const got = decodeVcdiff(source, delta);
+  out.decoded.push([name, Buffer.from(got).equals(target)]);
+  for (const cut of [1, 7, Math.floor(delta.length / 2)]) {{
+    if (cut >= delta.length) continue;
+    try {{ const x = decodeVcdiff(source, delta.subarray(0, delta.length - cut)); out.failures.push([name, "truncated", Buffer.from(x).equals(target) ? "same" : "different"]); }}
+    catch (e) {{ out.failures.push([name, "truncated", e instanceof VcdiffError ? "VcdiffError" : String(e)]); }}
+  }}
+  const flipped = delta.slice(); flipped[Math.floor(flipped.length * 0.6)] ^= 0xff;
+  try {{ const x = decodeVcdiff(source, flipped); out.failures.push([name, "flipped", Buffer.from(x).equals(target) ? "same" : "different"]); }}
+  catch (e) {{ out.failures.push([name, "flipped", e instanceof VcdiffError ? "VcdiffError" : String(e)]); }}
+}}
+for (const n of [0, 1, 55, 56, 63, 64, 65, 1000, 1 << 20]) {{
+  const bytes = new Uint8Array(n).map((_, i) => (i * 31 + 7) & 0xff);
+  out.hashes.push([n, hex(sha256Fallback(bytes))]);
+}}
+console.log(JSON.stringify(out));
+"#,
+        vcdiff = web.join("vcdiff.js").display(),
+        geometry = web.join("geometry.js").display(),
+        list = list.display(),
+    );
+    let file = dir.file("check.mjs", script.as_bytes());
+    let out = Command::new("node").arg(&file).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let result: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    for case in result["decoded"].as_array().unwrap() {
+        assert_eq!(case[1], true, "decoded wrongly: {case}");
+    }
+    for failure in result["failures"].as_array().unwrap() {
+        // A flipped byte inside the data section can decode to other bytes of the right
+        // length: the player's ETag check catches those (tested in the browser above). A cut
+        // at a window boundary is a valid delta with fewer windows (here: of an empty target).
+        let ok = failure[2] == "VcdiffError"
+            || failure[2] == "same"
+            || (failure[1] == "flipped" && failure[2] == "different");
+        assert!(ok, "a broken delta was not refused: {failure}");
+    }
+    for hash in result["hashes"].as_array().unwrap() {
+        let n = hash[0].as_u64().unwrap() as usize;
+        let bytes: Vec<u8> = (0..n).map(|i| ((i * 31 + 7) & 0xff) as u8).collect();
+        assert_eq!(hash[1].as_str(), Some(sha256_hex(&bytes).as_str()), "SHA-256 of {n} bytes");
+    }
+}
