@@ -16,12 +16,8 @@ use std::process::Command;
 const FILES: [&str; 2] = ["x3dom.js", "x3dom.css"];
 
 fn main() {
-    println!("cargo:rerun-if-changed=web/package.json");
-    println!("cargo:rerun-if-changed=web/package-lock.json");
-    // A path that does not exist would make cargo run this script on every build.
-    if Path::new("web/node_modules/x3dom/package.json").exists() {
-        println!("cargo:rerun-if-changed=web/node_modules/x3dom/package.json");
-    }
+    // The whole directory: the manifest, the lock, and a developer's `npm ci --prefix web`.
+    println!("cargo:rerun-if-changed=web");
     println!("cargo:rerun-if-env-changed=TOWER_DELTA_X3DOM_DIR");
     if env::var_os("CARGO_FEATURE_CLI").is_none() {
         return;
@@ -42,7 +38,8 @@ fn main() {
 /// Empty files (so `include_bytes!` compiles) and the reason, which `serve` shows.
 fn missing(target: &Path, reason: &str) -> String {
     println!(
-        "cargo:warning=X3DOM not embedded ({reason}); the viewer will say so. Install Node.js and npm and rebuild, or set TOWER_DELTA_X3DOM_DIR."
+        "cargo:warning=X3DOM not embedded ({reason}); the viewer will say so. Install Node.js and npm, \
+         touch web/package-lock.json and rebuild, or set TOWER_DELTA_X3DOM_DIR."
     );
     for file in FILES {
         fs::write(target.join(file), b"").expect("write OUT_DIR/x3dom");

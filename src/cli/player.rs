@@ -114,7 +114,9 @@ async fn asset(State(web): State<Arc<Web>>, Path(file): Path<String>, request: R
     if let (Some(dir), Some((_, content_type, _))) =
         (&web.dev_dir, OWN.iter().find(|(name, _, _)| *name == file.as_str()))
     {
-        return match tokio::fs::read(dir.join(&key)).await {
+        let path = dir.join(&key);
+        let read = tokio::task::spawn_blocking(move || std::fs::read(path)).await;
+        return match read.unwrap_or_else(|e| Err(std::io::Error::other(e))) {
             Ok(bytes) => send(&Asset::new(content_type, Bytes::from(bytes)), request.headers()),
             Err(e) => text(StatusCode::NOT_FOUND, format!("{}: {e}\n", dir.join(&key).display())),
         };
@@ -130,7 +132,8 @@ async fn asset(State(web): State<Arc<Web>>, Path(file): Path<String>, request: R
 }
 
 const HOW_TO_GET_X3DOM: &str = "X3DOM comes from npm (pinned in web/package-lock.json) when tower-delta is built: install \
-     Node.js and npm (Debian: apt-get install nodejs npm) and rebuild (cargo build), or point \
+     Node.js and npm (Debian: apt-get install nodejs npm), touch web/package-lock.json and \
+     rebuild (cargo build), or point \
      TOWER_DELTA_X3DOM_DIR at a directory holding x3dom.js and x3dom.css before building.";
 
 /// The asset, as a 304 when If-None-Match names it, gzip-coded when the client accepts it.
@@ -215,7 +218,8 @@ async fn viewer(State(web): State<Arc<Web>>, Path(id): Path<String>) -> Response
             String::new(),
             format!(
                 "<p class=\"missing\" id=\"x3dom-missing\"><strong>X3DOM is missing</strong> from this build of tower-delta \
-                 ({}), so nothing is drawn; the player still swaps the geometry in the page. {}</p>\n",
+                 ({}), so this page cannot draw or step the model; the LODs, MPDs and player modules \
+                 are served as usual. {}</p>\n",
                 escape(X3DOM_STATUS),
                 escape(HOW_TO_GET_X3DOM)
             ),
