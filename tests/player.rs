@@ -564,3 +564,58 @@ console.log(JSON.stringify(out));
         assert_eq!(hash[1].as_str(), Some(sha256_hex(&bytes).as_str()), "SHA-256 of {n} bytes");
     }
 }
+
+/// Two more ways a page holds a model: an Inline without `nameSpaceName` (X3DOM keeps its
+/// content out of the page's DOM, so the adapter goes through X3DOM's nodes and `updateField`),
+/// and geometry written in the page itself, registered by its Shape's DEF with `current` given.
+#[test]
+fn the_player_swaps_geometry_x3dom_keeps_outside_the_dom_and_in_a_shape_of_the_page() {
+    let server = suzanne();
+    let lod030 = String::from_utf8(get(&server.base, "/models/suzanne/lod/lod030")).unwrap();
+    let ifs_start = lod030.find("<IndexedFaceSet").unwrap();
+    let ifs_end = lod030.find("</IndexedFaceSet>").unwrap() + "</IndexedFaceSet>".len();
+    let shape = serde_json::to_string(&format!(
+        "<Shape DEF=\"written\"><Appearance><Material></Material></Appearance>{}</Shape>",
+        &lod030[ifs_start..ifs_end]
+    ))
+    .unwrap();
+    let script = format!(
+        r#"(async () => {{
+  const viewer = window.viewer;
+  await viewer.ready;
+  const scene = document.getElementById("scene");
+  const plain = document.createElement("inline");
+  plain.setAttribute("DEF", "detached");
+  plain.setAttribute("url", "/models/suzanne/lod/lod030");
+  scene.appendChild(plain);
+  // The page's own geometry: parsed as X3D, brought in as HTML elements, as the viewer does.
+  const xml = new DOMParser().parseFromString({shape}, "application/xml").documentElement;
+  const copy = (n) => {{ const e = document.createElement(n.localName.toLowerCase()); for (const a of n.attributes) e.setAttribute(a.name, a.value); for (const c of n.children) e.appendChild(copy(c)); return e; }};
+  scene.appendChild(copy(xml));
+  const mpd = "/models/suzanne/manifest.mpd";
+  const detached = await viewer.player.register({{ inline: "detached", mpd }});
+  const written = await viewer.player.register({{ shape: "written", mpd, current: "lod030" }});
+  const out = {{}};
+  for (const [name, model] of [["detached", detached], ["written", written]]) {{
+    const start = model.currentLOD.id;
+    const report = await model.changeLOD("lod100");
+    const root = await model.adapter.ready(model.element);
+    out[name] = {{ start, transport: report.transport, hash: await model.geometryHash(), renderer: report.renderer,
+                   inDom: model.adapter.geometry(root).every((e) => document.contains(e)) }};
+  }}
+  return out;
+}})()"#
+    );
+    let report = run_chromium(&format!("{}/models/suzanne/viewer", server.base), &script, &flags(&[]));
+    let lod100 = geometry(&get(&server.base, "/models/suzanne/lod/lod100"));
+    let (indices, points) = lod100.per_node[0];
+    for (name, in_dom) in [("detached", false), ("written", true)] {
+        let got = &report["result"][name];
+        assert_eq!(got["start"], "lod030", "{name}: {got}");
+        assert_eq!(got["hash"].as_str(), Some(lod100.sha256.as_str()), "{name}: {got}");
+        assert_eq!(got["inDom"], in_dom, "{name}: {got}");
+        assert_eq!(got["renderer"][0]["indices"].as_u64(), Some(indices as u64), "{name}: {got}");
+        assert_eq!(got["renderer"][0]["points"].as_u64(), Some(points as u64), "{name}: {got}");
+        assert_eq!(got["transport"], "dictionary", "{name}: {got}");
+    }
+}

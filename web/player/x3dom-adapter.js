@@ -46,7 +46,9 @@ export const x3domAdapter = {
   set(element, name, value) {
     element.setAttribute(name, value);
     const node = nodeOf(element);
-    if (node && !element.isConnected) {
+    // Not isConnected: the Inline's XML document is a document too, so its elements count as
+    // connected there.
+    if (node && !document.contains(element)) {
       node.updateField(name, value);
       if (node._nameSpace && node._nameSpace.doc) node._nameSpace.doc.needRender = true;
     }
