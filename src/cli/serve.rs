@@ -258,9 +258,11 @@ async fn serve(args: ServeArgs) -> Result<(), String> {
         Some(domain) => app.layer(sdch_layer(domain, &catalog_for_sdch, args.sdch_bytes, args.max_body).await?),
         None => app,
     };
-    let app = app.merge(super::player::router(catalog_for_sdch.models.iter().map(|(id, e)| {
+    // The player's routes in front; the rest (layers, their fallback included) untouched behind.
+    let app = super::player::router(catalog_for_sdch.models.iter().map(|(id, e)| {
         (id.clone(), e.model.title().to_owned(), e.served.first().map(|s| s.lod.id.clone()).unwrap_or_default())
-    })));
+    }))
+    .fallback_service(app);
     let app = app.layer(middleware::from_fn(log));
 
     let listener = tokio::net::TcpListener::bind(args.listen).await.map_err(|e| format!("{}: {e}", args.listen))?;
