@@ -419,8 +419,13 @@ fn a_continuous_model_walks_its_listed_ratios_and_the_automatic_policy_refines_i
   const deadline = performance.now() + 20000;
   while (model.currentLOD.id !== top && performance.now() < deadline) await new Promise((r) => setTimeout(r, 100));
   stop();
-  return { start, top, reached: model.currentLOD.id, hash: await model.geometryHash(),
-           steps: model.history.map((h) => [h.to, h.transport, h.error || null]) };
+  const reached = model.currentLOD.id;
+  const hash = await model.geometryHash();
+  const steps = model.history.map((h) => [h.to, h.transport, h.error || null]);
+  // Calls made together run one after the other, in call order; a number is a qualityRanking.
+  const lowest = model.representations[0].id;
+  const [down, best] = await Promise.all([model.changeLOD(lowest), model.changeLOD(1)]);
+  return { start, top, reached, hash, steps, queued: [down.from, down.to, best.from, best.to, model.currentLOD.id] };
 })()"#;
     let report = run_chromium(&format!("{}/models/monkey/viewer", server.base), script, &flags(&[]));
     let result = &report["result"];
@@ -432,6 +437,8 @@ fn a_continuous_model_walks_its_listed_ratios_and_the_automatic_policy_refines_i
     for step in result["steps"].as_array().unwrap() {
         assert_eq!(step[1], "dictionary", "{step}");
     }
+    let (low, high) = (reps[0].as_str(), reps[reps.len() - 1].as_str());
+    assert_eq!(result["queued"], serde_json::json!([high, low, low, high, high]), "{result}");
 }
 
 /// Status, header block (as sent) and body of a curl request with `headers`.
