@@ -24,6 +24,8 @@ struct Server {
     child: Child,
     base: String,
     log: Arc<Mutex<Vec<String>>>,
+    /// The data directory (`--data`) unless the test gave its own; removed after the server.
+    _data: Option<Scratch>,
 }
 
 impl Drop for Server {
@@ -43,6 +45,11 @@ fn start(models: &[(&str, PathBuf)], extra: &[&str]) -> Server {
     command.args(["serve", "--listen", "127.0.0.1:0"]);
     for (id, path) in models {
         command.arg("--model").arg(format!("{id}={}", path.display()));
+    }
+    // A data directory of its own, so that no test writes under the user's.
+    let data = (!extra.contains(&"--data")).then(|| Scratch::new("player-data"));
+    if let Some(dir) = &data {
+        command.arg("--data").arg(&dir.0);
     }
     let mut child = command
         .args(extra)
@@ -68,7 +75,7 @@ fn start(models: &[(&str, PathBuf)], extra: &[&str]) -> Server {
             sink.lock().unwrap().push(line);
         }
     });
-    Server { child, base: base.expect("the start-up line"), log }
+    Server { child, base: base.expect("the start-up line"), log, _data: data }
 }
 
 fn suzanne() -> Server {
@@ -625,4 +632,169 @@ fn the_player_swaps_geometry_x3dom_keeps_outside_the_dom_and_in_a_shape_of_the_p
         assert_eq!(got["renderer"][0]["points"].as_u64(), Some(points as u64), "{name}: {got}");
         assert_eq!(got["transport"], "dictionary", "{name}: {got}");
     }
+}
+
+/// An upload request for `/author/models`: (file name, bandwidth, bytes) per LOD.
+fn upload_json(id: &str, lods: &[(&str, Option<u64>, &[u8])]) -> String {
+    use base64::Engine;
+    let lods: Vec<_> = lods
+        .iter()
+        .map(|(name, bandwidth, bytes)| {
+            serde_json::json!({ "name": name, "bandwidth": bandwidth,
+                "data": base64::engine::general_purpose::STANDARD.encode(bytes) })
+        })
+        .collect();
+    serde_json::json!({ "id": id, "title": "Authored", "lods": lods }).to_string()
+}
+
+fn post_upload(base: &str, body: &str) -> (u16, serde_json::Value) {
+    let dir = Scratch::new("player-upload");
+    let file = dir.file("body.json", body.as_bytes());
+    let out = Command::new("curl")
+        .args(["-sS", "-w", "\n%{http_code}", "-H", "Content-Type: application/json", "--data-binary"])
+        .arg(format!("@{}", file.display()))
+        .arg(format!("{base}/author/models"))
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&out.stdout).into_owned();
+    let (body, status) = text.rsplit_once('\n').unwrap();
+    (status.parse().unwrap(), serde_json::from_str(body).unwrap_or(serde_json::Value::String(body.to_owned())))
+}
+
+fn dlod(model: &str, lod: &str) -> Vec<u8> {
+    std::fs::read(shared_models().join(format!("{model}/dlod/{lod}"))).unwrap()
+}
+
+/// The discrete authoring flow in the browser: the /author form takes three X3D files and their
+/// bandwidths; the MPD lists them with those bandwidths; the directions page's snippet, pasted
+/// into a page (an iframe's srcdoc), shows the model and refines it to the best LOD; the model
+/// is served again after a restart from the data directory.
+#[test]
+fn an_author_uploads_discrete_lods_and_the_directions_snippet_plays_the_model() {
+    let data = Scratch::new("player-authoring");
+    let data_arg = data.0.display().to_string();
+    let server = start(&[("suzanne", shared_models().join("suzanne/dlod"))], &["--data", &data_arg]);
+    let files: Vec<(String, String)> = ["lod030.x3d", "lod060.x3d", "lod100.x3d"]
+        .iter()
+        .map(|f| (f.to_string(), String::from_utf8(dlod("suzanne", f)).unwrap()))
+        .collect();
+    let script = format!(
+        r##"(async () => {{
+  const files = {files};
+  const input = document.getElementById("files");
+  const transfer = new DataTransfer();
+  for (const [name, text] of files) transfer.items.add(new File([text], name, {{ type: "model/x3d+xml" }}));
+  input.files = transfer.files;
+  input.dispatchEvent(new Event("change"));
+  document.getElementById("id").value = "monkey";
+  document.getElementById("title").value = "An authored monkey";
+  const bandwidths = {{ "lod030.x3d": 100000, "lod060.x3d": 200000, "lod100.x3d": 300000 }};
+  for (const b of document.querySelectorAll("#lods input")) b.value = String(bandwidths[b.dataset.file]);
+  const answer = await window.author.submit();
+  const shown = document.getElementById("done") ? document.getElementById("done").textContent : null;
+  if (!answer.ok) return {{ answer, error: document.getElementById("error") && document.getElementById("error").textContent }};
+  // The directions page's snippet, pasted into a page of its own.
+  const page = new DOMParser().parseFromString(await (await fetch(answer.directions)).text(), "text/html");
+  const snippet = page.getElementById("snippet").textContent;
+  const frame = document.createElement("iframe");
+  frame.style.width = "700px"; frame.style.height = "520px";
+  frame.srcdoc = "<!DOCTYPE html><html><body>" + snippet + "</body></html>";
+  document.body.appendChild(frame);
+  const g = await import("/player/geometry.js");
+  const hash = async () => {{
+    const inline = frame.contentDocument && frame.contentDocument.querySelector("inline");
+    const nodes = inline ? g.geometryElements(inline) : [];
+    return nodes.length ? g.geometryHash(nodes) : null;
+  }};
+  let first = null, last = null, same = 0;
+  const deadline = performance.now() + 30000;
+  while (performance.now() < deadline) {{
+    await new Promise((r) => setTimeout(r, 200));
+    const h = await hash();
+    if (h && !first) first = h;
+    same = h && h === last ? same + 1 : 0;
+    last = h;
+    if (first && h !== first && same >= 3) break;
+  }}
+  return {{ answer, shown, first, last, snippet }};
+}})()"##,
+        files = serde_json::to_string(&files).unwrap()
+    );
+    let report = run_chromium(&format!("{}/author", server.base), &script, &flags(&[]));
+    let result = &report["result"];
+    assert_eq!(result["answer"]["ok"], true, "{result}");
+    assert!(result["shown"].as_str().unwrap().contains("monkey"), "{result}");
+    assert!(result["snippet"].as_str().unwrap().contains(r#"url="/models/monkey/lod/lod030""#), "{result}");
+    // The MPD lists every upload with the bandwidth the author gave.
+    let mpd = String::from_utf8(get(&server.base, "/models/monkey/manifest.mpd")).unwrap();
+    for (id, bandwidth) in [("lod030", 100000), ("lod060", 200000), ("lod100", 300000)] {
+        assert!(mpd.contains(&format!(r#"<Representation id="{id}" bandwidth="{bandwidth}""#)), "{mpd}");
+    }
+    // The pasted snippet showed the lowest LOD, then played the model up to the best one.
+    let lowest = geometry(&get(&server.base, "/models/monkey/lod/lod030"));
+    let best = geometry(&get(&server.base, "/models/monkey/lod/lod100"));
+    assert_eq!(result["first"].as_str(), Some(lowest.sha256.as_str()), "{result}");
+    assert_eq!(result["last"].as_str(), Some(best.sha256.as_str()), "{result}");
+    // Stored: the files, lods.toml and the MPD, nothing half-written beside them.
+    let stored = data.0.join("models/monkey");
+    for file in ["lod030.x3d", "lod060.x3d", "lod100.x3d", "lods.toml", "manifest.mpd"] {
+        assert!(stored.join(file).is_file(), "{file} stored");
+    }
+    assert_eq!(std::fs::read_to_string(stored.join("manifest.mpd")).unwrap(), mpd);
+    drop(server);
+    let again = start(&[], &["--data", &data_arg]);
+    assert_eq!(String::from_utf8(get(&again.base, "/models/monkey/manifest.mpd")).unwrap(), mpd);
+    assert_eq!(geometry(&get(&again.base, "/models/monkey/lod/lod100")).sha256, best.sha256);
+}
+
+/// Uploads the server refuses, each with a message that says why, leaving nothing behind.
+#[test]
+fn bad_uploads_are_refused_with_a_reason_and_leave_nothing_in_the_data_directory() {
+    let data = Scratch::new("player-refusals");
+    let data_arg = data.0.display().to_string();
+    let server = start(&[("suzanne", shared_models().join("suzanne/dlod"))], &["--data", &data_arg]);
+    let (low, high) = (dlod("suzanne", "lod030.x3d"), dlod("suzanne", "lod100.obj"));
+    let no_geometry = br#"<?xml version="1.0"?><X3D><Scene><Transform/></Scene></X3D>"#;
+    let cases: Vec<(&str, String, u16, &str)> = vec![
+        ("bad XML", upload_json("a", &[("a.x3d", None, b"<X3D><Scene><Shape></X3D>")]), 400, "XML"),
+        ("no geometry", upload_json("b", &[("b.x3d", None, no_geometry)]), 400, "no geometry"),
+        ("bad OBJ", upload_json("c", &[("c.obj", None, b"f 1 2 3\n")]), 400, "vertex"),
+        ("not a mesh", upload_json("d", &[("d.png", None, b"\x89PNG")]), 400, ".x3d, .obj or .ply"),
+        ("twice", upload_json("e", &[("e.x3d", None, &low), ("e.x3d", None, &low)]), 400, "twice"),
+        (
+            "same bandwidth",
+            upload_json("f", &[("f1.x3d", Some(5), &low), ("f2.obj", Some(5), &high)]),
+            400,
+            "bandwidth",
+        ),
+        ("no files", upload_json("g", &[]), 400, "no LOD files"),
+        ("bad id", upload_json("../h", &[("h.x3d", None, &low)]), 400, "model id"),
+        ("taken id", upload_json("suzanne", &[("s.x3d", None, &low)]), 409, "exists"),
+    ];
+    for (what, body, status, says) in &cases {
+        let (got, answer) = post_upload(&server.base, body);
+        assert_eq!(got, *status, "{what}: {answer}");
+        let message = answer["error"].as_str().unwrap_or_else(|| panic!("{what}: {answer}"));
+        assert!(message.contains(says), "{what}: {message:?} should say {says:?}");
+    }
+    // Too large: refused before it is read whole.
+    let big = vec![b' '; 70 << 20];
+    let (got, _) = post_upload(&server.base, &upload_json("big", &[("big.x3d", None, &big)]));
+    assert_eq!(got, 413, "an upload over 64 MiB");
+    // A good one (an X3D and an OBJ: each LOD becomes a scene of its own), then its id again.
+    let good = upload_json("mixed", &[("low.x3d", Some(1000), &low), ("high.obj", Some(2000), &high)]);
+    assert_eq!(post_upload(&server.base, &good).0, 201);
+    let (got, answer) = post_upload(&server.base, &good);
+    assert_eq!(got, 409, "{answer}");
+    let left: Vec<String> =
+        std::fs::read_dir(&data.0).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().into_owned()).collect();
+    assert_eq!(left, ["models"], "only the models directory");
+    let models: Vec<String> = std::fs::read_dir(data.0.join("models"))
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    assert_eq!(models, ["mixed"]);
+    let mpd = String::from_utf8(get(&server.base, "/models/mixed/manifest.mpd")).unwrap();
+    assert!(mpd.contains(r#"bandwidth="1000""#) && mpd.contains(r#"bandwidth="2000""#), "{mpd}");
+    assert_eq!(curl(&server.base, "/models/mixed/viewer", &[]).0, 200);
 }

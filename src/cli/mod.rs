@@ -3,6 +3,7 @@
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
 
+mod authoring;
 mod bench;
 mod bench_dictionaries;
 mod lod;

@@ -8,15 +8,19 @@ use std::collections::HashMap;
 use std::fmt::Write as _;
 use std::io::Write as _;
 use std::path::PathBuf;
-use std::sync::Arc;
+use std::sync::{Arc, RwLock};
 
 use axum::Router;
 use axum::body::Body;
 use axum::extract::{Path, Request, State};
+use axum::middleware::{self, Next};
 use axum::response::{IntoResponse, Response};
 use axum::routing::get;
 use bytes::Bytes;
+
+use super::authoring;
 use http::{HeaderMap, HeaderValue, StatusCode, header};
+use tower_delta::dictionary::SecureContext;
 use tower_delta::negotiate::{AcceptEncoding, IfNoneMatch, ListLimits};
 use tower_delta::store::StrongTag;
 
@@ -72,15 +76,23 @@ fn gzip(body: &[u8]) -> Option<Bytes> {
 
 struct Web {
     assets: HashMap<String, Asset>,
-    /// Model id → (title, lowest representation id), of the models `serve` has.
-    models: HashMap<String, (String, String)>,
+    /// Model id → (title, lowest representation id), of the models `serve` has (authored ones
+    /// join as they are stored).
+    models: RwLock<HashMap<String, (String, String)>>,
     /// `TOWER_DELTA_WEB_DIR`: read our own files from this `web/` directory on every request
     /// instead of the embedded copies, so the front end can be edited without a rebuild.
     dev_dir: Option<PathBuf>,
 }
 
-/// The routes, for the models given as (id, title, lowest representation id).
-pub(crate) fn router(models: impl IntoIterator<Item = (String, String, String)>) -> Router {
+/// The browser-side routes in front of `app` (which keeps everything else, layers and fallback
+/// included), for the models given as (id, title, lowest representation id); authored models
+/// come from the data directory `data` and are served with dictionaries where `secure` says.
+pub(crate) fn router(
+    models: impl IntoIterator<Item = (String, String, String)>,
+    data: PathBuf,
+    secure: Option<SecureContext>,
+    app: Router,
+) -> Result<Router, String> {
     let mut assets = HashMap::new();
     for (name, content_type, bytes) in OWN {
         assets.insert(format!("player/{name}"), Asset::new(content_type, Bytes::from_static(bytes)));
@@ -96,17 +108,46 @@ pub(crate) fn router(models: impl IntoIterator<Item = (String, String, String)>)
     if let Some(dir) = &dev_dir {
         tracing::info!("serving /player/ files from {}", dir.display());
     }
-    let web = Arc::new(Web {
-        assets,
-        models: models.into_iter().map(|(id, title, lowest)| (id, (title, lowest))).collect(),
-        dev_dir,
-    });
-    Router::new()
+    let models: HashMap<_, _> = models.into_iter().map(|(id, title, lowest)| (id, (title, lowest))).collect();
+    let taken = models.keys().cloned().collect();
+    let web = Arc::new(Web { assets, models: RwLock::new(models), dev_dir });
+    let known = web.clone();
+    let library = Arc::new(authoring::Library::open(
+        data,
+        taken,
+        Box::new(move |id, authored| {
+            if let Ok(mut models) = known.models.write() {
+                models.insert(id.to_owned(), authored.summary());
+            }
+        }),
+    )?);
+    let authored = authoring::models_router(library.clone(), secure);
+    let front = Router::new()
         .route("/player", get(|| async { axum::response::Redirect::permanent("/player/") }))
         .route("/player/", get(index))
         .route("/player/{*file}", get(asset))
         .route("/models/{id}/viewer", get(viewer))
+        .route("/models/{id}/directions", get(directions))
         .with_state(web)
+        .merge(authoring::author_router(library.clone()))
+        .fallback_service(app);
+    // An authored model's LODs, MPD and scene go to its own layered routes before routing.
+    Ok(front.layer(middleware::from_fn(move |request: Request, next: Next| {
+        let to_authored = library.serves(request.uri().path()).then(|| authored.clone());
+        async move {
+            match to_authored {
+                Some(mut service) => {
+                    let _ = std::future::poll_fn(|cx| tower_service::Service::<Request>::poll_ready(&mut service, cx))
+                        .await;
+                    match tower_service::Service::call(&mut service, request).await {
+                        Ok(response) => response,
+                        Err(never) => match never {},
+                    }
+                }
+                None => next.run(request).await,
+            }
+        }
+    })))
 }
 
 async fn asset(State(web): State<Arc<Web>>, Path(file): Path<String>, request: Request) -> Response {
@@ -204,7 +245,7 @@ fn snippet(id: &str, lowest: &str) -> String {
 }
 
 async fn viewer(State(web): State<Arc<Web>>, Path(id): Path<String>) -> Response {
-    let Some((title, lowest)) = web.models.get(&id) else {
+    let Some((title, lowest)) = web.models.read().ok().and_then(|m| m.get(&id).cloned()) else {
         return text(StatusCode::NOT_FOUND, "model not found\n".to_owned());
     };
     let (head, missing) = if x3dom_available() {
@@ -226,8 +267,8 @@ async fn viewer(State(web): State<Arc<Web>>, Path(id): Path<String>) -> Response
         )
     };
     let id_html = escape(&id);
-    let title = escape(title);
-    let snippet = snippet(&id, lowest);
+    let title = escape(&title);
+    let snippet = snippet(&id, &lowest);
     html(format!(
         r#"<!DOCTYPE html>
 <html lang="en"><head><meta charset="utf-8"><title>{title} · tower-delta viewer</title>
@@ -264,12 +305,12 @@ async fn viewer(State(web): State<Arc<Web>>, Path(id): Path<String>) -> Response
 }
 
 async fn index(State(web): State<Arc<Web>>) -> Response {
-    let mut models: Vec<_> = web.models.iter().collect();
+    let mut models: Vec<_> = web.models.read().map(|m| m.clone().into_iter().collect()).unwrap_or_default();
     models.sort();
     let mut list = String::new();
     for (id, (title, _)) in models {
-        let id = escape(id);
-        let _ = writeln!(list, "<li><a href=\"/models/{id}/viewer\">{}</a></li>", escape(title));
+        let id = escape(&id);
+        let _ = writeln!(list, "<li><a href=\"/models/{id}/viewer\">{}</a></li>", escape(&title));
     }
     let x3dom = if x3dom_available() {
         format!(
@@ -305,5 +346,29 @@ while the model is on screen and the last step was fast (<code>fastMs</code>).</
 </body></html>
 "#,
         snippet = snippet("ID", "LOWEST")
+    ))
+}
+
+/// The directions page of a model: the snippet that adds it to a page, and where its parts are.
+async fn directions(State(web): State<Arc<Web>>, Path(id): Path<String>) -> Response {
+    let Some((title, lowest)) = web.models.read().ok().and_then(|m| m.get(&id).cloned()) else {
+        return text(StatusCode::NOT_FOUND, "model not found\n".to_owned());
+    };
+    let id_html = escape(&id);
+    html(format!(
+        r#"<!DOCTYPE html>
+<html lang="en"><head><meta charset="utf-8"><title>{title} · directions</title>
+<link rel="stylesheet" href="/player/viewer.css"></head><body>
+<header><h1>{title}: add it to a scene</h1><a href="/">all models</a> <a href="/author">add a model</a></header>
+<p>The model's MPD is <a href="/models/{id_html}/manifest.mpd">/models/{id_html}/manifest.mpd</a>; see it play in
+<a href="/models/{id_html}/viewer">its viewer</a>. To add it to a page of yours, served from this server, paste:</p>
+<pre id="snippet">{snippet}</pre>
+<p>The Inline shows the lowest LOD at once; the player then refines it (here to the best, <code>changeLOD(1)</code>)
+with the fewest bytes the browser allows. Without <code>nameSpaceName</code> it works too: X3DOM then keeps the
+Inline's content out of the page's DOM, and the player reaches it through X3DOM.</p>
+</body></html>
+"#,
+        title = escape(&title),
+        snippet = snippet(&id, &lowest),
     ))
 }

@@ -91,6 +91,10 @@ pub(crate) struct ServeArgs {
     /// Seconds in-flight requests get to finish after SIGTERM or ctrl-c.
     #[arg(long, default_value_t = 10)]
     shutdown_grace: u64,
+    /// Where models added at /author are stored (and loaded from at start-up). Default:
+    /// $XDG_DATA_HOME/tower-delta, else ~/.local/share/tower-delta.
+    #[arg(long, env = "TOWER_DELTA_DATA", value_name = "DIR")]
+    data: Option<PathBuf>,
     #[command(flatten)]
     tls: TlsArgs,
 }
@@ -258,11 +262,12 @@ async fn serve(args: ServeArgs) -> Result<(), String> {
         Some(domain) => app.layer(sdch_layer(domain, &catalog_for_sdch, args.sdch_bytes, args.max_body).await?),
         None => app,
     };
-    // The player's routes in front; the rest (layers, their fallback included) untouched behind.
-    let app = super::player::router(catalog_for_sdch.models.iter().map(|(id, e)| {
+    // The browser side in front; the rest (layers, their fallback included) untouched behind.
+    let models = catalog_for_sdch.models.iter().map(|(id, e)| {
         (id.clone(), e.model.title().to_owned(), e.served.first().map(|s| s.lod.id.clone()).unwrap_or_default())
-    }))
-    .fallback_service(app);
+    });
+    let data = super::authoring::data_dir(args.data.clone());
+    let app = super::player::router(models, data, args.dictionaries.secure_context(), app)?;
     let app = app.layer(middleware::from_fn(log));
 
     let listener = tokio::net::TcpListener::bind(args.listen).await.map_err(|e| format!("{}: {e}", args.listen))?;
