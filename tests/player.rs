@@ -131,6 +131,7 @@ fn attribute<'a>(text: &'a str, from: usize, name: &str) -> Option<(&'a str, usi
 /// A LOD's geometry as the page hashes it: per IndexedFaceSet, in document order, its
 /// `coordIndex`, a newline, its Coordinate's `point`, a newline. Also the count of indices
 /// and of points, for comparison with X3DOM's nodes.
+#[derive(Debug)]
 struct Geometry {
     sha256: String,
     per_node: Vec<(usize, usize)>,
@@ -797,4 +798,97 @@ fn bad_uploads_are_refused_with_a_reason_and_leave_nothing_in_the_data_directory
     let mpd = String::from_utf8(get(&server.base, "/models/mixed/manifest.mpd")).unwrap();
     assert!(mpd.contains(r#"bandwidth="1000""#) && mpd.contains(r#"bandwidth="2000""#), "{mpd}");
     assert_eq!(curl(&server.base, "/models/mixed/viewer", &[]).0, 200);
+}
+
+fn post_json(base: &str, path: &str, body: &serde_json::Value) -> (u16, serde_json::Value) {
+    let dir = Scratch::new("player-post");
+    let file = dir.file("body.json", body.to_string().as_bytes());
+    let out = Command::new("curl")
+        .args(["-sS", "-w", "\n%{http_code}", "-H", "Content-Type: application/json", "--data-binary"])
+        .arg(format!("@{}", file.display()))
+        .arg(format!("{base}{path}"))
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&out.stdout).into_owned();
+    let (body, status) = text.rsplit_once('\n').unwrap();
+    (status.parse().unwrap(), serde_json::from_str(body).unwrap_or(serde_json::Value::String(body.to_owned())))
+}
+
+/// The continuous authoring flow in the browser: a continuous model of the server is previewed
+/// in X3DOM at the slider's ratio (the page's geometry equals the server's cut at each ratio),
+/// "Add range" keeps ratios and refuses one twice, "Send ranges" creates a model whose MPD lists
+/// them. Then by hand: an uploaded mesh becomes a model, its ranges are replaced, and bad
+/// ranges are refused with a reason.
+#[test]
+fn an_author_previews_ranges_of_a_continuous_model_with_the_slider_and_sends_them() {
+    let data = Scratch::new("player-clod");
+    let data_arg = data.0.display().to_string();
+    let server = start(&[("monkey", shared_models().join("suzanne/subdiv1.obj"))], &["--data", &data_arg]);
+    let script = r#"(async () => {
+  const author = window.author;
+  await author.sources;
+  const select = document.getElementById("source");
+  const offered = [...select.options].map((o) => o.value);
+  select.value = "monkey";
+  await author.preview("monkey");
+  const slider = document.getElementById("ratio");
+  const steps = [];
+  for (const r of [0.3, 0.6, 0.6, 1]) {
+    slider.value = String(r);
+    const report = await author.showRatio();
+    const added = author.addRange();
+    steps.push({ r, added, transport: report && report.transport, hash: await author.clod.model.geometryHash(),
+                 status: document.getElementById("clod-status").textContent });
+  }
+  document.getElementById("clod-id").value = "monkey-ranges";
+  document.getElementById("clod-title").value = "Monkey in three ranges";
+  const answer = await author.sendRanges();
+  return { offered, steps, answer, ranges: document.getElementById("ranges").textContent };
+})()"#;
+    let report = run_chromium(&format!("{}/author", server.base), script, &flags(&[]));
+    let result = &report["result"];
+    assert!(result["offered"].as_array().unwrap().iter().any(|o| o == "monkey"), "{result}");
+    for step in result["steps"].as_array().unwrap() {
+        let r = step["r"].as_f64().unwrap();
+        let cut = geometry(&get(&server.base, &format!("/models/monkey/lod?faces={r}")));
+        assert_eq!(step["hash"].as_str(), Some(cut.sha256.as_str()), "the preview at {r}: {step}");
+    }
+    let added: Vec<bool> = result["steps"].as_array().unwrap().iter().map(|s| s["added"].as_bool().unwrap()).collect();
+    assert_eq!(added, [true, true, false, true], "{result}");
+    assert!(result["steps"][2]["status"].as_str().unwrap().contains("there already"), "{result}");
+    assert_eq!(result["ranges"], "0.30, 0.60, 1.00");
+    assert_eq!(result["answer"]["ok"], true, "{result}");
+    let mpd = String::from_utf8(get(&server.base, "/models/monkey-ranges/manifest.mpd")).unwrap();
+    assert_eq!(mpd.matches("<Representation ").count(), 3, "{mpd}");
+    assert!(mpd.contains("Monkey in three ranges"), "{mpd}");
+    let full = geometry(&get(&server.base, "/models/monkey/lod?faces=1"));
+    // The new model's best LOD is the whole mesh again (re-laid out by its own progressive
+    // mesh, so as many indices and points, not the same bytes).
+    assert_eq!(geometry(&get(&server.base, "/models/monkey-ranges/lod/lod100")).per_node, full.per_node);
+    assert_eq!(curl(&server.base, "/models/monkey-ranges/directions", &[]).0, 200);
+
+    // An uploaded mesh, its ranges replaced later, and ranges the server refuses.
+    use base64::Engine;
+    let obj = std::fs::read(shared_models().join("suzanne/subdiv1.obj")).unwrap();
+    let data64 = base64::engine::general_purpose::STANDARD.encode(&obj);
+    let mesh = |ratios: serde_json::Value| serde_json::json!({ "id": "mesh", "name": "m.obj", "data": data64, "ratios": ratios });
+    for (ratios, says) in [
+        (serde_json::json!([0.5, 0.5]), "given twice"),
+        (serde_json::json!([]), "no ranges"),
+        (serde_json::json!([1.5]), "not a ratio"),
+    ] {
+        let (status, answer) = post_json(&server.base, "/author/continuous", &mesh(ratios));
+        assert_eq!(status, 400, "{answer}");
+        assert!(answer["error"].as_str().unwrap().contains(says), "{answer}");
+    }
+    assert_eq!(post_json(&server.base, "/author/continuous", &mesh(serde_json::json!([1]))).0, 201);
+    let one = String::from_utf8(get(&server.base, "/models/mesh/manifest.mpd")).unwrap();
+    assert_eq!(one.matches("<Representation ").count(), 1);
+    let update = serde_json::json!({ "id": "mesh", "ratios": [0.25, 0.5, 1] });
+    assert_eq!(post_json(&server.base, "/author/continuous", &update).0, 201);
+    let three = String::from_utf8(get(&server.base, "/models/mesh/manifest.mpd")).unwrap();
+    assert_eq!(three.matches("<Representation ").count(), 3, "{three}");
+    let left: Vec<String> =
+        std::fs::read_dir(&data.0).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().into_owned()).collect();
+    assert_eq!(left, ["models"], "nothing half-written beside the models");
 }

@@ -98,14 +98,19 @@ impl Library {
         for entry in entries {
             let Ok(entry) = entry else { continue };
             let id = entry.file_name().to_string_lossy().into_owned();
-            if !entry.path().join("lods.toml").is_file() || !valid_id(&id) {
+            let path = entry.path();
+            if !(path.join("lods.toml").is_file() || path.join(CLOD).is_file()) || !valid_id(&id) {
                 continue;
             }
             if taken.contains(&id) {
                 tracing::warn!(model = %id, "stored model not served: --model already has that id");
                 continue;
             }
-            match Model::discrete_dir(&id, &entry.path(), &LoadOptions::default()) {
+            let loaded = match path.join(CLOD).is_file() {
+                true => load_continuous(&id, &path),
+                false => Model::discrete_dir(&id, &path, &LoadOptions::default()).map_err(|e| e.to_string()),
+            };
+            match loaded {
                 Ok(model) => {
                     let authored = Authored::new(model);
                     on_new(&id, &authored);
@@ -126,7 +131,7 @@ impl Library {
     /// directions pages are the player's, as for every model).
     pub(crate) fn serves(&self, path: &str) -> bool {
         let Some((id, tail)) = path.strip_prefix("/models/").and_then(|r| r.split_once('/')) else { return false };
-        let ours = tail.starts_with("lod/") || tail == "manifest.mpd" || tail == "scene.x3d";
+        let ours = tail == "lod" || tail.starts_with("lod/") || tail == "manifest.mpd" || tail == "scene.x3d";
         ours && self.models.read().is_ok_and(|m| m.contains_key(id))
     }
 }
@@ -156,6 +161,7 @@ pub(crate) fn models_router(library: Arc<Library>, secure: Option<SecureContext>
         .scope(scope);
     let router = Router::new()
         .route("/models/{id}/lod/{representation}", get(lod))
+        .route("/models/{id}/lod", get(cut))
         .route("/models/{id}/manifest.mpd", get(manifest))
         .route("/models/{id}/scene.x3d", get(scene_file))
         .with_state(library)
@@ -166,7 +172,7 @@ pub(crate) fn models_router(library: Arc<Library>, secure: Option<SecureContext>
                 let path = parts.uri.path();
                 let rest = path.strip_prefix("/models/")?;
                 let (id, tail) = rest.split_once('/')?;
-                tail.starts_with("lod/").then(|| UseAsDictionary::new(format!("/models/{id}/lod/*")))
+                (tail == "lod" || tail.starts_with("lod/")).then(|| UseAsDictionary::new(format!("/models/{id}/lod/*")))
             },
         )),
         None => router,
@@ -178,6 +184,7 @@ pub(crate) fn author_router(library: Arc<Library>) -> Router {
     Router::new()
         .route("/author", get(author_page))
         .route("/author/models", post(upload).layer(DefaultBodyLimit::max(MAX_UPLOAD)))
+        .route("/author/continuous", post(upload_continuous).layer(DefaultBodyLimit::max(MAX_UPLOAD)))
         .with_state(library)
 }
 
@@ -416,4 +423,193 @@ async fn author_page() -> Response {
         include_str!("../../web/player/author.html"),
     )
         .into_response()
+}
+
+/// A continuous model's file: its title, mesh file and ratios.
+const CLOD: &str = "clod.json";
+
+fn load_continuous(id: &str, dir: &FsPath) -> Result<Model, String> {
+    let text = std::fs::read_to_string(dir.join(CLOD)).map_err(|e| format!("{CLOD}: {e}"))?;
+    let spec: serde_json::Value = serde_json::from_str(&text).map_err(|e| format!("{CLOD}: {e}"))?;
+    let file = spec["file"].as_str().ok_or(format!("{CLOD}: no file"))?;
+    let title = spec["title"].as_str().unwrap_or(id);
+    let ratios: Vec<f64> =
+        spec["ratios"].as_array().map(|r| r.iter().filter_map(|v| v.as_f64()).collect()).unwrap_or_default();
+    continuous_model(id, title, &dir.join(file), &ratios).map_err(|e| e.to_string())
+}
+
+fn continuous_model(id: &str, title: &str, path: &FsPath, ratios: &[f64]) -> Result<Model, tower_delta::lod::LodError> {
+    let file = tower_delta::lod::import::read_mesh_file(path, &Default::default())?;
+    let (meshes, document) = match file.document {
+        Some(document) => (document.meshes()?, Some(document)),
+        None => (vec![file.mesh], None),
+    };
+    Model::continuous(id, title, meshes, document, &LoadOptions { ratios: ratios.to_vec(), ..LoadOptions::default() })
+}
+
+async fn cut(State(library): State<Arc<Library>>, Path(id): Path<String>, request: axum::extract::Request) -> Response {
+    let Some(model) = library.get(&id) else { return not_found() };
+    let faces = request.uri().query().and_then(|q| q.split('&').find_map(|kv| kv.strip_prefix("faces=")));
+    let Some(ratio) = faces.and_then(|v| v.parse::<f64>().ok()).filter(|v| v.is_finite() && *v > 0.0 && *v <= 1.0)
+    else {
+        return (StatusCode::BAD_REQUEST, "expected ?faces=R with 0 < R <= 1\n").into_response();
+    };
+    let cut = tokio::task::spawn_blocking(move || model.model.at_ratio(ratio)).await.ok().flatten();
+    match cut {
+        Some(lod) => {
+            let body = Bytes::from(lod.x3d.as_bytes().to_vec());
+            let etag = HeaderValue::from_str(&StrongTag::of(&body).header_value()).ok();
+            x3d(body, etag)
+        }
+        None => (StatusCode::NOT_FOUND, format!("{id} is a discrete model: pick a representation from its MPD\n"))
+            .into_response(),
+    }
+}
+
+/// `POST /author/continuous` with `{"id", "title"?, "name", "data": base64, "ratios": [R...]}`:
+/// a continuous model cut at the ratios. An `id` that is an authored continuous model already
+/// gets the new ratios (and, if given, the new mesh).
+async fn upload_continuous(State(library): State<Arc<Library>>, body: Bytes) -> Response {
+    match store_continuous(&library, &body).await {
+        Ok(id) => (
+            StatusCode::CREATED,
+            [(header::CONTENT_TYPE, "application/json")],
+            serde_json::json!({
+                "id": id,
+                "manifest": format!("/models/{id}/manifest.mpd"),
+                "directions": format!("/models/{id}/directions"),
+                "viewer": format!("/models/{id}/viewer"),
+            })
+            .to_string(),
+        )
+            .into_response(),
+        Err(refusal) => refusal.into_response(),
+    }
+}
+
+/// Checks the author's ratios: each in (0, 1], none twice, at least one. Sorted.
+fn check_ratios(value: &serde_json::Value) -> Result<Vec<f64>, Refusal> {
+    let list = value.as_array().ok_or_else(|| bad("no ranges: add at least one ratio"))?;
+    let mut ratios = Vec::with_capacity(list.len());
+    for v in list {
+        let r = v.as_f64().filter(|r| r.is_finite() && *r > 0.0 && *r <= 1.0);
+        ratios.push(r.ok_or_else(|| bad(format!("{v} is not a ratio of faces in (0, 1]")))?);
+    }
+    if ratios.is_empty() {
+        return Err(bad("no ranges: add at least one ratio"));
+    }
+    ratios.sort_by(f64::total_cmp);
+    if let Some(w) = ratios.windows(2).find(|w| (w[1] - w[0]).abs() < 1e-6) {
+        return Err(bad(format!("the range {} is given twice", w[0])));
+    }
+    Ok(ratios)
+}
+
+async fn store_continuous(library: &Arc<Library>, body: &[u8]) -> Result<String, Refusal> {
+    use base64::Engine;
+    let request: serde_json::Value = serde_json::from_slice(body).map_err(|e| bad(format!("not JSON: {e}")))?;
+    let id = request["id"].as_str().unwrap_or_default().to_owned();
+    if !valid_id(&id) {
+        return Err(bad("the model id must be 1 to 64 letters, digits, '-', '_' or '.', not starting with '.'"));
+    }
+    if library.taken.contains(&id) {
+        return Err(Refusal(StatusCode::CONFLICT, format!("a model {id:?} exists already")));
+    }
+    let existing = library.get(&id);
+    let dir = library.dir.join("models").join(&id);
+    let updating = existing.is_some() && dir.join(CLOD).is_file();
+    if existing.is_some() && !updating {
+        return Err(Refusal(StatusCode::CONFLICT, format!("a model {id:?} exists already and is discrete")));
+    }
+    let ratios = check_ratios(&request["ratios"])?;
+    let title = request["title"].as_str().filter(|t| !t.trim().is_empty()).map(|t| t.trim().to_owned());
+    let mesh = match request["data"].as_str() {
+        Some(data) => {
+            let name = request["name"].as_str().unwrap_or_default();
+            let name = name.rsplit(['/', '\\']).next().unwrap_or_default().to_owned();
+            let ext = name.rsplit_once('.').map(|(_, e)| e.to_ascii_lowercase()).unwrap_or_default();
+            if !["x3d", "obj", "ply"].contains(&ext.as_str()) {
+                return Err(bad(format!("{name:?}: expected an .x3d, .obj or .ply file")));
+            }
+            let bytes = base64::engine::general_purpose::STANDARD
+                .decode(data)
+                .map_err(|e| bad(format!("{name}: data is not base64: {e}")))?;
+            Some((format!("mesh.{ext}"), bytes))
+        }
+        None if updating => None,
+        None => return Err(bad("no mesh: upload one, or pick a model of the server")),
+    };
+    let library = library.clone();
+    tokio::task::spawn_blocking(move || build_continuous(&library, &id, title, mesh, &ratios).map(|()| id))
+        .await
+        .map_err(|e| Refusal(StatusCode::INTERNAL_SERVER_ERROR, e.to_string()))?
+}
+
+/// Builds the continuous model in a fresh directory (copying the stored mesh when only the
+/// ratios change), then swaps it into place.
+fn build_continuous(
+    library: &Library,
+    id: &str,
+    title: Option<String>,
+    mesh: Option<(String, Vec<u8>)>,
+    ratios: &[f64],
+) -> Result<(), Refusal> {
+    let internal = |e: std::io::Error| Refusal(StatusCode::INTERNAL_SERVER_ERROR, e.to_string());
+    let nonce = SystemTime::now().duration_since(UNIX_EPOCH).map_or(0, |d| d.as_nanos());
+    let incoming = library.dir.join(format!(".incoming-{id}-{nonce}"));
+    let target = library.dir.join("models").join(id);
+    let result = (|| {
+        std::fs::create_dir_all(&incoming).map_err(internal)?;
+        let old: Option<serde_json::Value> =
+            std::fs::read_to_string(target.join(CLOD)).ok().and_then(|t| serde_json::from_str(&t).ok());
+        let (file, bytes) = match mesh {
+            Some(mesh) => mesh,
+            None => {
+                let file = old.as_ref().and_then(|o| o["file"].as_str()).unwrap_or_default().to_owned();
+                let bytes = std::fs::read(target.join(&file)).map_err(internal)?;
+                (file, bytes)
+            }
+        };
+        let title = title
+            .or_else(|| old.as_ref().and_then(|o| o["title"].as_str().map(str::to_owned)))
+            .unwrap_or(id.to_owned());
+        std::fs::write(incoming.join(&file), &bytes).map_err(internal)?;
+        let model = continuous_model(id, &title, &incoming.join(&file), ratios).map_err(|e| {
+            bad(e.to_string().replace(&format!("{}{}", incoming.display(), std::path::MAIN_SEPARATOR), ""))
+        })?;
+        let spec = serde_json::json!({ "title": title, "file": file, "ratios": ratios });
+        std::fs::write(incoming.join(CLOD), spec.to_string()).map_err(internal)?;
+        let mpd = model.manifest(|lod| format!("lod/{}", lod.id)).to_xml();
+        std::fs::write(incoming.join("manifest.mpd"), mpd).map_err(internal)?;
+        std::fs::create_dir_all(library.dir.join("models")).map_err(internal)?;
+        if target.exists() {
+            // Replacing the ratios of a model: the old directory goes aside first, so the name
+            // never points at a half-written one.
+            let aside = library.dir.join(format!(".replaced-{id}-{nonce}"));
+            std::fs::rename(&target, &aside).map_err(internal)?;
+            if let Err(e) = std::fs::rename(&incoming, &target) {
+                let _ = std::fs::rename(&aside, &target);
+                return Err(internal(e));
+            }
+            let _ = std::fs::remove_dir_all(&aside);
+        } else {
+            std::fs::rename(&incoming, &target).map_err(internal)?;
+        }
+        Ok(model)
+    })();
+    match result {
+        Ok(model) => {
+            let authored = Authored::new(model);
+            (library.on_new)(id, &authored);
+            if let Ok(mut models) = library.models.write() {
+                models.insert(id.to_owned(), Arc::new(authored));
+            }
+            tracing::info!(model = %id, ratios = ratios.len(), "authored continuous model stored");
+            Ok(())
+        }
+        Err(refusal) => {
+            let _ = std::fs::remove_dir_all(&incoming);
+            Err(refusal)
+        }
+    }
 }

@@ -123,9 +123,18 @@ export class AdaptiveModel extends EventTarget {
     return this._current;
   }
 
-  /** The representation named by id, or by DASH qualityRanking (a number; 1 is the best). */
+  /** The representation named by id, or by DASH qualityRanking (a number; 1 is the best), or
+   * `{ url }`: any LOD of the model's delta scope not listed in the MPD (a continuous model's
+   * `lod?faces=R` cut, say). */
   find(which) {
     if (typeof which === "number") return this.representations.find((r) => r.qualityRanking === which) || null;
+    if (which && typeof which === "object" && which.url) {
+      const url = new URL(which.url, document.baseURI).href;
+      const listed = this.representations.find((r) => r.url === url);
+      if (listed) return listed;
+      if (this._current && this._current.url === url) return this._current;
+      return { id: which.id || url, url, bandwidth: 0, qualityRanking: 0, faces: null, vertices: null, bytes: null };
+    }
     return this.representations.find((r) => r.id === which) || null;
   }
 
@@ -196,7 +205,8 @@ export class AdaptiveModel extends EventTarget {
       return this._finish(observer, report);
     } catch (e) {
       const reason = e && e.message ? e.message : String(e);
-      const failure = { reason, to: typeof which === "number" ? `qualityRanking ${which}` : which };
+      const to = typeof which === "number" ? `qualityRanking ${which}` : which && which.url ? which.url : which;
+      const failure = { reason, to };
       this.history.push({ error: reason, to: failure.to });
       if (observer.error) observer.error(reason);
       this.dispatchEvent(new CustomEvent("error", { detail: failure }));
