@@ -3,9 +3,11 @@
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
 
+mod authoring;
 mod bench;
 mod bench_dictionaries;
 mod lod;
+mod player;
 mod proxy;
 mod serve;
 mod signal;

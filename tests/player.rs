@@ -1,0 +1,894 @@
+//! The player and the viewer in a real browser: Debian's headless Chromium, driven over the
+//! DevTools protocol (`tests/browser/cdp.mjs`), against `tower-delta serve` as a process.
+//!
+//! The page's view is checked against the server's: after every step the SHA-256 of the
+//! geometry the page's DOM holds (computed in the page) equals that of the LOD the server
+//! serves (computed here from curl's bytes by a string scan, not by the page's XML parser),
+//! X3DOM's own nodes hold as many indices and points, and the bytes the player reports having
+//! moved equal both the Content-Length Chromium saw on the wire and the one the server logged.
+//! Screenshots of the viewer at two LODs are written under `target/tmp/player-screenshots/`.
+//! `.ci/run` installs `chromium`; without it these tests fail with a hint, never skip.
+
+use sha2::{Digest, Sha256};
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::{Arc, Mutex};
+
+mod common;
+use common::Scratch;
+
+const CHROMIUM: &str = "/usr/bin/chromium";
+
+struct Server {
+    child: Child,
+    base: String,
+    log: Arc<Mutex<Vec<String>>>,
+    /// The data directory (`--data`) unless the test gave its own; removed after the server.
+    _data: Option<Scratch>,
+}
+
+impl Drop for Server {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+fn shared_models() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/models")
+}
+
+/// Starts `serve` with `models` (ID=PATH) and `extra` flags; its log is collected line by line.
+fn start(models: &[(&str, PathBuf)], extra: &[&str]) -> Server {
+    let mut command = Command::new(env!("CARGO_BIN_EXE_tower-delta"));
+    command.args(["serve", "--listen", "127.0.0.1:0"]);
+    for (id, path) in models {
+        command.arg("--model").arg(format!("{id}={}", path.display()));
+    }
+    // A data directory of its own, so that no test writes under the user's.
+    let data = (!extra.contains(&"--data")).then(|| Scratch::new("player-data"));
+    if let Some(dir) = &data {
+        command.arg("--data").arg(&dir.0);
+    }
+    let mut child = command
+        .args(extra)
+        .env("RUST_LOG", "info")
+        .env("NO_COLOR", "1")
+        .env_remove("TOWER_DELTA_WEB_DIR")
+        .stdout(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut lines = BufReader::new(child.stdout.take().unwrap()).lines();
+    let mut base = None;
+    for line in lines.by_ref() {
+        let line = line.unwrap();
+        if let Some(url) = line.strip_prefix("tower-delta serve: ").filter(|u| u.starts_with("http://")) {
+            base = Some(url.trim_end_matches('/').to_owned());
+            break;
+        }
+    }
+    let log = Arc::new(Mutex::new(Vec::new()));
+    let sink = log.clone();
+    std::thread::spawn(move || {
+        for line in lines.map_while(Result::ok) {
+            sink.lock().unwrap().push(line);
+        }
+    });
+    Server { child, base: base.expect("the start-up line"), log, _data: data }
+}
+
+fn suzanne() -> Server {
+    start(&[("suzanne", shared_models().join("suzanne/dlod"))], &[])
+}
+
+/// WebGL in headless Chromium without a GPU: SwiftShader, which Chromium now wants asked for.
+fn flags(extra: &[&str]) -> Vec<String> {
+    let mut flags = vec!["--enable-unsafe-swiftshader".to_owned(), "--window-size=1280,900".to_owned()];
+    flags.extend(extra.iter().map(|s| s.to_string()));
+    flags
+}
+
+fn run_chromium(page: &str, script: &str, flags: &[String]) -> serde_json::Value {
+    assert!(
+        Path::new(CHROMIUM).exists(),
+        "headless Chromium is required for the player tests: apt-get install -y chromium (.ci/run does)"
+    );
+    let dir = Scratch::new("player");
+    let file = dir.file("script.js", script.as_bytes());
+    let driver = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/browser/cdp.mjs");
+    let out = Command::new("node")
+        .arg(driver)
+        .arg(CHROMIUM)
+        .arg(page)
+        .arg(&file)
+        .args(flags)
+        .env("CDP_TIMEOUT_MS", "150000")
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "the DevTools driver failed:\n{}", String::from_utf8_lossy(&out.stderr));
+    serde_json::from_slice(&out.stdout).unwrap_or_else(|e| panic!("{e}: {}", String::from_utf8_lossy(&out.stdout)))
+}
+
+fn get(base: &str, path: &str) -> Vec<u8> {
+    let out = Command::new("curl").args(["-sS", "--fail"]).arg(format!("{base}{path}")).output().unwrap();
+    assert!(out.status.success(), "{path}: {}", String::from_utf8_lossy(&out.stderr));
+    out.stdout
+}
+
+fn sha256_hex(bytes: &[u8]) -> String {
+    Sha256::digest(bytes).iter().map(|b| format!("{b:02x}")).collect()
+}
+
+/// The value of the first `name="..."` at or after `from` in `text`, and where it ends.
+fn attribute<'a>(text: &'a str, from: usize, name: &str) -> Option<(&'a str, usize)> {
+    let needle = format!(" {name}=\"");
+    let start = from + text[from..].find(&needle)? + needle.len();
+    let end = start + text[start..].find('"')?;
+    Some((&text[start..end], end))
+}
+
+/// A LOD's geometry as the page hashes it: per IndexedFaceSet, in document order, its
+/// `coordIndex`, a newline, its Coordinate's `point`, a newline. Also the count of indices
+/// and of points, for comparison with X3DOM's nodes.
+#[derive(Debug)]
+struct Geometry {
+    sha256: String,
+    per_node: Vec<(usize, usize)>,
+}
+
+fn geometry(x3d: &[u8]) -> Geometry {
+    let text = std::str::from_utf8(x3d).unwrap();
+    let mut hashed = String::new();
+    let mut per_node = Vec::new();
+    let mut at = 0;
+    while let Some(found) = text[at..].find("<IndexedFaceSet") {
+        let (index, end) = attribute(text, at + found, "coordIndex").expect("coordIndex");
+        let (point, end) = attribute(text, end, "point").expect("point");
+        hashed.push_str(&format!("{index}\n{point}\n"));
+        per_node.push((index.split_whitespace().count(), point.split_whitespace().count() / 3));
+        at = end;
+    }
+    assert!(!per_node.is_empty(), "no IndexedFaceSet in the LOD");
+    Geometry { sha256: sha256_hex(hashed.as_bytes()), per_node }
+}
+
+/// The model's representations, lowest first, from the server's /models listing.
+fn representations(base: &str, model: &str) -> Vec<String> {
+    let list: serde_json::Value = serde_json::from_slice(&get(base, "/models")).unwrap();
+    let entry = list.as_array().unwrap().iter().find(|m| m["id"] == model).unwrap();
+    let mut reps: Vec<(u64, String)> = entry["representations"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|r| (r["bandwidth"].as_u64().unwrap(), r["id"].as_str().unwrap().to_owned()))
+        .collect();
+    reps.sort();
+    reps.into_iter().map(|(_, id)| id).collect()
+}
+
+/// The wire headers of the last GET response for `path`, names lower-cased.
+fn wire_response(report: &serde_json::Value, path: &str) -> serde_json::Map<String, serde_json::Value> {
+    let response = report["responses"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .rev()
+        .find(|r| r["url"].as_str().unwrap().ends_with(path) && r["method"] == "GET" && r["headers"].is_object())
+        .unwrap_or_else(|| panic!("no GET response for {path}"));
+    let mut headers: serde_json::Map<_, _> =
+        response["headers"].as_object().unwrap().iter().map(|(k, v)| (k.to_ascii_lowercase(), v.clone())).collect();
+    headers.insert(":status".into(), response["status"].clone());
+    headers
+}
+
+/// `bytes=` of the server's last log line for `GET path` answered with `status` and
+/// `marker` (`content-encoding=dcz`, `im=vcdiff, gzip`, ...).
+fn logged_bytes(server: &Server, path: &str, status: u16, marker: &str) -> Option<u64> {
+    let needle = format!("GET {path} {status} bytes=");
+    let log = server.log.lock().unwrap();
+    let line = log.iter().rev().find(|l| l.contains(&needle) && l.contains(marker))?;
+    let rest = &line[line.find(&needle)? + needle.len()..];
+    rest.split_whitespace().next()?.parse().ok()
+}
+
+fn screenshot_dir() -> PathBuf {
+    let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join("player-screenshots");
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+/// The page script that walks a model from its lowest LOD to its highest, reporting each
+/// step with the page's geometry hash; screenshots at the lowest and the highest LOD.
+fn walk_script(low_png: &Path, high_png: &Path) -> String {
+    format!(
+        r#"(async () => {{
+  const model = await window.viewer.ready;
+  const out = {{ start: model.currentLOD && model.currentLOD.id, steps: [] }};
+  out.startHash = await model.geometryHash();
+  out.startRenderer = window.viewer.player.adapter.inspect(model.element);
+  // X3DOM draws its download spinner for a second after an Inline arrives.
+  await new Promise((r) => setTimeout(r, 1500));
+  await cdpScreenshot({low});
+  const progress = [];
+  model.addEventListener("progress", (e) => progress.push(e.detail.phase));
+  for (const r of model.representations.slice(1)) {{
+    const report = await model.changeLOD(r.id);
+    out.steps.push({{ ...report, hash: await model.geometryHash(), current: model.currentLOD.id }});
+  }}
+  out.phases = [...new Set(progress)];
+  await new Promise((r) => setTimeout(r, 300));
+  await cdpScreenshot({high});
+  out.readout = document.getElementById("total-moved").textContent;
+  return out;
+}})()"#,
+        low = serde_json::to_string(&low_png.display().to_string()).unwrap(),
+        high = serde_json::to_string(&high_png.display().to_string()).unwrap(),
+    )
+}
+
+/// Checks every step of a walk against the server; returns the steps.
+fn check_walk(server: &Server, model: &str, report: &serde_json::Value) -> Vec<serde_json::Value> {
+    let result = &report["result"];
+    let reps = representations(&server.base, model);
+    assert_eq!(result["start"].as_str(), Some(reps[0].as_str()), "the viewer starts at the lowest LOD: {result}");
+    let lowest = geometry(&get(&server.base, &format!("/models/{model}/lod/{}", reps[0])));
+    assert_eq!(result["startHash"].as_str(), Some(lowest.sha256.as_str()), "the page holds the lowest LOD");
+    let steps = result["steps"].as_array().unwrap().clone();
+    assert_eq!(steps.len(), reps.len() - 1, "{result}");
+    for (step, rep) in steps.iter().zip(&reps[1..]) {
+        let path = format!("/models/{model}/lod/{rep}");
+        let served = get(&server.base, &path);
+        let expected = geometry(&served);
+        assert_eq!(step["to"].as_str(), Some(rep.as_str()));
+        assert_eq!(step["current"].as_str(), Some(rep.as_str()), "currentLOD follows");
+        assert_eq!(step["hash"].as_str(), Some(expected.sha256.as_str()), "the page's geometry is {rep}: {step}");
+        assert_eq!(step["fullBytes"].as_u64(), Some(served.len() as u64), "{step}");
+        // X3DOM's own nodes took it too, not just the DOM attributes.
+        let renderer = step["renderer"].as_array().unwrap();
+        assert_eq!(renderer.len(), expected.per_node.len());
+        for (node, (indices, points)) in renderer.iter().zip(&expected.per_node) {
+            assert_eq!(node["indices"].as_u64(), Some(*indices as u64), "{rep}: {node}");
+            assert_eq!(node["points"].as_u64(), Some(*points as u64), "{rep}: {node}");
+        }
+        // The bytes the player says moved are what Chromium saw and what the server sent.
+        let wire = wire_response(report, &path);
+        let length: u64 = wire["content-length"].as_str().unwrap().parse().unwrap();
+        assert_eq!(step["bytes"].as_u64(), Some(length), "{rep}: reported vs on the wire: {step}");
+        let status = wire[":status"].as_u64().unwrap() as u16;
+        assert_eq!(step["status"].as_u64(), Some(status as u64));
+        let marker = match wire.get("content-encoding").and_then(|v| v.as_str()) {
+            Some(coding) => format!("content-encoding={coding} "),
+            None => format!("im={} ", wire.get("im").and_then(|v| v.as_str()).unwrap_or("-")),
+        };
+        std::thread::sleep(std::time::Duration::from_millis(50));
+        let logged = logged_bytes(server, &path, status, &marker);
+        assert_eq!(logged, Some(length), "{rep}: reported vs the server's log ({marker})");
+    }
+    steps
+}
+
+fn check_png(path: &Path) -> Vec<u8> {
+    let png = std::fs::read(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    assert!(png.starts_with(b"\x89PNG\r\n\x1a\n"), "{} is not a PNG", path.display());
+    assert!(png.len() > 10_000, "{} is too small to show the viewer", path.display());
+    png
+}
+
+#[test]
+fn the_viewer_walks_up_every_lod_with_dictionaries_and_the_page_holds_each_one() {
+    let server = suzanne();
+    let dir = screenshot_dir();
+    let (low, high) = (dir.join("suzanne-lod030.png"), dir.join("suzanne-lod100.png"));
+    let report =
+        run_chromium(&format!("{}/models/suzanne/viewer", server.base), &walk_script(&low, &high), &flags(&[]));
+    let steps = check_walk(&server, "suzanne", &report);
+    for step in &steps {
+        assert_eq!(step["transport"], "dictionary", "{step}");
+        let coding = step["encoding"].as_str().unwrap();
+        assert!(coding == "dcz" || coding == "dcb", "{step}");
+        let wire = wire_response(&report, &format!("/models/suzanne/lod/{}", step["to"].as_str().unwrap()));
+        assert_eq!(wire["content-encoding"].as_str(), Some(coding));
+        assert!(step["bytes"].as_u64().unwrap() * 3 < step["fullBytes"].as_u64().unwrap(), "{step}");
+    }
+    let phases: Vec<&str> = report["result"]["phases"].as_array().unwrap().iter().filter_map(|p| p.as_str()).collect();
+    for phase in ["locate", "request", "transfer", "decode", "apply"] {
+        assert!(phases.contains(&phase), "progress events: {phases:?}");
+    }
+    assert!(report["result"]["readout"].as_str().unwrap().ends_with(" B"), "{}", report["result"]["readout"]);
+    assert_ne!(check_png(&low), check_png(&high), "the two LODs look alike");
+    println!("screenshots: {} and {}", low.display(), high.display());
+}
+
+#[test]
+fn with_dictionaries_off_the_player_uses_rfc3229_deltas() {
+    let server = start(&[("suzanne", shared_models().join("suzanne/dlod"))], &["--dictionaries", "off"]);
+    let dir = screenshot_dir();
+    let (low, high) = (dir.join("suzanne-delta-lod030.png"), dir.join("suzanne-delta-lod100.png"));
+    let report =
+        run_chromium(&format!("{}/models/suzanne/viewer", server.base), &walk_script(&low, &high), &flags(&[]));
+    for step in check_walk(&server, "suzanne", &report) {
+        assert_eq!(step["transport"], "delta", "{step}");
+        assert_eq!(step["status"], 226, "{step}");
+        assert_eq!(step["encoding"], "vcdiff, gzip", "{step}");
+        let wire = wire_response(&report, &format!("/models/suzanne/lod/{}", step["to"].as_str().unwrap()));
+        assert_eq!(wire["im"].as_str(), Some("vcdiff, gzip"));
+    }
+    // What the page sent for the second step: the delta request, naming the LOD it held.
+    let sent = report["requests"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|r| r["url"].as_str().unwrap().ends_with("/lod/lod060"))
+        .unwrap()["headers"]
+        .as_object()
+        .unwrap()
+        .iter()
+        .map(|(k, v)| (k.to_ascii_lowercase(), v.as_str().unwrap_or_default().to_owned()))
+        .collect::<std::collections::HashMap<_, _>>();
+    assert_eq!(sent["a-im"], "vcdiff, gzip");
+    let lod040 = get(&server.base, "/models/suzanne/lod/lod040");
+    assert_eq!(sent["if-none-match"], tower_delta::store::StrongTag::of(&lod040).header_value());
+    check_png(&high);
+}
+
+#[test]
+fn on_plain_http_to_a_host_name_the_player_falls_back_to_rfc3229() {
+    // Not a secure context: browsers use no dictionaries there, and SubtleCrypto is missing
+    // (the player's own SHA-256 checks the ETags instead).
+    let server = suzanne();
+    let port = server.base.rsplit(':').next().unwrap().to_owned();
+    let page = format!("http://tower-delta.test:{port}/models/suzanne/viewer");
+    let dir = screenshot_dir();
+    let script = walk_script(&dir.join("suzanne-hostname-low.png"), &dir.join("suzanne-hostname-high.png"));
+    let report = run_chromium(&page, &script, &flags(&["--host-resolver-rules=MAP tower-delta.test 127.0.0.1"]));
+    for step in check_walk(&server, "suzanne", &report) {
+        assert_eq!(step["transport"], "delta", "{step}");
+        assert!(step["why"].as_str().unwrap().contains("not a secure context"), "{step}");
+    }
+}
+
+/// Replaces `window.fetch` so that every 226 arrives broken by `how`: "truncate" cuts the gzip
+/// stream short; "flip" changes one byte of the VCDIFF delta inside an intact gzip layer.
+const CORRUPT: &str = r#"
+const corrupt = (how) => {
+  const real = window.__realFetch || (window.__realFetch = window.fetch);
+  window.fetch = async (...args) => {
+    const res = await real(...args);
+    if (res.status !== 226) return res;
+    let body = new Uint8Array(await res.arrayBuffer());
+    if (how === "truncate") body = body.slice(0, body.length - 9);
+    else {
+      const plain = new Uint8Array(await new Response(new Blob([body]).stream().pipeThrough(new DecompressionStream("gzip"))).arrayBuffer());
+      plain[plain.length - 2] ^= 0x5a;
+      body = new Uint8Array(await new Response(new Blob([plain]).stream().pipeThrough(new CompressionStream("gzip"))).arrayBuffer());
+    }
+    return new Response(body, { status: 226, statusText: "IM Used", headers: res.headers });
+  };
+};
+const heal = () => { if (window.__realFetch) window.fetch = window.__realFetch; };
+"#;
+
+#[test]
+fn a_delta_that_fails_to_apply_is_reported_and_leaves_the_scene_intact() {
+    let server = start(&[("suzanne", shared_models().join("suzanne/dlod"))], &["--dictionaries", "off"]);
+    let script = format!(
+        r#"(async () => {{
+  {CORRUPT}
+  const model = await window.viewer.ready;
+  await model.changeLOD("lod040");
+  const out = {{ attempts: [] }};
+  for (const how of ["truncate", "flip"]) {{
+    const before = await model.geometryHash();
+    const renderer = JSON.stringify(window.viewer.player.adapter.inspect(model.element));
+    corrupt(how);
+    let observed = null, thrown = null, event = null;
+    model.addEventListener("error", (e) => (event = e.detail.reason), {{ once: true }});
+    try {{ await model.changeLOD("lod060", {{ error: (reason) => (observed = reason) }}); }} catch (e) {{ thrown = e.message; }}
+    heal();
+    out.attempts.push({{
+      how, observed, thrown, event,
+      current: model.currentLOD.id,
+      intact: before === (await model.geometryHash()),
+      rendererIntact: renderer === JSON.stringify(window.viewer.player.adapter.inspect(model.element)),
+    }});
+  }}
+  // And the next step, with nothing broken, works.
+  const after = await model.changeLOD("lod060");
+  out.after = {{ transport: after.transport, hash: await model.geometryHash() }};
+  return out;
+}})()"#
+    );
+    let report = run_chromium(&format!("{}/models/suzanne/viewer", server.base), &script, &flags(&[]));
+    let result = &report["result"];
+    for attempt in result["attempts"].as_array().unwrap() {
+        let reason = attempt["observed"].as_str().unwrap_or_else(|| panic!("no error reported: {attempt}"));
+        assert!(reason.starts_with("delta:") || reason.contains("ETag"), "{attempt}");
+        assert_eq!(attempt["thrown"].as_str(), Some(reason), "the promise rejects with the reason");
+        assert_eq!(attempt["event"].as_str(), Some(reason), "the error event carries it");
+        assert_eq!(attempt["current"], "lod040", "{attempt}");
+        assert_eq!(attempt["intact"], true, "the scene's geometry is untouched: {attempt}");
+        assert_eq!(attempt["rendererIntact"], true, "X3DOM's nodes are untouched: {attempt}");
+        println!("{}: {reason}", attempt["how"]);
+    }
+    let lod060 = geometry(&get(&server.base, "/models/suzanne/lod/lod060"));
+    assert_eq!(result["after"]["transport"], "delta");
+    assert_eq!(result["after"]["hash"].as_str(), Some(lod060.sha256.as_str()));
+}
+
+#[test]
+fn a_continuous_model_walks_its_listed_ratios_and_the_automatic_policy_refines_it() {
+    let server = start(&[("monkey", shared_models().join("suzanne/subdiv1.obj"))], &["--ratios", "0.25,0.5,1.0"]);
+    let script = r#"(async () => {
+  const model = await window.viewer.ready;
+  const start = model.currentLOD.id;
+  const top = model.representations[model.representations.length - 1].id;
+  const stop = model.auto({ interval: 100 });
+  const deadline = performance.now() + 20000;
+  while (model.currentLOD.id !== top && performance.now() < deadline) await new Promise((r) => setTimeout(r, 100));
+  stop();
+  const reached = model.currentLOD.id;
+  const hash = await model.geometryHash();
+  const steps = model.history.map((h) => [h.to, h.transport, h.error || null]);
+  // Calls made together run one after the other, in call order; a number is a qualityRanking.
+  const lowest = model.representations[0].id;
+  const [down, best] = await Promise.all([model.changeLOD(lowest), model.changeLOD(1)]);
+  return { start, top, reached, hash, steps, queued: [down.from, down.to, best.from, best.to, model.currentLOD.id] };
+})()"#;
+    let report = run_chromium(&format!("{}/models/monkey/viewer", server.base), script, &flags(&[]));
+    let result = &report["result"];
+    let reps = representations(&server.base, "monkey");
+    assert_eq!(result["start"].as_str(), Some(reps[0].as_str()));
+    assert_eq!(result["reached"].as_str(), Some(reps[reps.len() - 1].as_str()), "{result}");
+    let top = geometry(&get(&server.base, &format!("/models/monkey/lod/{}", reps[reps.len() - 1])));
+    assert_eq!(result["hash"].as_str(), Some(top.sha256.as_str()));
+    for step in result["steps"].as_array().unwrap() {
+        assert_eq!(step[1], "dictionary", "{step}");
+    }
+    let (low, high) = (reps[0].as_str(), reps[reps.len() - 1].as_str());
+    assert_eq!(result["queued"], serde_json::json!([high, low, low, high, high]), "{result}");
+}
+
+/// Status, header block (as sent) and body of a curl request with `headers`.
+fn curl(base: &str, path: &str, headers: &[&str]) -> (u16, String, Vec<u8>) {
+    let dir = Scratch::new("player-curl");
+    let head = dir.file("head", b"");
+    let mut command = Command::new("curl");
+    command.args(["-sS", "-D"]).arg(&head);
+    for h in headers {
+        command.args(["-H", h]);
+    }
+    let out = command.arg(format!("{base}{path}")).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let head = std::fs::read_to_string(&head).unwrap();
+    let status = head.split_whitespace().nth(1).unwrap().parse().unwrap();
+    (status, head, out.stdout)
+}
+
+#[test]
+fn the_player_routes_serve_modules_x3dom_and_viewers() {
+    let server = suzanne();
+    let (status, head, body) = curl(&server.base, "/player/player.js", &[]);
+    assert_eq!(status, 200);
+    assert!(head.to_ascii_lowercase().contains("content-type: text/javascript"), "{head}");
+    assert!(String::from_utf8_lossy(&body).contains("export class Player"));
+    let etag = head.lines().find_map(|l| l.strip_prefix("etag: ")).expect("an ETag").trim().to_owned();
+    let (status, _, body) = curl(&server.base, "/player/player.js", &[&format!("If-None-Match: {etag}")]);
+    assert_eq!((status, body.len()), (304, 0));
+    // X3DOM, from npm at build time: gzip-coded for a client that accepts it.
+    let (status, head, gz) = curl(&server.base, "/player/x3dom/x3dom.js", &["Accept-Encoding: gzip"]);
+    assert_eq!(status, 200, "X3DOM is built in (build.rs runs npm ci)");
+    assert!(head.to_ascii_lowercase().contains("content-encoding: gzip"), "{head}");
+    let mut js = String::new();
+    std::io::Read::read_to_string(&mut flate2::read::GzDecoder::new(&gz[..]), &mut js).unwrap();
+    assert!(js.contains("X3DOM 1.8.3"), "the locked version");
+    let (status, _, body) = curl(&server.base, "/models/suzanne/viewer", &[]);
+    assert_eq!(status, 200);
+    let page = String::from_utf8(body).unwrap();
+    assert!(page.contains("/player/x3dom/x3dom.js") && page.contains("/player/viewer.js"));
+    assert!(page.contains("url=\"/models/suzanne/lod/lod030\""), "the embedding snippet names the lowest LOD");
+    assert!(!page.contains("X3DOM is missing"));
+    assert_eq!(curl(&server.base, "/models/nothing/viewer", &[]).0, 404);
+    assert_eq!(curl(&server.base, "/player/nothing.js", &[]).0, 404);
+    let (status, _, body) = curl(&server.base, "/player/", &[]);
+    assert_eq!(status, 200);
+    assert!(String::from_utf8_lossy(&body).contains("/models/suzanne/viewer"));
+}
+
+/// The page's VCDIFF decoder and SHA-256 (web/player/), run by Node outside any browser:
+/// deltas from our encoder in both dialects the player may meet (plain and xdelta3's
+/// checksum), small windows (source and target segments), every LOD step of the shared models
+/// both ways; each decoded byte for byte. Truncated and flipped deltas must fail, never decode
+/// to something else. The JS SHA-256 (used where SubtleCrypto is missing) matches sha2.
+#[test]
+fn the_page_vcdiff_decoder_and_sha256_agree_with_the_crate() {
+    use tower_delta::vcdiff::{Encoder, Format};
+    let dir = Scratch::new("player-vcdiff");
+    let mut cases = Vec::new();
+    let mut add = |name: String, source: &[u8], target: &[u8], encoder: &Encoder| {
+        let delta = encoder.encode(source, target);
+        let s = dir.file(&format!("{name}.source"), source);
+        let d = dir.file(&format!("{name}.delta"), &delta);
+        let t = dir.file(&format!("{name}.target"), target);
+        cases.push(serde_json::json!([name, s, d, t]));
+    };
+    for model in ["suzanne", "bunny"] {
+        let lods: Vec<Vec<u8>> = ["lod030", "lod060", "lod100"]
+            .iter()
+            .map(|l| std::fs::read(shared_models().join(format!("{model}/dlod/{l}.x3d"))).unwrap())
+            .collect();
+        for (i, pair) in lods.windows(2).enumerate() {
+            add(format!("{model}-{i}-up"), &pair[0], &pair[1], &Encoder::new().level(3));
+            add(format!("{model}-{i}-down"), &pair[1], &pair[0], &Encoder::new().format(Format::Xdelta3Checksum));
+        }
+        add(format!("{model}-windows"), &lods[0], &lods[2], &Encoder::new().window_size(1 << 14));
+    }
+    let runs: Vec<u8> = (0..200_000u32).map(|i| (i / 1000) as u8).collect();
+    add("runs-from-nothing".into(), b"", &runs, &Encoder::new());
+    add("empty".into(), b"abc", b"", &Encoder::new());
+    let list = dir.file("cases.json", serde_json::to_string(&cases).unwrap().as_bytes());
+    let web = Path::new(env!("CARGO_MANIFEST_DIR")).join("web/player");
+    let script = format!(
+        r#"
+import {{ readFileSync }} from "node:fs";
+import {{ decodeVcdiff, VcdiffError }} from "{vcdiff}";
+import {{ sha256Fallback, hex }} from "{geometry}";
+const out = {{ decoded: [], failures: [], hashes: [] }};
+for (const [name, s, d, t] of JSON.parse(readFileSync("{list}", "utf8"))) {{
+  const source = new Uint8Array(readFileSync(s)), delta = new Uint8Array(readFileSync(d)), target = readFileSync(t);
+  const got = decodeVcdiff(source, delta);
+  out.decoded.push([name, Buffer.from(got).equals(target)]);
+  for (const cut of [1, 7, Math.floor(delta.length / 2)]) {{
+    if (cut >= delta.length) continue;
+    try {{ const x = decodeVcdiff(source, delta.subarray(0, delta.length - cut)); out.failures.push([name, "truncated", Buffer.from(x).equals(target) ? "same" : "different"]); }}
+    catch (e) {{ out.failures.push([name, "truncated", e instanceof VcdiffError ? "VcdiffError" : String(e)]); }}
+  }}
+  const flipped = delta.slice(); flipped[Math.floor(flipped.length * 0.6)] ^= 0xff;
+  try {{ const x = decodeVcdiff(source, flipped); out.failures.push([name, "flipped", Buffer.from(x).equals(target) ? "same" : "different"]); }}
+  catch (e) {{ out.failures.push([name, "flipped", e instanceof VcdiffError ? "VcdiffError" : String(e)]); }}
+}}
+for (const n of [0, 1, 55, 56, 63, 64, 65, 1000, 1 << 20]) {{
+  const bytes = new Uint8Array(n).map((_, i) => (i * 31 + 7) & 0xff);
+  out.hashes.push([n, hex(sha256Fallback(bytes))]);
+}}
+console.log(JSON.stringify(out));
+"#,
+        vcdiff = web.join("vcdiff.js").display(),
+        geometry = web.join("geometry.js").display(),
+        list = list.display(),
+    );
+    let file = dir.file("check.mjs", script.as_bytes());
+    let out = Command::new("node").arg(&file).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let result: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    for case in result["decoded"].as_array().unwrap() {
+        assert_eq!(case[1], true, "decoded wrongly: {case}");
+    }
+    for failure in result["failures"].as_array().unwrap() {
+        // A flipped byte inside the data section can decode to other bytes of the right
+        // length: the player's ETag check catches those (tested in the browser above). A cut
+        // at a window boundary is a valid delta with fewer windows (here: of an empty target).
+        let ok = failure[2] == "VcdiffError"
+            || failure[2] == "same"
+            || (failure[1] == "flipped" && failure[2] == "different");
+        assert!(ok, "a broken delta was not refused: {failure}");
+    }
+    for hash in result["hashes"].as_array().unwrap() {
+        let n = hash[0].as_u64().unwrap() as usize;
+        let bytes: Vec<u8> = (0..n).map(|i| ((i * 31 + 7) & 0xff) as u8).collect();
+        assert_eq!(hash[1].as_str(), Some(sha256_hex(&bytes).as_str()), "SHA-256 of {n} bytes");
+    }
+}
+
+/// Two more ways a page holds a model: an Inline without `nameSpaceName` (X3DOM keeps its
+/// content out of the page's DOM, so the adapter goes through X3DOM's nodes and `updateField`),
+/// and geometry written in the page itself, registered by its Shape's DEF with `current` given.
+#[test]
+fn the_player_swaps_geometry_x3dom_keeps_outside_the_dom_and_in_a_shape_of_the_page() {
+    let server = suzanne();
+    let lod030 = String::from_utf8(get(&server.base, "/models/suzanne/lod/lod030")).unwrap();
+    let ifs_start = lod030.find("<IndexedFaceSet").unwrap();
+    let ifs_end = lod030.find("</IndexedFaceSet>").unwrap() + "</IndexedFaceSet>".len();
+    let shape = serde_json::to_string(&format!(
+        "<Shape DEF=\"written\"><Appearance><Material></Material></Appearance>{}</Shape>",
+        &lod030[ifs_start..ifs_end]
+    ))
+    .unwrap();
+    let script = format!(
+        r#"(async () => {{
+  const viewer = window.viewer;
+  await viewer.ready;
+  const scene = document.getElementById("scene");
+  const plain = document.createElement("inline");
+  plain.setAttribute("DEF", "detached");
+  plain.setAttribute("url", "/models/suzanne/lod/lod030");
+  scene.appendChild(plain);
+  // The page's own geometry: parsed as X3D, brought in as HTML elements, as the viewer does.
+  const xml = new DOMParser().parseFromString({shape}, "application/xml").documentElement;
+  const copy = (n) => {{ const e = document.createElement(n.localName.toLowerCase()); for (const a of n.attributes) e.setAttribute(a.name, a.value); for (const c of n.children) e.appendChild(copy(c)); return e; }};
+  scene.appendChild(copy(xml));
+  const mpd = "/models/suzanne/manifest.mpd";
+  const detached = await viewer.player.register({{ inline: "detached", mpd }});
+  const written = await viewer.player.register({{ shape: "written", mpd, current: "lod030" }});
+  const out = {{}};
+  for (const [name, model] of [["detached", detached], ["written", written]]) {{
+    const start = model.currentLOD.id;
+    const report = await model.changeLOD("lod100");
+    const root = await model.adapter.ready(model.element);
+    out[name] = {{ start, transport: report.transport, hash: await model.geometryHash(), renderer: report.renderer,
+                   inDom: model.adapter.geometry(root).every((e) => document.contains(e)) }};
+  }}
+  return out;
+}})()"#
+    );
+    let report = run_chromium(&format!("{}/models/suzanne/viewer", server.base), &script, &flags(&[]));
+    let lod100 = geometry(&get(&server.base, "/models/suzanne/lod/lod100"));
+    let (indices, points) = lod100.per_node[0];
+    for (name, in_dom) in [("detached", false), ("written", true)] {
+        let got = &report["result"][name];
+        assert_eq!(got["start"], "lod030", "{name}: {got}");
+        assert_eq!(got["hash"].as_str(), Some(lod100.sha256.as_str()), "{name}: {got}");
+        assert_eq!(got["inDom"], in_dom, "{name}: {got}");
+        assert_eq!(got["renderer"][0]["indices"].as_u64(), Some(indices as u64), "{name}: {got}");
+        assert_eq!(got["renderer"][0]["points"].as_u64(), Some(points as u64), "{name}: {got}");
+        assert_eq!(got["transport"], "dictionary", "{name}: {got}");
+    }
+}
+
+/// An upload request for `/author/models`: (file name, bandwidth, bytes) per LOD.
+fn upload_json(id: &str, lods: &[(&str, Option<u64>, &[u8])]) -> String {
+    use base64::Engine;
+    let lods: Vec<_> = lods
+        .iter()
+        .map(|(name, bandwidth, bytes)| {
+            serde_json::json!({ "name": name, "bandwidth": bandwidth,
+                "data": base64::engine::general_purpose::STANDARD.encode(bytes) })
+        })
+        .collect();
+    serde_json::json!({ "id": id, "title": "Authored", "lods": lods }).to_string()
+}
+
+fn post_upload(base: &str, body: &str) -> (u16, serde_json::Value) {
+    let dir = Scratch::new("player-upload");
+    let file = dir.file("body.json", body.as_bytes());
+    let out = Command::new("curl")
+        .args(["-sS", "-w", "\n%{http_code}", "-H", "Content-Type: application/json", "--data-binary"])
+        .arg(format!("@{}", file.display()))
+        .arg(format!("{base}/author/models"))
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&out.stdout).into_owned();
+    let (body, status) = text.rsplit_once('\n').unwrap();
+    (status.parse().unwrap(), serde_json::from_str(body).unwrap_or(serde_json::Value::String(body.to_owned())))
+}
+
+fn dlod(model: &str, lod: &str) -> Vec<u8> {
+    std::fs::read(shared_models().join(format!("{model}/dlod/{lod}"))).unwrap()
+}
+
+/// The discrete authoring flow in the browser: the /author form takes three X3D files and their
+/// bandwidths; the MPD lists them with those bandwidths; the directions page's snippet, pasted
+/// into a page (an iframe's srcdoc), shows the model and refines it to the best LOD; the model
+/// is served again after a restart from the data directory.
+#[test]
+fn an_author_uploads_discrete_lods_and_the_directions_snippet_plays_the_model() {
+    let data = Scratch::new("player-authoring");
+    let data_arg = data.0.display().to_string();
+    let server = start(&[("suzanne", shared_models().join("suzanne/dlod"))], &["--data", &data_arg]);
+    let files: Vec<(String, String)> = ["lod030.x3d", "lod060.x3d", "lod100.x3d"]
+        .iter()
+        .map(|f| (f.to_string(), String::from_utf8(dlod("suzanne", f)).unwrap()))
+        .collect();
+    let script = format!(
+        r##"(async () => {{
+  const files = {files};
+  const input = document.getElementById("files");
+  const transfer = new DataTransfer();
+  for (const [name, text] of files) transfer.items.add(new File([text], name, {{ type: "model/x3d+xml" }}));
+  input.files = transfer.files;
+  input.dispatchEvent(new Event("change"));
+  document.getElementById("id").value = "monkey";
+  document.getElementById("title").value = "An authored monkey";
+  const bandwidths = {{ "lod030.x3d": 100000, "lod060.x3d": 200000, "lod100.x3d": 300000 }};
+  for (const b of document.querySelectorAll("#lods input")) b.value = String(bandwidths[b.dataset.file]);
+  const answer = await window.author.submit();
+  const shown = document.getElementById("done") ? document.getElementById("done").textContent : null;
+  if (!answer.ok) return {{ answer, error: document.getElementById("error") && document.getElementById("error").textContent }};
+  // The directions page's snippet, pasted into a page of its own.
+  const page = new DOMParser().parseFromString(await (await fetch(answer.directions)).text(), "text/html");
+  const snippet = page.getElementById("snippet").textContent;
+  const frame = document.createElement("iframe");
+  frame.style.width = "700px"; frame.style.height = "520px";
+  frame.srcdoc = "<!DOCTYPE html><html><body>" + snippet + "</body></html>";
+  document.body.appendChild(frame);
+  const g = await import("/player/geometry.js");
+  const hash = async () => {{
+    const inline = frame.contentDocument && frame.contentDocument.querySelector("inline");
+    const nodes = inline ? g.geometryElements(inline) : [];
+    return nodes.length ? g.geometryHash(nodes) : null;
+  }};
+  let first = null, last = null, same = 0;
+  const deadline = performance.now() + 30000;
+  while (performance.now() < deadline) {{
+    await new Promise((r) => setTimeout(r, 200));
+    const h = await hash();
+    if (h && !first) first = h;
+    same = h && h === last ? same + 1 : 0;
+    last = h;
+    if (first && h !== first && same >= 3) break;
+  }}
+  return {{ answer, shown, first, last, snippet }};
+}})()"##,
+        files = serde_json::to_string(&files).unwrap()
+    );
+    let report = run_chromium(&format!("{}/author", server.base), &script, &flags(&[]));
+    let result = &report["result"];
+    assert_eq!(result["answer"]["ok"], true, "{result}");
+    assert!(result["shown"].as_str().unwrap().contains("monkey"), "{result}");
+    assert!(result["snippet"].as_str().unwrap().contains(r#"url="/models/monkey/lod/lod030""#), "{result}");
+    // The MPD lists every upload with the bandwidth the author gave.
+    let mpd = String::from_utf8(get(&server.base, "/models/monkey/manifest.mpd")).unwrap();
+    for (id, bandwidth) in [("lod030", 100000), ("lod060", 200000), ("lod100", 300000)] {
+        assert!(mpd.contains(&format!(r#"<Representation id="{id}" bandwidth="{bandwidth}""#)), "{mpd}");
+    }
+    // The pasted snippet showed the lowest LOD, then played the model up to the best one.
+    let lowest = geometry(&get(&server.base, "/models/monkey/lod/lod030"));
+    let best = geometry(&get(&server.base, "/models/monkey/lod/lod100"));
+    assert_eq!(result["first"].as_str(), Some(lowest.sha256.as_str()), "{result}");
+    assert_eq!(result["last"].as_str(), Some(best.sha256.as_str()), "{result}");
+    // Stored: the files, lods.toml and the MPD, nothing half-written beside them.
+    let stored = data.0.join("models/monkey");
+    for file in ["lod030.x3d", "lod060.x3d", "lod100.x3d", "lods.toml", "manifest.mpd"] {
+        assert!(stored.join(file).is_file(), "{file} stored");
+    }
+    assert_eq!(std::fs::read_to_string(stored.join("manifest.mpd")).unwrap(), mpd);
+    drop(server);
+    let again = start(&[], &["--data", &data_arg]);
+    assert_eq!(String::from_utf8(get(&again.base, "/models/monkey/manifest.mpd")).unwrap(), mpd);
+    assert_eq!(geometry(&get(&again.base, "/models/monkey/lod/lod100")).sha256, best.sha256);
+}
+
+/// Uploads the server refuses, each with a message that says why, leaving nothing behind.
+#[test]
+fn bad_uploads_are_refused_with_a_reason_and_leave_nothing_in_the_data_directory() {
+    let data = Scratch::new("player-refusals");
+    let data_arg = data.0.display().to_string();
+    let server = start(&[("suzanne", shared_models().join("suzanne/dlod"))], &["--data", &data_arg]);
+    let (low, high) = (dlod("suzanne", "lod030.x3d"), dlod("suzanne", "lod100.obj"));
+    let no_geometry = br#"<?xml version="1.0"?><X3D><Scene><Transform/></Scene></X3D>"#;
+    let cases: Vec<(&str, String, u16, &str)> = vec![
+        ("bad XML", upload_json("a", &[("a.x3d", None, b"<X3D><Scene><Shape></X3D>")]), 400, "XML"),
+        ("no geometry", upload_json("b", &[("b.x3d", None, no_geometry)]), 400, "no geometry"),
+        ("bad OBJ", upload_json("c", &[("c.obj", None, b"f 1 2 3\n")]), 400, "vertex"),
+        ("not a mesh", upload_json("d", &[("d.png", None, b"\x89PNG")]), 400, ".x3d, .obj or .ply"),
+        ("twice", upload_json("e", &[("e.x3d", None, &low), ("e.x3d", None, &low)]), 400, "twice"),
+        (
+            "same bandwidth",
+            upload_json("f", &[("f1.x3d", Some(5), &low), ("f2.obj", Some(5), &high)]),
+            400,
+            "bandwidth",
+        ),
+        ("no files", upload_json("g", &[]), 400, "no LOD files"),
+        ("bad id", upload_json("../h", &[("h.x3d", None, &low)]), 400, "model id"),
+        ("taken id", upload_json("suzanne", &[("s.x3d", None, &low)]), 409, "exists"),
+    ];
+    for (what, body, status, says) in &cases {
+        let (got, answer) = post_upload(&server.base, body);
+        assert_eq!(got, *status, "{what}: {answer}");
+        let message = answer["error"].as_str().unwrap_or_else(|| panic!("{what}: {answer}"));
+        assert!(message.contains(says), "{what}: {message:?} should say {says:?}");
+    }
+    // Too large: refused before it is read whole.
+    let big = vec![b' '; 70 << 20];
+    let (got, _) = post_upload(&server.base, &upload_json("big", &[("big.x3d", None, &big)]));
+    assert_eq!(got, 413, "an upload over 64 MiB");
+    // A good one (an X3D and an OBJ: each LOD becomes a scene of its own), then its id again.
+    let good = upload_json("mixed", &[("low.x3d", Some(1000), &low), ("high.obj", Some(2000), &high)]);
+    assert_eq!(post_upload(&server.base, &good).0, 201);
+    let (got, answer) = post_upload(&server.base, &good);
+    assert_eq!(got, 409, "{answer}");
+    let left: Vec<String> =
+        std::fs::read_dir(&data.0).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().into_owned()).collect();
+    assert_eq!(left, ["models"], "only the models directory");
+    let models: Vec<String> = std::fs::read_dir(data.0.join("models"))
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    assert_eq!(models, ["mixed"]);
+    let mpd = String::from_utf8(get(&server.base, "/models/mixed/manifest.mpd")).unwrap();
+    assert!(mpd.contains(r#"bandwidth="1000""#) && mpd.contains(r#"bandwidth="2000""#), "{mpd}");
+    assert_eq!(curl(&server.base, "/models/mixed/viewer", &[]).0, 200);
+}
+
+fn post_json(base: &str, path: &str, body: &serde_json::Value) -> (u16, serde_json::Value) {
+    let dir = Scratch::new("player-post");
+    let file = dir.file("body.json", body.to_string().as_bytes());
+    let out = Command::new("curl")
+        .args(["-sS", "-w", "\n%{http_code}", "-H", "Content-Type: application/json", "--data-binary"])
+        .arg(format!("@{}", file.display()))
+        .arg(format!("{base}{path}"))
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&out.stdout).into_owned();
+    let (body, status) = text.rsplit_once('\n').unwrap();
+    (status.parse().unwrap(), serde_json::from_str(body).unwrap_or(serde_json::Value::String(body.to_owned())))
+}
+
+/// The continuous authoring flow in the browser: a continuous model of the server is previewed
+/// in X3DOM at the slider's ratio (the page's geometry equals the server's cut at each ratio),
+/// "Add range" keeps ratios and refuses one twice, "Send ranges" creates a model whose MPD lists
+/// them. Then by hand: an uploaded mesh becomes a model, its ranges are replaced, and bad
+/// ranges are refused with a reason.
+#[test]
+fn an_author_previews_ranges_of_a_continuous_model_with_the_slider_and_sends_them() {
+    let data = Scratch::new("player-clod");
+    let data_arg = data.0.display().to_string();
+    let server = start(&[("monkey", shared_models().join("suzanne/subdiv1.obj"))], &["--data", &data_arg]);
+    let script = r#"(async () => {
+  const author = window.author;
+  await author.sources;
+  const select = document.getElementById("source");
+  const offered = [...select.options].map((o) => o.value);
+  select.value = "monkey";
+  await author.preview("monkey");
+  const slider = document.getElementById("ratio");
+  const steps = [];
+  for (const r of [0.3, 0.6, 0.6, 1]) {
+    slider.value = String(r);
+    const report = await author.showRatio();
+    const added = author.addRange();
+    steps.push({ r, added, transport: report && report.transport, hash: await author.clod.model.geometryHash(),
+                 status: document.getElementById("clod-status").textContent });
+  }
+  document.getElementById("clod-id").value = "monkey-ranges";
+  document.getElementById("clod-title").value = "Monkey in three ranges";
+  const answer = await author.sendRanges();
+  return { offered, steps, answer, ranges: document.getElementById("ranges").textContent };
+})()"#;
+    let report = run_chromium(&format!("{}/author", server.base), script, &flags(&[]));
+    let result = &report["result"];
+    assert!(result["offered"].as_array().unwrap().iter().any(|o| o == "monkey"), "{result}");
+    for step in result["steps"].as_array().unwrap() {
+        let r = step["r"].as_f64().unwrap();
+        let cut = geometry(&get(&server.base, &format!("/models/monkey/lod?faces={r}")));
+        assert_eq!(step["hash"].as_str(), Some(cut.sha256.as_str()), "the preview at {r}: {step}");
+    }
+    let added: Vec<bool> = result["steps"].as_array().unwrap().iter().map(|s| s["added"].as_bool().unwrap()).collect();
+    assert_eq!(added, [true, true, false, true], "{result}");
+    assert!(result["steps"][2]["status"].as_str().unwrap().contains("there already"), "{result}");
+    assert_eq!(result["ranges"], "0.30, 0.60, 1.00");
+    assert_eq!(result["answer"]["ok"], true, "{result}");
+    let mpd = String::from_utf8(get(&server.base, "/models/monkey-ranges/manifest.mpd")).unwrap();
+    assert_eq!(mpd.matches("<Representation ").count(), 3, "{mpd}");
+    assert!(mpd.contains("Monkey in three ranges"), "{mpd}");
+    let full = geometry(&get(&server.base, "/models/monkey/lod?faces=1"));
+    // The new model's best LOD is the whole mesh again (re-laid out by its own progressive
+    // mesh, so as many indices and points, not the same bytes).
+    assert_eq!(geometry(&get(&server.base, "/models/monkey-ranges/lod/lod100")).per_node, full.per_node);
+    assert_eq!(curl(&server.base, "/models/monkey-ranges/directions", &[]).0, 200);
+
+    // An uploaded mesh, its ranges replaced later, and ranges the server refuses.
+    use base64::Engine;
+    let obj = std::fs::read(shared_models().join("suzanne/subdiv1.obj")).unwrap();
+    let data64 = base64::engine::general_purpose::STANDARD.encode(&obj);
+    let mesh = |ratios: serde_json::Value| serde_json::json!({ "id": "mesh", "name": "m.obj", "data": data64, "ratios": ratios });
+    for (ratios, says) in [
+        (serde_json::json!([0.5, 0.5]), "given twice"),
+        (serde_json::json!([]), "no ranges"),
+        (serde_json::json!([1.5]), "not a ratio"),
+    ] {
+        let (status, answer) = post_json(&server.base, "/author/continuous", &mesh(ratios));
+        assert_eq!(status, 400, "{answer}");
+        assert!(answer["error"].as_str().unwrap().contains(says), "{answer}");
+    }
+    assert_eq!(post_json(&server.base, "/author/continuous", &mesh(serde_json::json!([1]))).0, 201);
+    let one = String::from_utf8(get(&server.base, "/models/mesh/manifest.mpd")).unwrap();
+    assert_eq!(one.matches("<Representation ").count(), 1);
+    let update = serde_json::json!({ "id": "mesh", "ratios": [0.25, 0.5, 1] });
+    assert_eq!(post_json(&server.base, "/author/continuous", &update).0, 201);
+    let three = String::from_utf8(get(&server.base, "/models/mesh/manifest.mpd")).unwrap();
+    assert_eq!(three.matches("<Representation ").count(), 3, "{three}");
+    let left: Vec<String> =
+        std::fs::read_dir(&data.0).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().into_owned()).collect();
+    assert_eq!(left, ["models"], "nothing half-written beside the models");
+}
