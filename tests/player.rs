@@ -736,6 +736,9 @@ fn an_author_uploads_discrete_lods_and_the_directions_snippet_plays_the_model() 
     let best = geometry(&get(&server.base, "/models/monkey/lod/lod100"));
     assert_eq!(result["first"].as_str(), Some(lowest.sha256.as_str()), "{result}");
     assert_eq!(result["last"].as_str(), Some(best.sha256.as_str()), "{result}");
+    // Through the authored model's own dictionary layer.
+    let step = logged_bytes(&server, "/models/monkey/lod/lod100", 200, "content-encoding=dc");
+    assert!(step.is_some_and(|b| (b as usize) * 3 < get(&server.base, "/models/monkey/lod/lod100").len()), "{step:?}");
     // Stored: the files, lods.toml and the MPD, nothing half-written beside them.
     let stored = data.0.join("models/monkey");
     for file in ["lod030.x3d", "lod060.x3d", "lod100.x3d", "lods.toml", "manifest.mpd"] {

@@ -158,6 +158,7 @@ pub(crate) fn models_router(library: Arc<Library>, secure: Option<SecureContext>
         )
         .with_delta_cache(MemoryDeltaCache::new(64 << 20))
         .trust_inner_etag(true)
+        .max_body(MAX_UPLOAD as u64)
         .scope(scope);
     let router = Router::new()
         .route("/models/{id}/lod/{representation}", get(lod))
@@ -167,14 +168,19 @@ pub(crate) fn models_router(library: Arc<Library>, secure: Option<SecureContext>
         .with_state(library)
         .layer(delta);
     match secure {
-        Some(secure) => router.layer(DictionaryLayer::new().secure_context(secure).use_as_dictionary(
-            |parts: &http::request::Parts| {
-                let path = parts.uri.path();
-                let rest = path.strip_prefix("/models/")?;
-                let (id, tail) = rest.split_once('/')?;
-                (tail == "lod" || tail.starts_with("lod/")).then(|| UseAsDictionary::new(format!("/models/{id}/lod/*")))
-            },
-        )),
+        Some(secure) => router.layer(
+            DictionaryLayer::new()
+                .secure_context(secure)
+                .max_body(MAX_UPLOAD as u64)
+                .max_dictionary(MAX_UPLOAD as u64)
+                .use_as_dictionary(|parts: &http::request::Parts| {
+                    let path = parts.uri.path();
+                    let rest = path.strip_prefix("/models/")?;
+                    let (id, tail) = rest.split_once('/')?;
+                    (tail == "lod" || tail.starts_with("lod/"))
+                        .then(|| UseAsDictionary::new(format!("/models/{id}/lod/*")))
+                }),
+        ),
         None => router,
     }
 }
