@@ -141,7 +141,14 @@ fn logged(server: &Server, path: &str, coding: &str) -> bool {
     // Over h2 the logged URI is absolute (https://host:port/path).
     let needle = format!("{path} 200 ");
     let coding = format!("content-encoding={coding} ");
-    server.log.lock().unwrap().iter().any(|l| l.contains(&needle) && l.contains(&coding))
+    // The log is read by another thread and can lag on a loaded machine: wait up to 5 s.
+    for _ in 0..100 {
+        if server.log.lock().unwrap().iter().any(|l| l.contains(&needle) && l.contains(&coding)) {
+            return true;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
+    false
 }
 
 const FROM: &str = "/models/suzanne/lod/lod030";
@@ -165,7 +172,6 @@ fn chromium_gets_the_next_lod_dictionary_compressed_and_decodes_it() {
     assert_eq!(sent["available-dictionary"].as_str(), Some(expected.as_str()), "{sent:?}");
     assert!(sent["accept-encoding"].as_str().unwrap().contains("dcz"));
     // And what the server says it sent.
-    std::thread::sleep(std::time::Duration::from_millis(100));
     assert!(logged(&server, TO, encoding), "{:?}", server.log.lock().unwrap());
 }
 
@@ -195,6 +201,5 @@ fn over_https_with_a_self_signed_certificate_chromium_uses_the_dictionary() {
     let result = &report["result"];
     let encoding = result["encoding"].as_str().unwrap_or_else(|| panic!("never dictionary-compressed: {report}"));
     assert_eq!(result["sha256"].as_str().unwrap(), sha256_hex(&identity(&server.base, TO)));
-    std::thread::sleep(std::time::Duration::from_millis(100));
     assert!(logged(&server, TO, encoding), "{:?}", server.log.lock().unwrap());
 }

@@ -57,6 +57,7 @@ fn start(models: &[(&str, PathBuf)], extra: &[&str]) -> Server {
         .env("NO_COLOR", "1")
         .env_remove("TOWER_DELTA_WEB_DIR")
         .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
         .spawn()
         .unwrap();
     let mut lines = BufReader::new(child.stdout.take().unwrap()).lines();
@@ -68,10 +69,13 @@ fn start(models: &[(&str, PathBuf)], extra: &[&str]) -> Server {
             break;
         }
     }
+    // The log is on stderr; stdout is drained so that no later write meets a closed pipe.
+    std::thread::spawn(move || lines.for_each(drop));
     let log = Arc::new(Mutex::new(Vec::new()));
     let sink = log.clone();
+    let stderr = BufReader::new(child.stderr.take().unwrap()).lines();
     std::thread::spawn(move || {
-        for line in lines.map_while(Result::ok) {
+        for line in stderr.map_while(Result::ok) {
             sink.lock().unwrap().push(line);
         }
     });
@@ -186,10 +190,19 @@ fn wire_response(report: &serde_json::Value, path: &str) -> serde_json::Map<Stri
 /// `marker` (`content-encoding=dcz`, `im=vcdiff, gzip`, ...).
 fn logged_bytes(server: &Server, path: &str, status: u16, marker: &str) -> Option<u64> {
     let needle = format!("GET {path} {status} bytes=");
-    let log = server.log.lock().unwrap();
-    let line = log.iter().rev().find(|l| l.contains(&needle) && l.contains(marker))?;
-    let rest = &line[line.find(&needle)? + needle.len()..];
-    rest.split_whitespace().next()?.parse().ok()
+    // The log line is written after the response and read by another thread: on a loaded
+    // machine it can lag the page by a while, so wait for it (up to 5 s) rather than guess.
+    for _ in 0..100 {
+        {
+            let log = server.log.lock().unwrap();
+            if let Some(line) = log.iter().rev().find(|l| l.contains(&needle) && l.contains(marker)) {
+                let rest = &line[line.find(&needle)? + needle.len()..];
+                return rest.split_whitespace().next()?.parse().ok();
+            }
+        }
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
+    None
 }
 
 fn screenshot_dir() -> PathBuf {
@@ -261,7 +274,6 @@ fn check_walk(server: &Server, model: &str, report: &serde_json::Value) -> Vec<s
             Some(coding) => format!("content-encoding={coding} "),
             None => format!("im={} ", wire.get("im").and_then(|v| v.as_str()).unwrap_or("-")),
         };
-        std::thread::sleep(std::time::Duration::from_millis(50));
         let logged = logged_bytes(server, &path, status, &marker);
         assert_eq!(logged, Some(length), "{rep}: reported vs the server's log ({marker})");
     }
