@@ -20,6 +20,12 @@ import { join } from "node:path";
 const [chromium, pageUrl, scriptFile, ...extra] = process.argv.slice(2);
 const expression = readFileSync(scriptFile, "utf8");
 const home = mkdtempSync(join(tmpdir(), "tower-delta-chromium-"));
+// Chromium may still be writing its profile while it exits: removing it is best effort.
+const cleanup = () => {
+  try {
+    rmSync(home, { recursive: true, force: true, maxRetries: 10, retryDelay: 50 });
+  } catch {}
+};
 const child = spawn(
   chromium,
   [
@@ -44,7 +50,7 @@ child.stdio[2].on("data", (d) => (stderr += d));
 const fail = (message) => {
   process.stderr.write(`${message}\n--- chromium stderr ---\n${stderr.slice(-4000)}\n`);
   child.kill("SIGKILL");
-  rmSync(home, { recursive: true, force: true });
+  cleanup();
   process.exit(1);
 };
 const timeout = Number(process.env.CDP_TIMEOUT_MS) || 60_000;
@@ -169,10 +175,10 @@ try {
 clearTimeout(deadline);
 setTimeout(() => {
   child.kill("SIGKILL");
-  rmSync(home, { recursive: true, force: true });
+  cleanup();
   process.exit(0);
 }, 300).unref();
 child.on("exit", () => {
-  rmSync(home, { recursive: true, force: true });
+  cleanup();
   process.exit(0);
 });
