@@ -6,7 +6,7 @@
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use std::hint::black_box;
 use std::path::Path;
-use tower_delta::vcdiff::{Encoder, decode};
+use tower_delta::vcdiff::{DEFAULT_LEVEL, Encoder, decode};
 
 fn lod(model: &str, name: &str) -> Vec<u8> {
     let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/models").join(model).join("dlod").join(name);
@@ -27,7 +27,7 @@ fn encode(c: &mut Criterion) {
     group.sample_size(10);
     for (name, source, target) in pairs() {
         group.throughput(Throughput::Bytes(target.len() as u64));
-        for level in [1u8, 6] {
+        for level in [1u8, DEFAULT_LEVEL, 6] {
             let encoder = Encoder::new().level(level);
             group.bench_function(format!("{name} level {level}"), |b| {
                 b.iter(|| encoder.encode(black_box(&source), black_box(&target)))
@@ -40,6 +40,7 @@ fn encode(c: &mut Criterion) {
 fn decode_bench(c: &mut Criterion) {
     let mut group = c.benchmark_group("decode");
     for (name, source, target) in pairs() {
+        // The default level's deltas: what a client of `Encoder::new()` decodes.
         let delta = Encoder::new().encode(&source, &target);
         group.throughput(Throughput::Bytes(target.len() as u64));
         group.bench_function(name, |b| b.iter(|| decode(black_box(&source), black_box(&delta))));

@@ -3,7 +3,7 @@
 //! files and just their `coordIndex` and `point` attribute texts.
 //!
 //! ```text
-//! cargo run --release --example vcdiff_compare [MODELS_DIR] [--quick]
+//! cargo run --release --example vcdiff_compare [MODELS_DIR] [--quick] [--levels 1,2,3,6,9]
 //! ```
 //!
 //! Prints a markdown table; the README's figures come from it. Every delta is checked by
@@ -12,7 +12,7 @@
 use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::{Duration, Instant};
-use tower_delta::vcdiff::{Encoder, decode};
+use tower_delta::vcdiff::{DEFAULT_LEVEL, Encoder, decode};
 
 const LODS: [&str; 6] = ["lod030", "lod040", "lod060", "lod070", "lod090", "lod100"];
 
@@ -101,7 +101,7 @@ fn mbps(bytes: usize, d: Duration) -> f64 {
 }
 
 /// Our command line as a whole process, timed like xdelta3's.
-fn ours_process(dir: &Path, pair: &Pair) -> Duration {
+fn ours_process(dir: &Path, pair: &Pair, level: u8) -> Duration {
     let exe = std::env::current_exe().expect("own path");
     let cli = exe.parent().and_then(|p| p.parent()).map(|p| p.join("tower-delta")).expect("target dir");
     let (s, t, d) = (dir.join("s"), dir.join("t"), dir.join("ours-cli"));
@@ -109,7 +109,7 @@ fn ours_process(dir: &Path, pair: &Pair) -> Duration {
     std::fs::write(&t, &pair.target).expect("write");
     let (status, took) = time(3, || {
         Command::new(&cli)
-            .args(["vcdiff", "encode", "-l", "6", "-s"])
+            .args(["vcdiff", "encode", "-l", &level.to_string(), "-s"])
             .arg(&s)
             .arg("-t")
             .arg(&t)
@@ -135,10 +135,10 @@ fn xdelta3_decode_time(dir: &Path, pair: &Pair, delta: &[u8]) -> Duration {
 struct Totals {
     target: usize,
     x9: usize,
-    ours: [usize; 3],
+    ours: Vec<usize>,
     ox: usize,
     t_x9: Duration,
-    t_ours: [Duration; 3],
+    t_ours: Vec<Duration>,
     t_cli: Duration,
     t_dec: Duration,
     t_xdec: Duration,
@@ -149,23 +149,33 @@ fn main() {
     let quick = args.iter().any(|a| a == "--quick");
     let models = args
         .iter()
-        .find(|a| !a.starts_with("--"))
+        .enumerate()
+        .find(|&(i, a)| !a.starts_with("--") && (i == 0 || args[i - 1] != "--levels"))
+        .map(|(_, a)| a)
         .map(PathBuf::from)
         .unwrap_or_else(|| PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../shared/models")));
     let dir = std::env::temp_dir().join(format!("tower-delta-compare-{}", std::process::id()));
     std::fs::create_dir_all(&dir).expect("temp dir");
-    let levels = [1u8, 6, 9];
+    let levels: Vec<u8> = args
+        .iter()
+        .position(|a| a == "--levels")
+        .and_then(|i| args.get(i + 1))
+        .map(|l| l.split(',').map(|n| n.parse().expect("--levels takes numbers 1 to 9")).collect())
+        .unwrap_or_else(|| vec![1, 2, 3, 6, 9]);
+    // The level whose deltas are decoded and timed, and the CLI runs with: the default.
+    let main_level = if levels.contains(&DEFAULT_LEVEL) { DEFAULT_LEVEL } else { levels[0] };
 
     println!("Delta sizes in bytes; ratios are against xdelta3 -9 -S none -A -n in this run.");
     println!();
-    println!("| pair | target | xdelta3 -9 | ours -1 | ours -6 | ours -9 | oxidelta -9 |");
-    println!("|---|---|---|---|---|---|---|");
-    let mut t = Totals::default();
-    let mut worst = [0f64; 3];
+    let heads: String = levels.iter().map(|l| format!(" ours -{l} |")).collect();
+    println!("| pair | target | xdelta3 -9 |{heads} oxidelta -9 |");
+    println!("|---|---|---|{}---|", "---|".repeat(levels.len()));
+    let mut t = Totals { ours: vec![0; levels.len()], t_ours: vec![Duration::ZERO; levels.len()], ..Totals::default() };
+    let mut worst = vec![0f64; levels.len()];
     for pair in pairs(&models, quick) {
         let (x9, x9_time) = xdelta3(&dir, &pair, &["-9", "-S", "none", "-A", "-n"]);
         let mut cells = Vec::new();
-        let mut delta6 = Vec::new();
+        let mut main_delta = Vec::new();
         for (i, &level) in levels.iter().enumerate() {
             let (d, took) = time(3, || Encoder::new().level(level).encode(&pair.source, &pair.target));
             assert!(xdelta3_decodes(&dir, &pair, &d), "{}: xdelta3 rejects our level-{level} delta", pair.name);
@@ -174,15 +184,15 @@ fn main() {
             t.ours[i] += d.len();
             t.t_ours[i] += took;
             cells.push(format!("{} ({r:.3})", d.len()));
-            if level == 6 {
-                delta6 = d;
+            if level == main_level {
+                main_delta = d;
             }
         }
-        let (decoded, td) = time(5, || decode(&pair.source, &delta6).expect("decode"));
+        let (decoded, td) = time(5, || decode(&pair.source, &main_delta).expect("decode"));
         assert_eq!(decoded, pair.target);
         t.t_dec += td;
-        t.t_xdec += xdelta3_decode_time(&dir, &pair, &delta6);
-        t.t_cli += ours_process(&dir, &pair);
+        t.t_xdec += xdelta3_decode_time(&dir, &pair, &main_delta);
+        t.t_cli += ours_process(&dir, &pair, main_level);
         let mut ox = Vec::new();
         let opts = oxidelta::engine::EncodeOptions { level: 9, checksum: false, ..Default::default() };
         oxidelta::engine::encode_with_options(&pair.source, &pair.target, &mut ox, &opts).expect("oxidelta encodes");
@@ -192,36 +202,21 @@ fn main() {
         t.ox += ox.len();
         t.t_x9 += x9_time;
         println!(
-            "| {} | {} | {} | {} | {} | {} | {} ({:.3}) |",
+            "| {} | {} | {} | {} | {} ({:.3}) |",
             pair.name,
             pair.target.len(),
             x9,
-            cells[0],
-            cells[1],
-            cells[2],
+            cells.join(" | "),
             ox.len(),
             ox.len() as f64 / x9 as f64
         );
     }
     let r = |n: usize| n as f64 / t.x9 as f64;
-    println!(
-        "| **all** | {} | {} | {} ({:.3}) | {} ({:.3}) | {} ({:.3}) | {} ({:.3}) |",
-        t.target,
-        t.x9,
-        t.ours[0],
-        r(t.ours[0]),
-        t.ours[1],
-        r(t.ours[1]),
-        t.ours[2],
-        r(t.ours[2]),
-        t.ox,
-        r(t.ox)
-    );
+    let all: Vec<String> = t.ours.iter().map(|&n| format!("{n} ({:.3})", r(n))).collect();
+    println!("| **all** | {} | {} | {} | {} ({:.3}) |", t.target, t.x9, all.join(" | "), t.ox, r(t.ox));
     println!();
-    println!(
-        "Worst pair against xdelta3 -9: level 1 {:.3}, level 6 {:.3}, level 9 {:.3}.",
-        worst[0], worst[1], worst[2]
-    );
+    let worst: Vec<String> = levels.iter().zip(&worst).map(|(l, w)| format!("level {l} {w:.3}")).collect();
+    println!("Worst pair against xdelta3 -9: {}.", worst.join(", "));
     println!();
     println!("Throughput over all pairs, MB of target per second (best of 3 runs each):");
     println!();
@@ -234,10 +229,13 @@ fn main() {
         println!("| ours level {level} encode (in process) | {rate:.1} | {:.1} |", rate / x9_rate);
     }
     let cli = mbps(t.target, t.t_cli);
-    println!("| ours level 6 encode (`tower-delta vcdiff encode`, process) | {cli:.1} | {:.1} |", cli / x9_rate);
+    println!(
+        "| ours level {main_level} encode (`tower-delta vcdiff encode`, process) | {cli:.1} | {:.1} |",
+        cli / x9_rate
+    );
     let xdec = mbps(t.target, t.t_xdec);
     let dec = mbps(t.target, t.t_dec);
-    println!("| xdelta3 -d of our level-6 deltas (process) | {xdec:.0} | |");
+    println!("| xdelta3 -d of our level-{main_level} deltas (process) | {xdec:.0} | |");
     println!("| ours decode of the same deltas (in process) | {dec:.0} | {:.1} × xdelta3 -d |", dec / xdec);
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -3,7 +3,7 @@
 use clap::{Args, Subcommand, ValueEnum};
 use std::io::{Read, Write};
 use std::path::{Path, PathBuf};
-use tower_delta::vcdiff::{Decoder, DecoderConfig, Encoder, Format};
+use tower_delta::vcdiff::{DEFAULT_LEVEL, Decoder, DecoderConfig, Encoder, Format};
 
 #[derive(Debug, Subcommand)]
 pub(crate) enum VcdiffCommand {
@@ -25,7 +25,7 @@ pub(crate) struct EncodeArgs {
     #[arg(long, short = 'o')]
     output: Option<PathBuf>,
     /// 1 (fastest) to 9 (smallest delta).
-    #[arg(long, short = 'l', default_value_t = 6, value_parser = clap::value_parser!(u8).range(1..=9))]
+    #[arg(long, short = 'l', default_value_t = DEFAULT_LEVEL, value_parser = clap::value_parser!(u8).range(1..=9))]
     level: u8,
     /// Add a per-window checksum in the named dialect (default: none, strict RFC 3284).
     #[arg(long, value_enum)]

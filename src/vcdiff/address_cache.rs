@@ -7,13 +7,19 @@ pub(crate) const MODE_HERE: u8 = 1;
 
 #[derive(Debug, Clone)]
 pub(crate) struct AddressCache {
-    near: Vec<u64>,
+    /// The base each mode below the same modes adds its value to: 0 for SELF, a slot the
+    /// decoder sets to `here` for HERE, then the near cache (so a decode indexes rather than
+    /// branches on the mode).
+    bases: Vec<u64>,
+    /// Index in `bases` of the near slot written next.
     next_slot: usize,
     same: Vec<u64>,
     /// Same-cache slots holding a non-zero address, so that a reset costs what the window
     /// wrote rather than the whole table (a stream of empty windows would otherwise clear
     /// up to 65,280 slots each).
     dirty: Vec<u32>,
+    /// `u64::MAX / same.len() + 1`, for `same_slot`.
+    same_recip: u64,
 }
 
 /// How an address is written: its mode and either a varint value or, for same modes, one byte.
@@ -36,40 +42,45 @@ impl EncodedAddress {
 impl AddressCache {
     pub(crate) fn new(near_size: u8, same_size: u8) -> AddressCache {
         AddressCache {
-            near: vec![0; usize::from(near_size)],
-            next_slot: 0,
+            bases: vec![0; 2 + usize::from(near_size)],
+            next_slot: 2,
             same: vec![0; usize::from(same_size) * 256],
             dirty: Vec::new(),
+            same_recip: (u64::MAX / (usize::from(same_size) * 256).max(1) as u64).wrapping_add(1),
         }
     }
 
     /// §5.1: every target window starts with zeroed caches.
     pub(crate) fn reset(&mut self) {
-        self.near.fill(0);
-        self.next_slot = 0;
+        self.bases.fill(0);
+        self.next_slot = 2;
         for &slot in &self.dirty {
             self.same[slot as usize] = 0;
         }
         self.dirty.clear();
     }
 
-    /// §5.1: after each COPY, its address enters both caches.
-    /// `addr % same.len()`. The default table's 768 slots get a division by a constant,
-    /// which compiles to a multiplication; a runtime divisor costs a hardware division on
-    /// every COPY and every candidate the encoder prices.
+    /// `addr % same.len()` without a hardware division, which this runs for every COPY and
+    /// every candidate the encoder prices: by Lemire's method, with the reciprocal computed in
+    /// `new`, for the addresses below 2^32 that real windows have. (A `match` on the default
+    /// table's 768 was merged back into one division by the optimiser.)
     #[inline(always)]
     fn same_slot(&self, addr: u64) -> usize {
-        match self.same.len() {
-            768 => (addr % 768) as usize,
-            n => (addr % n as u64) as usize,
+        match u32::try_from(addr) {
+            Ok(a) => {
+                ((u128::from(self.same_recip.wrapping_mul(u64::from(a))) * self.same.len() as u128) >> 64) as usize
+            }
+            Err(_) => (addr % self.same.len() as u64) as usize,
         }
     }
 
-    #[inline]
+    #[inline(always)]
     pub(crate) fn update(&mut self, addr: u64) {
-        if !self.near.is_empty() {
-            self.near[self.next_slot] = addr;
-            self.next_slot = (self.next_slot + 1) % self.near.len();
+        if self.bases.len() > 2 {
+            self.bases[self.next_slot] = addr;
+            // Not `% len`: a runtime divisor is a hardware division on every COPY.
+            let next = self.next_slot + 1;
+            self.next_slot = if next == self.bases.len() { 2 } else { next };
         }
         if !self.same.is_empty() {
             let slot = self.same_slot(addr);
@@ -80,10 +91,14 @@ impl AddressCache {
         }
     }
 
+    fn near(&self) -> &[u64] {
+        &self.bases[2..]
+    }
+
     /// First same-cache mode: after SELF, HERE and the near modes.
     #[inline]
     fn same_start(&self) -> usize {
-        2 + self.near.len()
+        self.bases.len()
     }
 
     /// Whether `mode` is a same-cache mode, whose value is one byte rather than a varint.
@@ -95,15 +110,23 @@ impl AddressCache {
     /// Decodes an address written in `mode` with the value read from the address section.
     /// `None` for an unknown mode or an address that would be negative; the caller checks the
     /// result against `here`.
-    #[inline]
+    /// Inlined: it runs for every COPY the decoder reads, and a call costs as much as its body.
+    #[inline(always)]
     pub(crate) fn decode(&mut self, mode: u8, here: u64, value: u64) -> Option<u64> {
         let mode = usize::from(mode);
-        let addr = if mode == usize::from(MODE_SELF) {
-            value
-        } else if mode == usize::from(MODE_HERE) {
-            here.checked_sub(value)?
-        } else if mode < self.same_start() {
-            self.near[mode - 2].checked_add(value)?
+        let addr = if mode < self.same_start() {
+            // SELF, HERE and the near modes as one base and a sum or difference, without a
+            // branch on the mode: it is unpredictable, and a mispredicted branch per COPY was a
+            // fifth of the decode time.
+            self.bases[usize::from(MODE_HERE)] = here;
+            let base = self.bases[mode];
+            let (sum, over) = base.overflowing_add(value);
+            let (diff, under) = base.overflowing_sub(value);
+            let here_mode = mode == usize::from(MODE_HERE);
+            if (here_mode & under) | (!here_mode & over) {
+                return None;
+            }
+            std::hint::select_unpredictable(here_mode, diff, sum)
         } else {
             let slot = (mode - self.same_start()) * 256 + usize::try_from(value).ok()?;
             *self.same.get(slot)?
@@ -126,21 +149,39 @@ impl AddressCache {
         }
         let mut best = EncodedAddress { mode: MODE_SELF, value: addr, is_byte: false };
         let mut best_cost = super::varint::len(addr);
+        // Values below `below` are shorter than the best so far: a comparison per mode rather
+        // than a varint length (this runs for most candidates the encoder weighs).
+        let mut below = shorter_than(best_cost);
         let mut consider = |mode: u8, value: u64| {
-            let cost = super::varint::len(value);
-            if cost < best_cost {
-                best_cost = cost;
+            if value < below {
+                best_cost = super::varint::len(value);
+                below = shorter_than(best_cost);
                 best = EncodedAddress { mode, value, is_byte: false };
             }
         };
         consider(MODE_HERE, here - addr);
-        for (i, &n) in self.near.iter().enumerate() {
-            if addr >= n {
-                consider(2 + i as u8, addr - n);
+        if let Ok(near) = <&[u64; 4]>::try_from(self.near()) {
+            // The default table's four near slots, unrolled.
+            for (i, &n) in near.iter().enumerate() {
+                if addr >= n {
+                    consider(2 + i as u8, addr - n);
+                }
+            }
+        } else {
+            for (i, &n) in self.near().iter().enumerate() {
+                if addr >= n {
+                    consider(2 + i as u8, addr - n);
+                }
             }
         }
         best
     }
+}
+
+/// The values whose varint is shorter than `len` bytes are those below this.
+#[inline(always)]
+fn shorter_than(len: usize) -> u64 {
+    if len <= 1 { 0 } else { 1u64 << (7 * (len - 1)).min(63) }
 }
 
 #[cfg(test)]
@@ -183,6 +224,17 @@ mod tests {
         let near = roundtrip(&mut e, &mut d, 1_000_010, 2_000_000);
         assert_eq!(near.mode, 2);
         assert_eq!(near.value, 10);
+    }
+
+    #[test]
+    fn same_slot_is_the_remainder() {
+        for same in [1u8, 2, 3, 7, 255] {
+            let c = AddressCache::new(4, same);
+            let n = u64::from(same) * 256;
+            for addr in [0u64, 1, 255, 767, 768, 12_345, 1 << 20, u64::from(u32::MAX), 1 << 32, u64::MAX] {
+                assert_eq!(c.same_slot(addr) as u64, addr % n, "{addr} % {n}");
+            }
+        }
     }
 
     #[test]

@@ -385,12 +385,22 @@ impl<'a, const INTERLEAVED: bool> Sections<'a, INTERLEAVED> {
         let i = Self::index(which);
         let bytes = self.bytes[i];
         let pos = self.pos[i];
-        // Fast path: a one-byte integer.
-        if let Some(&b) = bytes.get(pos)
-            && b < 0x80
-        {
-            self.pos[i] = pos + 1;
-            return Ok(u64::from(b));
+        // Fast path: an integer of up to four bytes (256 MiB) with four bytes to read, decoded
+        // without a branch on its length: the lengths of addresses vary unpredictably, and a
+        // mispredicted branch costs more than this arithmetic.
+        if let Some(&[b0, b1, b2, b3]) = bytes.get(pos..pos.wrapping_add(4)) {
+            let word = u32::from_le_bytes([b0, b1, b2, b3]);
+            // Bit 7 of byte k is clear where the integer ends.
+            let ends = !word & 0x8080_8080;
+            if ends != 0 {
+                let n = ends.trailing_zeros() / 8 + 1;
+                let all = u64::from(b0 & 0x7f) << 21
+                    | u64::from(b1 & 0x7f) << 14
+                    | u64::from(b2 & 0x7f) << 7
+                    | u64::from(b3 & 0x7f);
+                self.pos[i] = pos + n as usize;
+                return Ok(all >> (7 * (4 - n)));
+            }
         }
         match varint::read(bytes.get(pos..).unwrap_or(&[])) {
             Varint::Complete(v, n) => {
@@ -533,18 +543,19 @@ fn copy(segment: &[u8], target: &mut [u8], addr: u64, out: usize, size: usize) -
     let seg_len = segment.len();
     let target_len = target.len();
     if size <= SHORT && out + SHORT <= target_len {
-        // Fixed-size fast paths; bytes written past `size` are rewritten by what follows.
-        if addr + SHORT as u64 <= seg_len as u64 {
-            let a = addr as usize;
-            target[out..out + SHORT].copy_from_slice(&segment[a..a + SHORT]);
+        // Fixed-size fast path, from the segment or from earlier output; bytes written past
+        // `size` are rewritten by what follows. Which of the two a COPY reads from is as
+        // unpredictable as a coin toss, so it is chosen without a branch.
+        let (done, rest) = target.split_at_mut(out);
+        let from_segment = addr + SHORT as u64 <= seg_len as u64;
+        let from = addr.wrapping_sub(seg_len as u64);
+        let from_target = addr >= seg_len as u64 && from + SHORT as u64 <= out as u64;
+        if from_segment | from_target {
+            let (buf, at): (&[u8], u64) =
+                std::hint::select_unpredictable(from_segment, (segment, addr), (&*done, from));
+            let at = at as usize;
+            rest[..SHORT].copy_from_slice(&buf[at..at + SHORT]);
             return Ok(());
-        }
-        if addr >= seg_len as u64 {
-            let from = (addr - seg_len as u64) as usize;
-            if from + size <= out {
-                target.copy_within(from..from + SHORT, out);
-                return Ok(());
-            }
         }
     }
     let mut out = out;

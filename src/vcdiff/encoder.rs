@@ -44,9 +44,13 @@ pub enum Format {
 /// Windows and segments stay below 1 GiB: the match index stores positions in 32 bits.
 const MAX_SPAN: usize = 1 << 30;
 
+/// The encoder's default level: the fastest that keeps every delta of the LOD corpus within
+/// 0.95 × xdelta3 -9's size (README, "Figures").
+pub const DEFAULT_LEVEL: u8 = 2;
+
 /// A VCDIFF encoder.
 ///
-/// Levels run from 1 (fastest) to 9 (smallest deltas); the default is 6. Output is
+/// Levels run from 1 (fastest) to 9 (smallest deltas); the default is [`DEFAULT_LEVEL`]. Output is
 /// deterministic: the same inputs and settings give the same bytes.
 ///
 /// ```
@@ -75,12 +79,18 @@ pub struct Encoder {
 
 impl Default for Encoder {
     fn default() -> Self {
-        Encoder { level: 6, format: Format::Rfc3284, window_size: 8 << 20, max_segment: 16 << 20, table: None }
+        Encoder {
+            level: DEFAULT_LEVEL,
+            format: Format::Rfc3284,
+            window_size: 8 << 20,
+            max_segment: 16 << 20,
+            table: None,
+        }
     }
 }
 
 impl Encoder {
-    /// An encoder with the default settings: level 6, strict RFC 3284, 8 MiB windows.
+    /// An encoder with the default settings: [`DEFAULT_LEVEL`], strict RFC 3284, 8 MiB windows.
     pub fn new() -> Self {
         Self::default()
     }

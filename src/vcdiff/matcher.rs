@@ -37,18 +37,22 @@ impl Tuning {
     /// 256 KiB always get level 8's thorough search: it costs them microseconds.
     pub(crate) fn for_level(level: u8, input_len: usize) -> Tuning {
         let level = if input_len <= 256 * 1024 { level.max(8) } else { level };
-        // Measured on the LOD corpus with `examples/vcdiff_compare.rs`; see the README.
+        // Measured on the LOD corpus with `examples/vcdiff_compare.rs`; see the README. What
+        // pays on its number-heavy `point` texts is a deep search of the source's 8-byte index
+        // (32 candidates) and indexing every target position, also inside matches. Lazy
+        // matching made every level's deltas larger (by 0.5–1.6 %) and its encoding up to twice
+        // as slow, so no level uses it; the knob stays for inputs where it may pay.
         let (source_depth, long_depth, target_depth, target_long_depth, nice_len, lazy, reps, target_rows) = match level
         {
             0 | 1 => (0, 4, 4, 0, 32, 0, 2, 1 << 12),
-            2 => (0, 8, 4, 8, 32, 0, 2, 1 << 12),
-            3 => (0, 8, 8, 8, 32, 1, 2, 1 << 12),
-            4 => (4, 8, 8, 8, 48, 1, 4, 1 << 14),
-            5 => (8, 16, 8, 8, 64, 1, 4, 1 << 14),
-            6 => (16, 32, 16, 8, 128, 1, 4, 1 << 16),
-            7 => (32, 64, 32, 16, 256, 2, 4, usize::MAX),
-            8 => (64, 64, 64, 32, 512, 2, 4, usize::MAX),
-            _ => (128, 128, 128, 64, 1024, 2, 4, usize::MAX),
+            2 => (0, 32, 4, 0, 32, 0, 4, 1 << 14),
+            3 => (0, 32, 8, 0, 32, 0, 4, 1 << 14),
+            4 => (0, 32, 8, 8, 64, 0, 4, 1 << 14),
+            5 => (0, 32, 16, 0, 64, 0, 4, 1 << 16),
+            6 => (0, 64, 32, 8, 128, 0, 4, 1 << 16),
+            7 => (32, 64, 32, 16, 256, 0, 4, usize::MAX),
+            8 => (64, 64, 64, 32, 512, 0, 4, usize::MAX),
+            _ => (128, 128, 128, 64, 1024, 0, 4, usize::MAX),
         };
         Tuning {
             source_depth,
@@ -57,7 +61,7 @@ impl Tuning {
             target_long_depth,
             nice_len,
             lazy,
-            insert_inside_matches: level >= 5,
+            insert_inside_matches: level >= 2,
             reps,
             target_rows,
         }
@@ -73,34 +77,36 @@ fn read4(b: &[u8], i: usize) -> u32 {
 #[inline(always)]
 pub(crate) fn common_prefix(a: &[u8], b: &[u8]) -> usize {
     let max = a.len().min(b.len());
+    let (a, b) = (&a[..max], &b[..max]);
     let mut n = 0;
-    while n + 8 <= max {
-        let x = u64::from_le_bytes(a[n..n + 8].try_into().unwrap_or([0; 8]));
-        let y = u64::from_le_bytes(b[n..n + 8].try_into().unwrap_or([0; 8]));
-        let diff = x ^ y;
+    for (x, y) in a.chunks_exact(8).zip(b.chunks_exact(8)) {
+        let diff =
+            u64::from_le_bytes(x.try_into().unwrap_or([0; 8])) ^ u64::from_le_bytes(y.try_into().unwrap_or([0; 8]));
         if diff != 0 {
             return n + (diff.trailing_zeros() / 8) as usize;
         }
         n += 8;
     }
-    while n < max && a[n] == b[n] {
-        n += 1;
-    }
-    n
+    n + a[n..].iter().zip(&b[n..]).take_while(|(x, y)| x == y).count()
 }
 
 /// A row-organised hash index: each hash selects a row of `width` recent positions, newest
-/// first, each stored with 32 more bits of its hash. A lookup reads one or two cache lines and
-/// the stored bits filter out unrelated positions before the data is touched; a linked hash
-/// chain would instead take a cache miss per step (measured: 70 % of encode time).
+/// first. A slot is 32 bits: the position (plus one) in the low bits, and in the bits the
+/// position does not need, more bits of the key's hash, which filter out unrelated positions
+/// before the data is touched. A lookup reads one or two cache lines; a linked hash chain
+/// would instead take a cache miss per step (measured: 70 % of encode time), and 64-bit slots
+/// (position and a full 32-bit check) doubled the memory each probe misses in.
 #[derive(Debug, Clone)]
 pub(crate) struct RowIndex {
-    /// `(check << 32) | (position + 1)`, zero when empty; `width` entries per row.
-    slots: Vec<u64>,
-    /// Slot of the newest entry in each row.
+    /// `check | (position + 1)`, zero when empty; `width` entries per row.
+    slots: Vec<u32>,
+    /// Slot of the newest entry in each row; empty once [`RowIndex::build`] has stored every
+    /// row newest first from slot 0, so that a lookup does not take a second cache miss here.
     heads: Vec<u8>,
     row_shift: u32,
     width: usize,
+    /// Bits of a slot that hold the position.
+    pos_mask: u32,
     /// Bytes hashed per position: 4, or 8 for an index that should only see long matches.
     key_len: usize,
 }
@@ -117,25 +123,30 @@ impl RowIndex {
         let width = width.clamp(4, 128).next_power_of_two();
         // About one slot per position: rows fill up only for frequent keys.
         let rows = (len / width).clamp(16, max_rows.max(16)).next_power_of_two();
+        // Positions are below 1 GiB (`MAX_SPAN`), so at least one bit is left for the check.
+        let pos_bits = 64 - (len as u64 + 1).leading_zeros();
         RowIndex {
             slots: vec![0; rows * width],
             heads: vec![0; rows],
             row_shift: 64 - rows.trailing_zeros(),
             width,
+            pos_mask: if pos_bits >= 32 { u32::MAX } else { (1u32 << pos_bits) - 1 },
             key_len,
         }
     }
 
-    /// Row number and check bits of the key at `b[i..]`.
+    /// Row number and check bits (outside `pos_mask`) of the key at `b[i..]`.
     #[inline(always)]
-    fn hash(&self, b: &[u8], i: usize) -> (usize, u64) {
+    fn hash(&self, b: &[u8], i: usize) -> (usize, u32) {
         let key = if self.key_len == 8 {
             u64::from_le_bytes(b[i..i + 8].try_into().unwrap_or([0; 8]))
         } else {
             u64::from(read4(b, i))
         };
         let h = key.wrapping_mul(0x9E37_79B9_7F4A_7C15);
-        ((h >> self.row_shift) as usize, (h & 0xFFFF_FFFF_0000_0000))
+        // The row takes the top bits; the check the 32 below them.
+        // The top bit is always set, so that an empty (zero) slot never matches.
+        ((h >> self.row_shift) as usize, (((h << (64 - self.row_shift)) >> 32) as u32 | 1 << 31) & !self.pos_mask)
     }
 
     /// Whether position `i` of a buffer of `len` bytes can be indexed or looked up.
@@ -148,19 +159,29 @@ impl RowIndex {
     #[inline(always)]
     pub(crate) fn insert(&mut self, b: &[u8], i: usize) {
         if self.fits(i, b.len()) {
+            debug_assert!(!self.heads.is_empty(), "a built index is read-only");
             let (row, check) = self.hash(b, i);
             let head = (usize::from(self.heads[row]).wrapping_sub(1)) & (self.width - 1);
             self.heads[row] = head as u8;
-            self.slots[row * self.width + head] = check | (i as u64 + 1);
+            self.slots[row * self.width + head] = check | (i as u32 + 1);
         }
     }
 
-    /// Indexes every position of a buffer.
+    /// Indexes every position of a buffer, keeping the newest `width` of each row (what
+    /// inserting them in order would keep), stored newest first.
     pub(crate) fn build(b: &[u8], key_len: usize, width: usize) -> RowIndex {
         let mut index = RowIndex::new(b.len(), key_len, width);
-        for i in 0..b.len() {
-            index.insert(b, i);
+        // Newest first: walk backwards and keep a row's first `width` positions. `heads`
+        // counts the positions kept.
+        for i in (0..b.len().saturating_sub(key_len - 1)).rev() {
+            let (row, check) = index.hash(b, i);
+            let kept = usize::from(index.heads[row]);
+            if kept < index.width {
+                index.heads[row] = kept as u8 + 1;
+                index.slots[row * index.width + kept] = check | (i as u32 + 1);
+            }
         }
+        index.heads = Vec::new();
         index
     }
 
@@ -173,15 +194,16 @@ impl RowIndex {
         }
         let (row, check) = self.hash(b, at);
         let base = row * self.width;
-        let head = usize::from(self.heads[row]);
+        let head = if self.heads.is_empty() { 0 } else { usize::from(self.heads[row]) };
         let mask = self.width - 1;
         let slots = &self.slots[base..base + self.width];
+        let keep = !self.pos_mask;
         for k in 0..depth.min(self.width) {
             let slot = slots[(head + k) & mask];
             if slot == 0 {
                 break;
             }
-            if slot & 0xFFFF_FFFF_0000_0000 == check && !f((slot & 0xFFFF_FFFF) as usize - 1) {
+            if (slot ^ check) & keep == 0 && !f((slot & self.pos_mask) as usize - 1) {
                 break;
             }
         }
@@ -198,6 +220,15 @@ pub(crate) struct Match {
     /// How `addr` is written given the caches at the time of the search (which hold until the
     /// match is written); `None` once the match was changed.
     pub(crate) encoded: Option<EncodedAddress>,
+}
+
+/// The best candidate of a search so far (`gain` 0: none).
+#[derive(Clone, Copy)]
+struct Best {
+    gain: i64,
+    len: usize,
+    addr: u64,
+    encoded: EncodedAddress,
 }
 
 /// Estimated cost in bytes of writing a COPY: opcode (often shared with a preceding ADD in
@@ -273,55 +304,40 @@ impl<'a> WindowMatcher<'a> {
         }
     }
 
-    /// Length of the match of `target[p..]` against address `addr` of U.
+    /// Weighs a COPY of `target[p..]` from `from[q..]` (the segment, or the target before
+    /// `p`), at address `addr` of U, against the best so far. A candidate is measured only if
+    /// the byte where it would have to reach to win matches; its address is priced only if
+    /// its length could win with the cheapest one.
     #[inline(always)]
-    fn match_len(&self, p: usize, addr: u64) -> usize {
-        let seg_len = self.segment.len() as u64;
-        let t = &self.target[p..];
-        if addr < seg_len {
-            // RFC 3284 §3: a COPY lies wholly in the segment or wholly in the target.
-            common_prefix(t, &self.segment[addr as usize..])
-        } else {
-            let q = (addr - seg_len) as usize;
-            // Overlap is fine: the decoder copies byte by byte in order.
-            common_prefix(t, &self.target[q..])
-        }
-    }
-
-    #[inline(always)]
-    fn byte_at(&self, addr: u64) -> u8 {
-        let seg_len = self.segment.len() as u64;
-        if addr < seg_len { self.segment[addr as usize] } else { self.target[(addr - seg_len) as usize] }
-    }
-
-    #[inline(always)]
-    fn consider(&self, p: usize, addr: u64, cache: &AddressCache, best: &mut Option<Match>) {
-        let here = self.segment.len() as u64 + p as u64;
-        // Prune: to beat the best gain this candidate must be at least `need` bytes long,
-        // since any address costs one byte and the opcode another.
-        let need = best.map_or(MIN_MATCH, |b| (b.gain + 3).max(MIN_MATCH as i64) as usize);
-        if p + need > self.target.len() {
+    #[allow(clippy::too_many_arguments)] // the hot loop's state, passed rather than re-derived
+    fn consider(&self, p: usize, from: &[u8], q: usize, addr: u64, here: u64, cache: &AddressCache, best: &mut Best) {
+        let t = self.target;
+        // Any address costs a byte and the opcode another: to win, `len - 2 > best.gain`.
+        let need = (best.gain + 3).max(MIN_MATCH as i64) as usize;
+        if q + need > from.len() || p + need > t.len() || from[q + need - 1] != t[p + need - 1] {
             return;
         }
-        let end_addr = addr + need as u64 - 1;
-        let seg_len = self.segment.len() as u64;
-        // A segment match cannot run into the target; a target match (starting before `p`)
-        // always has `need` bytes to compare since `p + need` fits.
-        if addr < seg_len && end_addr >= seg_len {
-            return;
-        }
-        if self.byte_at(end_addr) != self.target[p + need - 1] {
-            return;
-        }
-        let len = self.match_len(p, addr);
-        // Even the cheapest address (one byte) and opcode cannot make a shorter match win.
-        if len < MIN_MATCH || best.is_some_and(|b| len as i64 - 2 <= b.gain) {
+        let len = common_prefix(&t[p..], &from[q..]);
+        if len < need {
             return;
         }
         let encoded = cache.encode(addr, here);
         let gain = len as i64 - copy_cost(len, encoded.cost());
-        if gain > 0 && best.is_none_or(|b| gain > b.gain) {
-            *best = Some(Match { addr, len, gain, encoded: Some(encoded) });
+        if gain > best.gain {
+            *best = Best { gain, len, addr, encoded };
+        }
+    }
+
+    /// As `consider`, for an address of U.
+    #[inline(always)]
+    fn consider_addr(&self, p: usize, addr: u64, here: u64, cache: &AddressCache, best: &mut Best) {
+        let seg_len = self.segment.len() as u64;
+        if addr < seg_len {
+            // RFC 3284 §3: a COPY lies wholly in the segment or wholly in the target.
+            self.consider(p, self.segment, addr as usize, addr, here, cache, best);
+        } else {
+            // Overlap is fine: the decoder copies byte by byte in order.
+            self.consider(p, self.target, (addr - seg_len) as usize, addr, here, cache, best);
         }
     }
 
@@ -330,34 +346,40 @@ impl<'a> WindowMatcher<'a> {
         if p + MIN_MATCH > self.target.len() {
             return None;
         }
-        let mut best = None;
-        let seg_len = self.segment.len() as u64;
+        let mut best = Best { gain: 0, len: 0, addr: 0, encoded: EncodedAddress { mode: 0, value: 0, is_byte: false } };
+        let seg = self.segment;
+        let target = self.target;
+        let seg_len = seg.len() as u64;
         let here = seg_len + p as u64;
         for &d in &self.reps[..self.tuning.reps] {
             if d != 0 && d <= here {
-                self.consider(p, here - d, cache, &mut best);
+                self.consider_addr(p, here - d, here, cache, &mut best);
             }
         }
         let nice = self.tuning.nice_len;
-        let key = read4(self.target, p);
-        let target = self.target;
-        let seg = self.segment;
-        // (index, depth, the buffer it indexes, that buffer's offset in U)
+        // The target first: on ties its (nearer, cheaper to repeat) candidates win, which
+        // measured smaller than preferring the source's.
         let searches = [
-            (&self.source_index.long, self.tuning.long_depth, seg, 0),
-            (&self.source_index.short, self.tuning.source_depth, seg, 0),
             (&self.target_long, self.tuning.target_long_depth, target, seg_len),
             (&self.target_index, self.tuning.target_depth, target, seg_len),
+            (&self.source_index.long, self.tuning.long_depth, seg, 0),
+            (&self.source_index.short, self.tuning.source_depth, seg, 0),
         ];
         for (index, depth, buf, base) in searches {
+            if depth == 0 || best.len >= nice {
+                continue;
+            }
             index.for_each(target, p, depth as usize, |q| {
-                if read4(buf, q) == key {
-                    self.consider(p, base + q as u64, cache, &mut best);
-                }
-                best.is_none_or(|b: Match| b.len < nice)
+                self.consider(p, buf, q, base + q as u64, here, cache, &mut best);
+                best.len < nice
             });
         }
-        best
+        (best.gain > 0).then_some(Match {
+            addr: best.addr,
+            len: best.len,
+            gain: best.gain,
+            encoded: Some(best.encoded),
+        })
     }
 
     /// Indexes target position `p` for later self-matches.

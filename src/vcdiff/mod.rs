@@ -32,7 +32,7 @@ mod window;
 mod writer;
 
 pub use decoder::{Decoder, DecoderConfig, decode, decode_with_config};
-pub use encoder::{Encoder, Format};
+pub use encoder::{DEFAULT_LEVEL, Encoder, Format};
 pub use error::DecodeError;
 
 #[cfg(test)]

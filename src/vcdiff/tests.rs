@@ -210,6 +210,32 @@ fn overlapping_copy_repeats_a_pattern() {
     assert_eq!(decode(b"", &delta).unwrap(), b"abababababab");
 }
 
+#[test]
+fn integers_of_every_length_are_read() {
+    // ADD 4 "abcd", then COPY 8 from address 0 (VCD_SELF), with the sizes and the address
+    // padded with leading zero groups to 1–5 bytes: the decoder's fast path reads up to four,
+    // the general reader the rest and the last bytes of a section.
+    fn padded(value: u8, len: usize) -> Vec<u8> {
+        let mut bytes = vec![0x80; len - 1];
+        bytes.push(value);
+        bytes
+    }
+    for len in 1..=5 {
+        let inst = [vec![1], padded(4, len), vec![19], padded(8, len)].concat();
+        let mut delta = vec![0xD6, 0xC3, 0xC4, 0, 0];
+        window::WindowParts {
+            segment: window::Segment::None,
+            target_len: 12,
+            checksum: None,
+            data: b"abcd",
+            inst: &inst,
+            addr: &padded(0, len),
+        }
+        .write(&mut delta);
+        assert_eq!(decode(b"", &delta).as_deref(), Ok(&b"abcdabcdabcd"[..]), "{len}-byte integers");
+    }
+}
+
 /// Findings of a review for hostile input, each pinned by a test.
 mod review {
     use super::*;
