@@ -1,10 +1,14 @@
 //! Load benchmark of `DeltaLayer` against bare hyper, with wrk as the load generator, all in
 //! one run on loopback:
 //!
-//! 1. bare hyper serving the full instance;
-//! 2. hyper + DeltaLayer answering plain GETs (200: buffer, hash, keep);
-//! 3. hyper + DeltaLayer answering a delta request from its cache (226);
+//! 1. bare hyper serving the full instance, from one shared buffer and from a fresh copy per
+//!    request (as a handler rendering a page makes);
+//! 2. hyper + DeltaLayer answering plain GETs (200: buffer, tag, keep), both ways;
+//! 3. hyper + DeltaLayer answering a delta request from its cache (226), both ways;
 //! 4. bare hyper serving a body as large as that 226 (the fair comparison for 3).
+//!
+//! Beside req/s, each row gives the CPU time the server process used per request, which does
+//! not depend on how wrk and the servers shared the machine's cores.
 //!
 //! ```text
 //! apt-get install -y wrk
@@ -57,7 +61,9 @@ where
     addr
 }
 
-async fn serve_bare(body: Bytes) -> SocketAddr {
+/// Bare hyper serving `body`; with `fresh`, a new copy of it per request, as the layered
+/// services with `fresh` make, so that the copy is not counted as the layer's.
+async fn serve_bare(body: Bytes, fresh: bool) -> SocketAddr {
     let listener = TcpListener::bind("127.0.0.1:0").await.expect("bind");
     let addr = listener.local_addr().expect("addr");
     tokio::spawn(async move {
@@ -65,7 +71,7 @@ async fn serve_bare(body: Bytes) -> SocketAddr {
             let Ok((stream, _)) = listener.accept().await else { continue };
             let body = body.clone();
             let svc = hyper::service::service_fn(move |_req: Request<Incoming>| {
-                let body = body.clone();
+                let body = if fresh { Bytes::from(body.to_vec()) } else { body.clone() };
                 async move { Ok::<_, Infallible>(Response::new(Full::new(body))) }
             });
             tokio::spawn(async move {
@@ -76,15 +82,33 @@ async fn serve_bare(body: Bytes) -> SocketAddr {
     addr
 }
 
-/// Runs wrk; returns (requests/s, MB/s transferred).
-fn wrk(addr: SocketAddr, seconds: u32, headers: &[String]) -> (f64, f64) {
+/// CPU seconds this process (every server in it) has used so far, user and system, from
+/// /proc/self/stat (USER_HZ ticks, 100 per second on Linux); 0 elsewhere.
+fn own_cpu_seconds() -> f64 {
+    let stat = std::fs::read_to_string("/proc/self/stat").unwrap_or_default();
+    let rest = stat.rfind(')').map_or("", |i| &stat[i + 2..]);
+    let field = |i: usize| rest.split_whitespace().nth(i).and_then(|v| v.parse::<f64>().ok()).unwrap_or(0.0);
+    (field(11) + field(12)) / 100.0
+}
+
+/// Runs wrk; returns (requests/s, MB/s transferred, server CPU µs per request).
+fn wrk(addr: SocketAddr, seconds: u32, headers: &[String]) -> (f64, f64, f64) {
+    let cpu_before = own_cpu_seconds();
     let mut cmd = Command::new("wrk");
     cmd.args(["-t1", "-c16", &format!("-d{seconds}s")]);
     for h in headers {
         cmd.args(["-H", h]);
     }
     let out = cmd.arg(format!("http://{addr}/model")).output().expect("wrk is installed (apt-get install -y wrk)");
+    let cpu = own_cpu_seconds() - cpu_before;
     let text = String::from_utf8_lossy(&out.stdout);
+    // "  123456 requests in 5.00s, 1.23GB read"
+    let requests: f64 = text
+        .lines()
+        .find(|l| l.contains(" requests in "))
+        .and_then(|l| l.split_whitespace().next())
+        .and_then(|n| n.parse().ok())
+        .unwrap_or(0.0);
     let field = |key: &str| -> f64 {
         let line =
             text.lines().find(|l| l.trim_start().starts_with(key)).unwrap_or_else(|| panic!("wrk output: {text}"));
@@ -98,7 +122,7 @@ fn wrk(addr: SocketAddr, seconds: u32, headers: &[String]) -> (f64, f64) {
             _ => n,
         }
     };
-    (field("Requests/sec:"), field("Transfer/sec:"))
+    (field("Requests/sec:"), field("Transfer/sec:"), cpu * 1e6 / requests.max(1.0))
 }
 
 #[tokio::main]
@@ -127,7 +151,8 @@ async fn main() {
         }))
     };
 
-    let bare = serve_bare(v2.clone()).await;
+    let bare = serve_bare(v2.clone(), false).await;
+    let bare_fresh = serve_bare(v2.clone(), true).await;
     let full = serve(layered(v2.clone(), false)).await;
     let full_fresh = serve(layered(v2.clone(), true)).await;
     let delta = serve(delta_server(false)).await;
@@ -160,11 +185,12 @@ async fn main() {
     let (status, delta_len) = probe(delta, &h).await.expect("probe");
     assert_eq!(status, 226, "the delta server must answer 226");
     assert_eq!(probe(delta_fresh, &h).await.expect("probe").0, 226);
-    let same_size = serve_bare(v2.slice(..delta_len)).await;
+    let same_size = serve_bare(v2.slice(..delta_len), false).await;
 
     let rows = [
-        ("bare hyper, full body", bare, Vec::new()),
+        ("bare hyper, full body, shared buffer", bare, Vec::new()),
         ("DeltaLayer, 200, shared buffer", full, Vec::new()),
+        ("bare hyper, full body, fresh buffer per request", bare_fresh, Vec::new()),
         ("DeltaLayer, 200, fresh buffer per request", full_fresh, Vec::new()),
         ("DeltaLayer, cached 226, shared buffer", delta, h.clone()),
         ("DeltaLayer, cached 226, fresh buffer per request", delta_fresh, h),
@@ -176,16 +202,23 @@ async fn main() {
         delta_len
     );
     println!();
-    println!("| server | req/s | MB/s | ratio |");
-    println!("|---|---|---|---|");
-    let results: Vec<(f64, f64)> = rows.iter().map(|(_, addr, headers)| wrk(*addr, seconds, headers)).collect();
-    for (i, ((name, _, _), (rps, mbps))) in rows.iter().zip(&results).enumerate() {
-        let ratio = match i {
-            1 | 2 => format!("{:.2} × bare, full body", rps / results[0].0),
-            3 | 4 => format!("{:.2} × bare, same-size body", rps / results[5].0),
-            _ => String::new(),
+    // Server CPU per request does not depend on how wrk and the servers shared the cores,
+    // which decides req/s on a small machine; its ratio is the req/s ratio of a server that has
+    // cores of its own.
+    println!("| server | req/s | MB/s | ratio | server CPU µs/request | bare CPU ÷ this CPU |");
+    println!("|---|---|---|---|---|---|");
+    let results: Vec<(f64, f64, f64)> = rows.iter().map(|(_, addr, headers)| wrk(*addr, seconds, headers)).collect();
+    for (i, ((name, _, _), (rps, mbps, cpu))) in rows.iter().zip(&results).enumerate() {
+        let against = |bare: usize, what: &str| {
+            (format!("{:.2} × bare, {what}", rps / results[bare].0), format!("{:.2}", results[bare].2 / cpu))
         };
-        println!("| {name} | {rps:.0} | {mbps:.1} | {ratio} |");
+        let (ratio, cpu_ratio) = match i {
+            1 => against(0, "shared buffer"),
+            3 => against(2, "fresh buffer"),
+            4 | 5 => against(6, "same-size body"),
+            _ => (String::new(), String::new()),
+        };
+        println!("| {name} | {rps:.0} | {mbps:.1} | {ratio} | {cpu:.1} | {cpu_ratio} |");
     }
     println!();
     println!(

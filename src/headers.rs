@@ -1,9 +1,7 @@
 //! Response-header edits the layers share: list tokens, `Vary`, `Cache-Control`, lengths.
 
-use crate::negotiate::EntityTag;
 use http::header::{
-    CACHE_CONTROL, CONTENT_ENCODING, CONTENT_LENGTH, CONTENT_RANGE, ETAG, HeaderName, HeaderValue, TRANSFER_ENCODING,
-    VARY,
+    CACHE_CONTROL, CONTENT_ENCODING, CONTENT_LENGTH, CONTENT_RANGE, HeaderName, HeaderValue, TRANSFER_ENCODING, VARY,
 };
 use http::{HeaderMap, StatusCode};
 use http_body::Body;
@@ -105,6 +103,7 @@ pub(crate) fn set_length(headers: &mut HeaderMap, len: usize) {
 
 /// Rule 13 and 20: an SDCH body only suits clients holding the dictionary, so shared caches
 /// must not store it: `private` is added and `public` dropped; the other directives stay.
+#[cfg(feature = "dictionary")]
 pub(crate) fn make_private(headers: &mut HeaderMap) {
     let mut directives: Vec<&[u8]> = Vec::new();
     let mut private = false;
@@ -131,7 +130,10 @@ pub(crate) fn make_private(headers: &mut HeaderMap) {
 
 /// A strong ETag becomes weak (the encoded body is not byte-identical to the identity one);
 /// a weak one stays; a malformed one is removed rather than left to name two representations.
+#[cfg(feature = "dictionary")]
 pub(crate) fn weaken_etag(headers: &mut HeaderMap) {
+    use crate::negotiate::EntityTag;
+    use http::header::ETAG;
     let Some(value) = headers.get(ETAG) else { return };
     let weakened = match EntityTag::parse(value.as_bytes().trim_ascii()) {
         Some(tag) if tag.is_weak() => return,
@@ -150,6 +152,13 @@ pub(crate) fn weaken_etag(headers: &mut HeaderMap) {
 
 /// Adds the request fields in `names` to `Vary`, unless already listed or `Vary: *`.
 pub(crate) fn add_vary(headers: &mut HeaderMap, names: &[&str]) {
+    // The common case, on every response: no Vary to merge with.
+    if !headers.contains_key(VARY) {
+        if let Ok(v) = HeaderValue::from_str(&names.join(", ")) {
+            headers.insert(VARY, v);
+        }
+        return;
+    }
     if has_token(headers, &VARY, "*") {
         return;
     }
@@ -176,6 +185,7 @@ mod tests {
     const SDCH_VARY: [&str; 2] = ["Accept-Encoding", "Avail-Dictionary"];
 
     #[test]
+    #[cfg(feature = "dictionary")]
     fn private_is_added_public_dropped_the_rest_kept() {
         let mut h = headers(&[("cache-control", "public, max-age=60"), ("cache-control", "no-cache=\"a, public\"")]);
         make_private(&mut h);
@@ -189,7 +199,9 @@ mod tests {
     }
 
     #[test]
+    #[cfg(feature = "dictionary")]
     fn etags_turn_weak_once() {
+        use http::header::ETAG;
         let mut h = headers(&[("etag", "\"v1\"")]);
         weaken_etag(&mut h);
         assert_eq!(h[ETAG], "W/\"v1\"");

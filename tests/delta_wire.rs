@@ -17,7 +17,7 @@ use tower::ServiceBuilder;
 use tower_delta::delta::DeltaLayer;
 
 mod common;
-use common::{Wire, xdelta3_apply};
+use common::{Wire, xdelta3_apply, xdelta3_encode};
 
 type Content = Arc<Mutex<HashMap<String, Vec<u8>>>>;
 
@@ -149,7 +149,10 @@ async fn delta_226_reconstructs_exactly_what_a_200_carries() {
     assert_eq!(r.header("delta-base"), Some(tag1.as_str()));
     assert!(r.header("cache-control").unwrap().starts_with("no-store, im"));
     assert_eq!(r.header("content-length"), Some(r.body.len().to_string().as_str()));
-    assert!(r.body.len() < model(2).len() / 4, "delta of {} bytes", r.body.len());
+    // Far smaller than the body, and no larger than what xdelta3 -9 makes of the same pair.
+    let peer = xdelta3_encode(&model(1), &model(2)).len();
+    assert!(r.body.len() * 3 < model(2).len(), "delta of {} bytes", r.body.len());
+    assert!(r.body.len() <= peer, "delta of {} bytes, xdelta3 -9 {peer}", r.body.len());
     let plain = raw(&s, &get("/m", &[])).await;
     assert_eq!(xdelta3_apply(&v1.body, &r.body), plain.body);
     assert_eq!(r.header("etag"), plain.header("etag"), "226 carries the current instance's tag");

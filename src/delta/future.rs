@@ -66,21 +66,21 @@ pub(crate) struct RequestContext {
     /// an unknown 2xx for a 200, storing the delta as the body.
     delta_capable_version: bool,
     resource: ResourceKey,
-    a_im: Vec<Bytes>,
-    if_none_match: Vec<Bytes>,
+    // HeaderValues: a server's parsed request holds them as slices of its read buffer, so
+    // keeping them is a reference count, not a copy.
+    a_im: Vec<HeaderValue>,
+    if_none_match: Vec<HeaderValue>,
     /// If-Match or If-Unmodified-Since: RFC 9110 evaluates these before If-None-Match, so
     /// their presence means "answer as the inner service did".
     strict_conditions: bool,
-    range: Option<Bytes>,
-    if_range: Option<Bytes>,
+    range: Option<HeaderValue>,
+    if_range: Option<HeaderValue>,
 }
 
 impl RequestContext {
     pub(crate) fn capture<S, C, P>(parts: &http::request::Parts, layer: &DeltaLayer<S, C, P>) -> Self {
         Counters::add(&layer.stats.0.requests, 1);
-        let raw = |name: &HeaderName| -> Vec<Bytes> {
-            parts.headers.get_all(name).iter().map(|v| Bytes::copy_from_slice(v.as_bytes())).collect()
-        };
+        let raw = |name: &HeaderName| -> Vec<HeaderValue> { parts.headers.get_all(name).iter().cloned().collect() };
         RequestContext {
             head: parts.method == Method::HEAD,
             get: parts.method == Method::GET || parts.method == Method::HEAD,
@@ -89,15 +89,15 @@ impl RequestContext {
             a_im: raw(&A_IM),
             if_none_match: raw(&IF_NONE_MATCH),
             strict_conditions: parts.headers.contains_key(IF_MATCH) || parts.headers.contains_key(IF_UNMODIFIED_SINCE),
-            range: parts.headers.get(RANGE).map(|v| Bytes::copy_from_slice(v.as_bytes())),
-            if_range: parts.headers.get(IF_RANGE).map(|v| Bytes::copy_from_slice(v.as_bytes())),
+            range: parts.headers.get(RANGE).cloned(),
+            if_range: parts.headers.get(IF_RANGE).cloned(),
         }
     }
 }
 
 pub(crate) async fn respond<B, S, C, P>(
     ctx: RequestContext,
-    layer: DeltaLayer<S, C, P>,
+    layer: std::sync::Arc<DeltaLayer<S, C, P>>,
     response: Response<B>,
 ) -> Response<DeltaBody<B>>
 where
@@ -148,7 +148,9 @@ where
         (Some(tag), _) | (None, Some(tag)) => tag,
         (None, None) => StrongTag::of_off_thread(body.clone()).await,
     };
-    set(&mut parts.headers, ETAG, &tag.header_value());
+    if let Some(value) = tag.to_field() {
+        parts.headers.insert(ETAG, value);
+    }
     add_vary(&mut parts.headers, &["A-IM", "If-None-Match"]);
     // `no-store` must stay unstorable: a 226 would say `no-store, im`, which IM-aware caches
     // read as storable (RFC 3229 §10.8.2), so such resources never get deltas or retain hints.
@@ -163,8 +165,8 @@ where
     }
 
     let limits = layer.config.limits;
-    let inm = IfNoneMatch::parse(ctx.if_none_match.iter().map(|v| &v[..]), limits);
-    let a_im = AcceptIm::parse(ctx.a_im.iter().map(|v| &v[..]), limits);
+    let inm = IfNoneMatch::parse(ctx.if_none_match.iter().map(HeaderValue::as_bytes), limits);
+    let a_im = AcceptIm::parse(ctx.a_im.iter().map(HeaderValue::as_bytes), limits);
     let current = EntityTag::strong(tag.as_str().as_bytes());
 
     // RFC 3229 §4.1/§5.7: `vcdiff, range` asks for a range of the delta (resuming one). Range
@@ -181,11 +183,12 @@ where
         !ctx.head && !deferred && !no_store && ctx.delta_capable_version && a_im.accepts("vcdiff") && !inm.is_empty();
     // §5.7: If-Range naming the current instance means the client's partial delta is of it;
     // any other If-Range (an older tag, a date) asks for the whole delta.
-    let resume = ctx.range.as_deref().filter(|_| {
+    let resume = ctx.range.as_ref().map(HeaderValue::as_bytes).filter(|_| {
         range_im
             && ctx
                 .if_range
-                .as_deref()
+                .as_ref()
+                .map(HeaderValue::as_bytes)
                 .is_none_or(|v| EntityTag::parse(crate::negotiate::trim(v)).is_some_and(|t| t.strong_eq(&current)))
     });
     let coding = if range_im { None } else { stacked(&a_im) };
@@ -318,7 +321,9 @@ where
         headers.remove(name);
     }
     headers.insert(IM.clone(), HeaderValue::from_static(im));
-    set(&mut headers, DELTA_BASE.clone(), &base_tag.header_value());
+    if let Some(value) = base_tag.to_field() {
+        headers.insert(DELTA_BASE.clone(), value);
+    }
     headers.remove(ACCEPT_RANGES);
     set(&mut headers, CACHE_CONTROL, &delta_cache_control(&parts.headers));
     let mut r = Response::new(DeltaBody::full(delta, None));

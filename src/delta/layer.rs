@@ -204,6 +204,6 @@ impl<Inner, S: Clone, C: Clone, P: Clone> tower_layer::Layer<Inner> for DeltaLay
     type Service = Delta<Inner, S, C, P>;
 
     fn layer(&self, inner: Inner) -> Self::Service {
-        Delta { inner, layer: self.clone() }
+        Delta { inner, layer: Arc::new(self.clone()) }
     }
 }

@@ -8,14 +8,22 @@ use crate::store::{DeltaCache, InstanceStore};
 use bytes::Bytes;
 use http::{Method, Request, Response};
 use http_body::Body;
+use std::sync::Arc;
 use std::task::{Context, Poll};
 use tower_service::Service;
 
 /// The service produced by [`DeltaLayer`].
-#[derive(Clone)]
 pub struct Delta<Inner, S, C, P> {
     pub(crate) inner: Inner,
-    pub(crate) layer: DeltaLayer<S, C, P>,
+    /// Shared: each request's future holds it, and one reference count is cheaper than
+    /// cloning the store and cache handles (several each) per request.
+    pub(crate) layer: Arc<DeltaLayer<S, C, P>>,
+}
+
+impl<Inner: Clone, S, C, P> Clone for Delta<Inner, S, C, P> {
+    fn clone(&self) -> Self {
+        Delta { inner: self.inner.clone(), layer: self.layer.clone() }
+    }
 }
 
 impl<Inner: std::fmt::Debug, S, C, P: std::fmt::Debug> std::fmt::Debug for Delta<Inner, S, C, P> {

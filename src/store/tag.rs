@@ -76,6 +76,15 @@ impl StrongTag {
     pub fn header_value(&self) -> String {
         format!("\"{}\"", self.0)
     }
+
+    /// The `ETag` field value, built with one allocation (it is set on every response).
+    pub(crate) fn to_field(&self) -> Option<http::HeaderValue> {
+        let mut quoted = String::with_capacity(self.0.len() + 2);
+        quoted.push('"');
+        quoted.push_str(&self.0);
+        quoted.push('"');
+        http::HeaderValue::from_maybe_shared(bytes::Bytes::from(quoted)).ok()
+    }
 }
 
 impl std::fmt::Display for StrongTag {
