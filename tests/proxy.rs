@@ -3,18 +3,20 @@
 //! independent decoder (xdelta3) turns into exactly what the upstream serves, and SIGTERM.
 
 use std::convert::Infallible;
-use std::io::{BufRead, BufReader, Read, Write};
+use std::io::{Read, Write};
 use std::net::{SocketAddr, TcpStream};
 use std::pin::Pin;
-use std::process::{Child, Command, Stdio};
+use std::process::Command;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::task::{Context, Poll};
 use std::time::{Duration, Instant};
 
 mod common;
+mod proxy_support;
 use common::dictionary_peers::zstd_cli_decode_dcz;
-use common::{Scratch, xdelta3_apply};
+use common::{Scratch, lod, xdelta3_apply};
+use proxy_support::{ProxyProcess, proxy_with};
 
 use bytes::Bytes;
 use http::{Request, Response, StatusCode};
@@ -52,20 +54,6 @@ fn feed(version: u64) -> Vec<u8> {
     }
     s.push_str("]}\n");
     s.into_bytes()
-}
-
-/// LOD `n` of a made-up model: LOD n+1 repeats most of LOD n, as aligned LODs do.
-fn lod(n: u32) -> Vec<u8> {
-    let mut body = String::from("<X3D><Scene><Shape><IndexedFaceSet coordIndex=\"");
-    for i in 0..1500 + n * 300 {
-        body.push_str(&format!("{} {} {} -1 ", i, i + 1, (i * 7) % 3000));
-    }
-    body.push_str("\"><Coordinate point=\"");
-    for i in 0..1000 + n * 200 {
-        body.push_str(&format!("{:.4} {:.4} {:.4} ", (i as f64).sin(), (i as f64).cos(), i as f64 * 0.001));
-    }
-    body.push_str("\"/></IndexedFaceSet></Shape></Scene></X3D>");
-    body.into_bytes()
 }
 
 fn gzipped() -> Vec<u8> {
@@ -216,40 +204,8 @@ fn upstream() -> Upstream {
     Upstream { addr, state, _runtime: runtime }
 }
 
-struct ProxyProcess {
-    child: Child,
-    addr: String,
-    admin: String,
-}
-
-impl Drop for ProxyProcess {
-    fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-    }
-}
-
 fn proxy(upstream: &str, extra: &[&str]) -> ProxyProcess {
-    let mut args = vec!["--upstream", upstream, "--listen", "127.0.0.1:0", "--admin", "127.0.0.1:0"];
-    args.extend(extra);
-    proxy_with(&args, &[])
-}
-
-/// `tower-delta proxy ARGS` with the environment variables `envs`, once it listens.
-fn proxy_with(args: &[&str], envs: &[(&str, &str)]) -> ProxyProcess {
-    let mut child = Command::new(env!("CARGO_BIN_EXE_tower-delta"))
-        .arg("proxy")
-        .args(args)
-        .envs(envs.iter().copied())
-        .env("RUST_LOG", "warn")
-        .stdout(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let mut line = String::new();
-    BufReader::new(child.stdout.take().unwrap()).read_line(&mut line).unwrap();
-    let rest = line.trim().strip_prefix("tower-delta proxy: http://").unwrap_or_else(|| panic!("first line {line:?}"));
-    let (addr, admin) = rest.split_once("/ admin http://").unwrap_or_else(|| panic!("first line {line:?}"));
-    ProxyProcess { child, addr: addr.to_owned(), admin: admin.trim_end_matches('/').to_owned() }
+    proxy_support::proxy(upstream, extra)
 }
 
 struct Wire {
@@ -888,6 +844,65 @@ fn an_upgrade_the_upstream_accepts_becomes_a_tunnel() {
     drop(stream);
     let text = String::from_utf8(get(&p.admin, "/metrics", &[]).body()).unwrap();
     assert_eq!(metric(&text, "tower_delta_upgrades_total"), 1);
+}
+
+/// A tunnel through the proxy to the echo upstream, switched and checked.
+fn open_tunnel(p: &ProxyProcess) -> TcpStream {
+    let mut stream = TcpStream::connect(&p.addr).unwrap();
+    stream.write_all(b"GET /ws HTTP/1.1\r\nHost: test\r\nConnection: Upgrade\r\nUpgrade: echo\r\n\r\n").unwrap();
+    let mut seen = Vec::new();
+    read_until(&mut stream, &mut seen, b"\r\n\r\n");
+    assert_eq!(parse(&seen).status, 101);
+    echo(&mut stream, b"open");
+    stream
+}
+
+fn echo(stream: &mut TcpStream, message: &[u8]) {
+    stream.write_all(message).unwrap();
+    let mut echoed = vec![0u8; message.len()];
+    stream.read_exact(&mut echoed).unwrap();
+    assert_eq!(echoed, message);
+}
+
+fn exited_within(p: &mut ProxyProcess, limit: Duration) -> Option<std::process::ExitStatus> {
+    let started = Instant::now();
+    while started.elapsed() < limit {
+        if let Some(status) = p.child.try_wait().unwrap() {
+            return Some(status);
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    None
+}
+
+/// SIGTERM with a tunnel open: the proxy stops accepting but keeps the tunnel working for the
+/// grace period, exits as soon as the tunnel closes; a tunnel still open at the deadline is cut.
+#[test]
+fn a_graceful_shutdown_waits_for_open_tunnels_up_to_the_grace() {
+    let (upstream, _heads) = echo_upstream();
+    let mut p = proxy(&upstream, &["--shutdown-grace", "30"]);
+    let mut tunnel = open_tunnel(&p);
+    let text = String::from_utf8(get(&p.admin, "/metrics", &[]).body()).unwrap();
+    assert_eq!(metric(&text, "tower_delta_upgrades_open"), 1);
+    let pid = p.child.id().to_string();
+    assert!(Command::new("kill").args(["-TERM", &pid]).status().unwrap().success());
+    assert_eq!(exited_within(&mut p, Duration::from_millis(700)), None, "the tunnel is still open");
+    echo(&mut tunnel, b"still there after SIGTERM");
+    assert!(TcpStream::connect(&p.addr).is_err(), "no longer accepting");
+    drop(tunnel);
+    let status = exited_within(&mut p, Duration::from_secs(10)).expect("exits once the tunnel closed");
+    assert!(status.success(), "{status:?}");
+
+    let mut p = proxy(&upstream, &["--shutdown-grace", "1"]);
+    let mut tunnel = open_tunnel(&p);
+    let pid = p.child.id().to_string();
+    assert!(Command::new("kill").args(["-TERM", &pid]).status().unwrap().success());
+    let status = exited_within(&mut p, Duration::from_secs(10)).expect("exits at the deadline");
+    assert!(status.success(), "{status:?}");
+    tunnel.set_read_timeout(Some(Duration::from_secs(5))).unwrap();
+    let mut buf = [0u8; 8];
+    let cut = tunnel.write_all(b"x").is_err() || matches!(tunnel.read(&mut buf), Ok(0) | Err(_));
+    assert!(cut, "the tunnel ends with the process");
 }
 
 #[test]

@@ -13,13 +13,16 @@
 //! gzip skips requests carrying `Via` unless `gzip_proxied` says otherwise, so behind the proxy
 //! it sends identity bodies by default; with `gzip_proxied any` it sends `Content-Encoding:
 //! gzip` and a weak tag, which pass through untouched (no deltas).
+//!
+//! An `https://` upstream is nginx terminating TLS with a certificate made here: verified for
+//! the URL's host against `--upstream-ca`, refused (502) when the name or the CA is wrong.
 
 mod common;
 mod proxy_support;
 
 use common::dictionary_peers::zstd_cli_decode_dcz;
 use common::{Scratch, xdelta3_apply};
-use proxy_support::{Nginx, get, metric, nginx, proxy};
+use proxy_support::{Nginx, free_port, get, metric, nginx, proxy, proxy_env};
 use std::path::{Path, PathBuf};
 
 fn feed(version: usize) -> Vec<u8> {
@@ -212,4 +215,69 @@ fn nginx_gzip_skips_proxied_requests_unless_told_and_then_passes_through_with_it
     assert_eq!(r.status, 200);
     assert_eq!(r.header("content-encoding"), Some("gzip"));
     assert_eq!(metric(&p.admin, "tower_delta_responses_total{outcome=\"passthrough\"}"), 2);
+}
+
+/// A certificate for `names` and its key, as PEM files in `dir`.
+fn certificate(dir: &Scratch, tag: &str, names: &[&str]) -> (PathBuf, PathBuf) {
+    let made = rcgen::generate_simple_self_signed(names.iter().map(|n| n.to_string()).collect::<Vec<_>>()).unwrap();
+    let cert = dir.file(&format!("{tag}.pem"), made.cert.pem().as_bytes());
+    let key = dir.file(&format!("{tag}.key"), made.signing_key.serialize_pem().as_bytes());
+    (cert, key)
+}
+
+#[test]
+fn an_https_upstream_is_verified_for_its_name_and_its_changes_still_come_as_226s() {
+    let keys = Scratch::new("nginx-tls");
+    let (cert, key) = certificate(&keys, "localhost", &["localhost"]);
+    let port = free_port();
+    let site = site(&format!(
+        "listen 127.0.0.1:{port} ssl; ssl_certificate {}; ssl_certificate_key {};",
+        cert.display(),
+        key.display()
+    ));
+    let ca = cert.display().to_string();
+    let p = proxy(&format!("https://localhost:{port}"), &["--upstream-ca", &ca]);
+    std::fs::write(site.www.join("feed.json"), feed(1)).unwrap();
+    let first = get(&p.addr, "test", "/feed.json", &[]);
+    assert_eq!(first.status, 200, "{}", site.nginx.error_log());
+    assert_eq!(first.body, feed(1));
+    let tag = first.header("etag").unwrap().to_owned();
+    std::fs::write(site.www.join("feed.json"), feed(2)).unwrap();
+    let r = get(&p.addr, "test", "/feed.json", &["A-IM: vcdiff".into(), format!("If-None-Match: {tag}")]);
+    assert_eq!(r.status, 226);
+    assert_eq!(xdelta3_apply(&first.body, &r.body), feed(2));
+    let ready = get(&p.admin, "test", "/readyz", &[]);
+    assert_eq!(ready.status, 200, "the probe reaches localhost:{port}");
+
+    // The right certificate under a name it does not carry: refused, 502.
+    let wrong_name = proxy(&format!("https://127.0.0.1:{port}"), &["--upstream-ca", &ca]);
+    assert_eq!(get(&wrong_name.addr, "test", "/feed.json", &[]).status, 502);
+    assert_eq!(metric(&wrong_name.admin, "tower_delta_upstream_errors_total{kind=\"connect\"}"), 1);
+    // Without --upstream-ca, the system's CAs (here: one unrelated CA) do not know it: 502.
+    let (other, _) = certificate(&keys, "other", &["other.example"]);
+    let other = other.display().to_string();
+    let untrusted = proxy_env(&format!("https://localhost:{port}"), &[], &[("SSL_CERT_FILE", &other)]);
+    assert_eq!(get(&untrusted.addr, "test", "/feed.json", &[]).status, 502);
+    // Plain HTTP to the TLS port: nginx's 400 for a plain request on an ssl port, passed through.
+    let plain = proxy(&format!("http://localhost:{port}"), &[]);
+    assert_eq!(get(&plain.addr, "test", "/feed.json", &[]).status, 400);
+}
+
+#[test]
+fn an_upstream_ca_file_without_a_certificate_is_refused_at_start_up() {
+    let dir = Scratch::new("upstream-ca");
+    let empty = dir.file("empty.pem", b"not a certificate\n");
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_tower-delta"))
+        .args(["proxy", "--upstream", "https://localhost:9", "--upstream-ca"])
+        .arg(&empty)
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(stderr.contains("--upstream-ca") && stderr.contains("no CERTIFICATE"), "{stderr}");
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_tower-delta"))
+        .args(["proxy", "--upstream", "ftp://localhost:9"])
+        .output()
+        .unwrap();
+    assert!(String::from_utf8_lossy(&out.stderr).contains("http:// or https://"));
 }

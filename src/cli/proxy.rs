@@ -27,12 +27,13 @@ use hyper_util::server::conn::auto;
 use hyper_util::server::graceful::GracefulShutdown;
 use tokio::net::TcpListener;
 use tower_delta::delta::{BoxError, DeltaLayer};
-use tower_delta::dictionary::{DictionaryLayer, SecureContext, UseAsDictionary};
+use tower_delta::dictionary::{DictionaryLayer, UseAsDictionary};
 use tower_delta::proxy::{ClientAddr, Proxy, UpstreamError, UpstreamLatency};
 use tower_delta::store::{MemoryDeltaCache, MemoryDictionaryStore, MemoryStore, ResourceKey};
 use tower_layer::Layer;
 use tower_service::Service;
 
+use super::Dictionaries;
 use super::signal::shutdown_signal;
 
 mod config;
@@ -49,10 +50,16 @@ pub(crate) struct ProxyArgs {
     /// environment variables override it; an unknown key is an error.
     #[arg(long, env = "TOWER_DELTA_CONFIG", value_name = "FILE")]
     config: Option<PathBuf>,
-    /// The origin to forward to, as an http:// URL with an optional base path (https is not
-    /// supported yet). Required, here or in the config file.
+    /// The origin to forward to, as an http:// or https:// URL with an optional base path.
+    /// An https upstream's certificate is verified for the URL's host against the system's CA
+    /// certificates, or --upstream-ca. Required, here or in the config file.
     #[arg(long, env = "TOWER_DELTA_UPSTREAM", value_name = "URL")]
     upstream: Option<String>,
+    /// PEM file of the CA certificates an https upstream is verified against, instead of the
+    /// system's: an origin's private CA, or its self-signed certificate [default: the
+    /// system's, e.g. Debian's ca-certificates].
+    #[arg(long, env = "TOWER_DELTA_UPSTREAM_CA", value_name = "FILE")]
+    upstream_ca: Option<PathBuf>,
     /// Address of the public listener (HTTP/1.1 and h2c) [default: 127.0.0.1:8081].
     #[arg(long, env = "TOWER_DELTA_LISTEN", value_name = "ADDR")]
     listen: Option<SocketAddr>,
@@ -81,6 +88,11 @@ pub(crate) struct ProxyArgs {
     /// Seconds in-flight requests get to finish after SIGTERM or ctrl-c [default: 10].
     #[arg(long, env = "TOWER_DELTA_SHUTDOWN_GRACE", value_name = "SECONDS")]
     shutdown_grace: Option<u64>,
+    /// Worker threads serving requests [default: one per CPU core]. A sidecar sharing a small
+    /// host with its origin may do better with fewer: on two cores, one worker used about a
+    /// third less CPU per request than two (README, proxy figures).
+    #[arg(long, env = "TOWER_DELTA_THREADS", value_name = "N", value_parser = clap::value_parser!(u16).range(1..))]
+    threads: Option<u16>,
     /// Where RFC 9842 dictionary compression may be used [default: loopback]. The proxy
     /// listens on plain HTTP, so `loopback` compresses only for clients that reach it as
     /// localhost / 127.0.0.1 / [::1], which browsers treat as a secure context; `always` is for
@@ -98,30 +110,6 @@ pub(crate) struct ProxyArgs {
     /// Bytes of responses kept as RFC 9842 dictionaries [default: 134217728, 128 MiB].
     #[arg(long, env = "TOWER_DELTA_DICTIONARY_BYTES", value_name = "BYTES")]
     dictionary_bytes: Option<u64>,
-}
-
-/// Where the proxy uses RFC 9842 dictionary compression (as `serve --dictionaries`).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
-pub(super) enum Dictionaries {
-    /// Requests over HTTPS only: never, on the proxy's plain-HTTP listener.
-    Tls,
-    /// Plain HTTP to a loopback host.
-    Loopback,
-    /// Every request (behind a TLS terminator).
-    Always,
-    /// Never: the dictionary layer is left out.
-    Off,
-}
-
-impl Dictionaries {
-    fn secure_context(self) -> Option<SecureContext> {
-        match self {
-            Dictionaries::Tls => Some(SecureContext::Tls),
-            Dictionaries::Loopback => Some(SecureContext::TlsOrLoopback),
-            Dictionaries::Always => Some(SecureContext::Always),
-            Dictionaries::Off => None,
-        }
-    }
 }
 
 /// A `--use-as-dictionary` pattern: a URL Pattern (RFC 9842 §2.1.1) restricted to a literal
@@ -196,16 +184,36 @@ pub(crate) fn run(args: ProxyArgs) -> Result<(), String> {
     let filter = tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into());
     // Logs on stderr: stdout carries only the start-up line scripts read.
     tracing_subscriber::fmt().with_env_filter(filter).with_target(false).with_writer(std::io::stderr).init();
-    let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build().map_err(|e| e.to_string())?;
+    let mut runtime = tokio::runtime::Builder::new_multi_thread();
+    if let Some(threads) = args.threads {
+        runtime.worker_threads(usize::from(threads));
+    }
+    let runtime = runtime.enable_all().build().map_err(|e| e.to_string())?;
     runtime.block_on(serve(args))
 }
 
+/// The certificates of a `--upstream-ca` PEM file; one that holds none is an error.
+fn read_ca_file(path: &std::path::Path) -> Result<Vec<rustls_pki_types::CertificateDer<'static>>, String> {
+    use rustls_pki_types::pem::PemObject;
+    let what = |e: &dyn std::fmt::Display| format!("--upstream-ca {}: {e}", path.display());
+    let pem = std::fs::read(path).map_err(|e| what(&e))?;
+    let certificates =
+        rustls_pki_types::CertificateDer::pem_slice_iter(&pem).collect::<Result<Vec<_>, _>>().map_err(|e| what(&e))?;
+    if certificates.is_empty() {
+        return Err(what(&"no CERTIFICATE in the file"));
+    }
+    Ok(certificates)
+}
+
 async fn serve(args: Settings) -> Result<(), String> {
-    let proxy = Proxy::builder(&args.upstream)
+    let mut builder = Proxy::builder(&args.upstream)
         .map_err(|e| format!("--upstream {}: {e}", args.upstream))?
         .timeout(args.upstream_timeout)
-        .rewrite_host(args.rewrite_host)
-        .build();
+        .rewrite_host(args.rewrite_host);
+    if let Some(path) = &args.upstream_ca {
+        builder = builder.trust(read_ca_file(path)?);
+    }
+    let proxy = builder.build().map_err(|e| format!("--upstream {}: {e}", args.upstream))?;
     let store = MemoryStore::builder().max_bytes(args.store_bytes).build();
     let cache = MemoryDeltaCache::new(args.delta_cache_bytes);
     let layer = DeltaLayer::new()
@@ -218,7 +226,7 @@ async fn serve(args: Settings) -> Result<(), String> {
         .scope(host_scope);
     let delta_stats = layer.stats();
     let proxy_stats = proxy.stats();
-    let upstream = proxy.upstream_authority().to_owned();
+    let upstream = proxy.upstream_address();
     let probe_timeout = args.upstream_timeout.min(Duration::from_secs(2));
     let forward = layer.layer(proxy);
     let (dictionary_layer, dictionary) = match args.dictionaries.secure_context() {
@@ -323,10 +331,14 @@ where
     drop(admin);
     let grace = Duration::from_secs(args.shutdown_grace);
     tracing::info!("shutting down: draining in-flight requests for up to {}s", grace.as_secs());
+    // Tunnels (WebSocket and other upgrades) left their HTTP connections behind, so the
+    // connection tracking does not see them: they get the same grace to finish on their own.
+    let drained = async { tokio::join!(graceful.shutdown(), observed.proxy.tunnels_closed()) };
     tokio::select! {
-        () = graceful.shutdown() => tracing::info!("all connections closed"),
+        _ = drained => tracing::info!("all connections and tunnels closed"),
         () = tokio::time::sleep(grace) => {
-            tracing::warn!("requests still in flight after {}s; exiting", grace.as_secs());
+            let open = observed.proxy.snapshot().open_tunnels;
+            tracing::warn!(open_tunnels = open, "requests or tunnels still open after {}s; exiting", grace.as_secs());
         }
     }
     Ok(())

@@ -127,8 +127,9 @@ where
 }
 
 /// Joins the client's and the upstream's connections once both have switched protocols, and
-/// copies bytes both ways until either side closes. The tunnel outlives the request: graceful
-/// shutdown does not wait for it.
+/// copies bytes both ways until either side closes. The tunnel outlives the request, so it is
+/// counted open ([`ProxyStats::tunnels_closed`](super::ProxyStats::tunnels_closed)) for a
+/// graceful shutdown to wait for.
 fn tunnel(client: OnUpgrade, upstream: OnUpgrade, counters: std::sync::Arc<ProxyCounters>) {
     tokio::spawn(async move {
         // The upstream's side is ready as soon as its 101 arrived; the client's once the server
@@ -136,7 +137,7 @@ fn tunnel(client: OnUpgrade, upstream: OnUpgrade, counters: std::sync::Arc<Proxy
         let (upstream, client) = (upstream.await, client.await);
         match (client, upstream) {
             (Ok(client), Ok(upstream)) => {
-                ProxyCounters::add(&counters.upgrades, 1);
+                let _open = counters.open_tunnel();
                 let (mut client, mut upstream) = (TokioIo::new(client), TokioIo::new(upstream));
                 match tokio::io::copy_bidirectional(&mut client, &mut upstream).await {
                     Ok((up, down)) => tracing::debug!(up, down, "proxy: upgraded connection closed"),
@@ -163,7 +164,12 @@ fn upstream_uri(shared: &Shared, target: Option<&PathAndQuery>) -> Option<Uri> {
         return None;
     }
     let path = format!("{}{target}", shared.base_path);
-    Uri::builder().scheme("http").authority(shared.upstream_host.as_str()).path_and_query(path).build().ok()
+    Uri::builder()
+        .scheme(shared.scheme.clone())
+        .authority(shared.upstream_host.as_str())
+        .path_and_query(path)
+        .build()
+        .ok()
 }
 
 /// A response the proxy writes itself, never cached downstream.

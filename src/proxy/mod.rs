@@ -42,7 +42,12 @@
 //! request asking to switch protocols (`Connection: upgrade`, `Upgrade: websocket`, HTTP/1.1)
 //! is forwarded with its `Upgrade`; when the upstream answers `101`, the proxy joins the two
 //! connections and copies bytes both ways (the server must serve connections with
-//! upgrades, as hyper-util's `serve_connection_with_upgrades` does). Not yet: HTTPS upstreams.
+//! upgrades, as hyper-util's `serve_connection_with_upgrades` does).
+//!
+//! An `https://` upstream is reached over TLS (rustls, through hyper-rustls; TLS 1.2 and 1.3,
+//! ALPN `http/1.1`), its certificate verified against the system's CA certificates or the ones
+//! given to [`ProxyBuilder::trust`], for the host the URL names. The scheme is fixed by the URL:
+//! an `https://` upstream is never reached in plain text.
 //!
 //! [`DeltaLayer`]: crate::delta::DeltaLayer
 
@@ -60,9 +65,11 @@ use http::uri::{Scheme, Uri};
 use http::{Request, Response};
 use http_body::Body;
 use http_body_util::combinators::UnsyncBoxBody;
+use hyper_rustls::{HttpsConnector, HttpsConnectorBuilder};
 use hyper_util::client::legacy::Client;
 use hyper_util::client::legacy::connect::HttpConnector;
 use hyper_util::rt::{TokioExecutor, TokioTimer};
+use rustls_pki_types::CertificateDer;
 use std::convert::Infallible;
 use std::future::Future;
 use std::net::SocketAddr;
@@ -78,8 +85,8 @@ pub enum ProxyError {
     /// The text is not a URI.
     #[error("the upstream is not a valid URI")]
     InvalidUri,
-    /// The scheme is not `http` (HTTPS upstreams are not supported yet).
-    #[error("the upstream must be an http:// URL (https is not supported yet)")]
+    /// The scheme is neither `http` nor `https`.
+    #[error("the upstream must be an http:// or https:// URL")]
     UnsupportedScheme,
     /// The URI has no host.
     #[error("the upstream URL has no host")]
@@ -87,6 +94,18 @@ pub enum ProxyError {
     /// The URI has a query, which has no meaning for a base URL.
     #[error("the upstream URL must not have a query")]
     HasQuery,
+    /// An `https://` upstream with no CA certificate to verify it against: none given to
+    /// [`ProxyBuilder::trust`], and none found on the system.
+    #[error(
+        "no CA certificates to verify the https upstream against: install the system's (Debian: ca-certificates) or name the upstream's CA"
+    )]
+    NoCaCertificates,
+    /// None of the certificates given to [`ProxyBuilder::trust`] is a usable CA certificate.
+    #[error("none of the given CA certificates could be used")]
+    BadCaCertificates,
+    /// rustls refused its own configuration (no usable protocol version).
+    #[error("the TLS client could not be configured")]
+    Tls,
 }
 
 /// What went wrong with the upstream. Put in the extensions of the 502 and 504 responses the
@@ -158,7 +177,9 @@ pub struct UpstreamLatency(pub Duration);
 type OutgoingBody = UnsyncBoxBody<Bytes, BoxError>;
 
 pub(crate) struct Shared {
-    client: Client<HttpConnector, OutgoingBody>,
+    client: Client<HttpsConnector<HttpConnector>, OutgoingBody>,
+    /// `http` or `https`, as the URL spelt it.
+    scheme: Scheme,
     /// `host[:port]` of the upstream, as the URL spelt it.
     upstream_host: String,
     /// The URL's path without its trailing slash: prefixed to every request path.
@@ -196,17 +217,17 @@ impl std::fmt::Debug for Proxy {
 }
 
 impl Proxy {
-    /// A proxy to `upstream` (an `http://` URL, optionally with a base path) with the default
-    /// settings: 30 s timeout, `Host` kept.
+    /// A proxy to `upstream` (an `http://` or `https://` URL, optionally with a base path)
+    /// with the default settings: 30 s timeout, `Host` kept, the system's CA certificates.
     ///
     /// ```
     /// use tower_delta::proxy::{Proxy, ProxyError};
     ///
     /// assert!(Proxy::new("http://origin.internal:8080").is_ok());
-    /// assert_eq!(Proxy::new("https://origin.internal").unwrap_err(), ProxyError::UnsupportedScheme);
+    /// assert_eq!(Proxy::new("ftp://origin.internal").unwrap_err(), ProxyError::UnsupportedScheme);
     /// ```
     pub fn new(upstream: &str) -> Result<Proxy, ProxyError> {
-        Ok(Proxy::builder(upstream)?.build())
+        Proxy::builder(upstream)?.build()
     }
 
     /// A builder for a proxy to `upstream`, to change the defaults.
@@ -218,20 +239,23 @@ impl Proxy {
     /// let proxy = Proxy::builder("http://127.0.0.1:3000")?
     ///     .timeout(Duration::from_secs(5))
     ///     .rewrite_host(true)
-    ///     .build();
+    ///     .build()?;
     /// # let _ = proxy;
     /// # Ok::<(), tower_delta::proxy::ProxyError>(())
     /// ```
     pub fn builder(upstream: &str) -> Result<ProxyBuilder, ProxyError> {
         let uri: Uri = upstream.parse().map_err(|_| ProxyError::InvalidUri)?;
-        if uri.scheme() != Some(&Scheme::HTTP) {
-            return Err(ProxyError::UnsupportedScheme);
-        }
+        let scheme = match uri.scheme() {
+            Some(s) if *s == Scheme::HTTP || *s == Scheme::HTTPS => s.clone(),
+            _ => return Err(ProxyError::UnsupportedScheme),
+        };
         let authority = uri.authority().filter(|a| !a.host().is_empty()).ok_or(ProxyError::MissingHost)?;
         if uri.query().is_some() {
             return Err(ProxyError::HasQuery);
         }
         Ok(ProxyBuilder {
+            scheme,
+            trusted: None,
             upstream_host: authority.as_str().to_owned(),
             base_path: uri.path().trim_end_matches('/').to_owned(),
             timeout: Duration::from_secs(30),
@@ -260,6 +284,25 @@ impl Proxy {
     pub fn upstream_authority(&self) -> &str {
         &self.shared.upstream_host
     }
+
+    /// `host:port` of the upstream, with the scheme's default port when the URL names none:
+    /// what a readiness probe connects to.
+    ///
+    /// ```
+    /// let proxy = tower_delta::proxy::Proxy::new("http://origin.internal/app")?;
+    /// assert_eq!(proxy.upstream_address(), "origin.internal:80");
+    /// # Ok::<(), tower_delta::proxy::ProxyError>(())
+    /// ```
+    pub fn upstream_address(&self) -> String {
+        let authority = &self.shared.upstream_host;
+        // The port is after the last ':' outside an IPv6 literal's brackets.
+        let has_port = authority.rsplit_once(':').is_some_and(|(_, port)| !port.contains(']'));
+        match has_port {
+            true => authority.clone(),
+            false if self.shared.scheme == Scheme::HTTPS => format!("{authority}:443"),
+            false => format!("{authority}:80"),
+        }
+    }
 }
 
 /// Builder of [`Proxy`], from [`Proxy::builder`].
@@ -274,6 +317,9 @@ impl Proxy {
 /// ```
 #[derive(Debug, Clone)]
 pub struct ProxyBuilder {
+    scheme: Scheme,
+    /// CA certificates for an https upstream, instead of the system's.
+    trusted: Option<Vec<CertificateDer<'static>>>,
     upstream_host: String,
     base_path: String,
     timeout: Duration,
@@ -287,7 +333,7 @@ impl ProxyBuilder {
     /// ```
     /// use std::time::Duration;
     ///
-    /// let proxy = tower_delta::proxy::Proxy::builder("http://127.0.0.1:3000")?.timeout(Duration::from_secs(2)).build();
+    /// let proxy = tower_delta::proxy::Proxy::builder("http://127.0.0.1:3000")?.timeout(Duration::from_secs(2)).build()?;
     /// # let _ = proxy;
     /// # Ok::<(), tower_delta::proxy::ProxyError>(())
     /// ```
@@ -300,7 +346,7 @@ impl ProxyBuilder {
     /// For upstreams that serve one virtual host under a name clients do not use.
     ///
     /// ```
-    /// let proxy = tower_delta::proxy::Proxy::builder("http://127.0.0.1:3000")?.rewrite_host(true).build();
+    /// let proxy = tower_delta::proxy::Proxy::builder("http://127.0.0.1:3000")?.rewrite_host(true).build()?;
     /// # let _ = proxy;
     /// # Ok::<(), tower_delta::proxy::ProxyError>(())
     /// ```
@@ -309,31 +355,97 @@ impl ProxyBuilder {
         self
     }
 
-    /// The proxy. Needs no runtime; its requests need tokio's.
+    /// Verify an `https://` upstream against these CA certificates (DER) instead of the
+    /// system's: for an origin with a private CA, or a self-signed certificate (which is its
+    /// own CA). Without it the system's CA certificates are used (Debian: `ca-certificates`).
     ///
     /// ```
-    /// let proxy = tower_delta::proxy::Proxy::builder("http://127.0.0.1:3000")?.build();
+    /// use rustls_pki_types::CertificateDer;
+    ///
+    /// let ca = rcgen::generate_simple_self_signed(vec!["origin.internal".to_owned()])?.cert;
+    /// let proxy = tower_delta::proxy::Proxy::builder("https://origin.internal:8443")?
+    ///     .trust([CertificateDer::from(ca.der().to_vec())])
+    ///     .build()?;
+    /// # let _ = proxy;
+    /// # Ok::<(), Box<dyn std::error::Error>>(())
+    /// ```
+    pub fn trust(mut self, certificates: impl IntoIterator<Item = CertificateDer<'static>>) -> Self {
+        self.trusted = Some(certificates.into_iter().collect());
+        self
+    }
+
+    /// The proxy. Needs no runtime; its requests need tokio's. Fails only for an `https://`
+    /// upstream without a CA certificate to verify it against.
+    ///
+    /// ```
+    /// let proxy = tower_delta::proxy::Proxy::builder("http://127.0.0.1:3000")?.build()?;
     /// # let _ = proxy;
     /// # Ok::<(), tower_delta::proxy::ProxyError>(())
     /// ```
-    pub fn build(self) -> Proxy {
-        let mut connector = HttpConnector::new();
-        connector.set_nodelay(true);
-        connector.set_connect_timeout(Some(self.timeout));
+    pub fn build(self) -> Result<Proxy, ProxyError> {
+        let https = self.scheme == Scheme::HTTPS;
+        let mut http = HttpConnector::new();
+        http.set_nodelay(true);
+        http.set_connect_timeout(Some(self.timeout));
+        // The TLS connector below takes https URIs; the plain connector must let them pass.
+        http.enforce_http(false);
+        let roots = match (https, self.trusted) {
+            (false, _) => rustls::RootCertStore::empty(),
+            (true, Some(certificates)) => {
+                let mut roots = rustls::RootCertStore::empty();
+                let (added, _) = roots.add_parsable_certificates(certificates);
+                if added == 0 {
+                    return Err(ProxyError::BadCaCertificates);
+                }
+                roots
+            }
+            (true, None) => system_roots()?,
+        };
+        // Named, not the process default (which other crates' rustls features would decide).
+        // rustls 0.23.48 deprecates ring for lacking post-quantum key exchange; aws-lc-rs has
+        // it but needs cmake and a C toolchain to build, as `serve`'s TLS notes too.
+        #[allow(deprecated)]
+        let provider = Arc::new(rustls::crypto::ring::default_provider());
+        let tls = rustls::ClientConfig::builder_with_provider(provider)
+            .with_safe_default_protocol_versions()
+            .map_err(|_| ProxyError::Tls)?
+            .with_root_certificates(roots)
+            .with_no_client_auth();
+        let connector = HttpsConnectorBuilder::new().with_tls_config(tls);
+        // An https upstream only ever over TLS; the client never sees another scheme anyway,
+        // since every upstream URI is built from the configured one.
+        let connector = match https {
+            true => connector.https_only(),
+            false => connector.https_or_http(),
+        };
+        let connector = connector.enable_http1().wrap_connector(http);
         let client = Client::builder(TokioExecutor::new())
             .pool_timer(TokioTimer::new())
             .pool_idle_timeout(Duration::from_secs(60))
             .build(connector);
-        Proxy {
+        Ok(Proxy {
             shared: Arc::new(Shared {
                 client,
+                scheme: self.scheme,
                 upstream_host: self.upstream_host,
                 base_path: self.base_path,
                 timeout: self.timeout,
                 rewrite_host: self.rewrite_host,
                 stats: ProxyStats::default(),
             }),
-        }
+        })
+    }
+}
+
+/// The system's CA certificates (rustls-native-certs: on Linux the `SSL_CERT_FILE` /
+/// `SSL_CERT_DIR` files or the distribution's bundle).
+fn system_roots() -> Result<rustls::RootCertStore, ProxyError> {
+    let found = rustls_native_certs::load_native_certs();
+    let mut roots = rustls::RootCertStore::empty();
+    roots.add_parsable_certificates(found.certs);
+    match roots.is_empty() {
+        true => Err(ProxyError::NoCaCertificates),
+        false => Ok(roots),
     }
 }
 

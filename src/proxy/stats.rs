@@ -19,6 +19,10 @@ pub(crate) struct ProxyCounters {
     pub(crate) other: AtomicU64,
     pub(crate) bytes_from_upstream: AtomicU64,
     pub(crate) upgrades: AtomicU64,
+    /// Tunnels copying bytes now.
+    pub(crate) open_tunnels: AtomicU64,
+    /// Woken when the last open tunnel closes.
+    tunnels_idle: tokio::sync::Notify,
     /// Non-cumulative counts per bucket; the last one is `+Inf`.
     latency_buckets: [AtomicU64; LATENCY_BUCKETS.len() + 1],
     latency_micros: AtomicU64,
@@ -29,11 +33,29 @@ impl ProxyCounters {
         counter.fetch_add(n, Ordering::Relaxed);
     }
 
+    /// Counts a tunnel open until the guard is dropped (however its task ends).
+    pub(crate) fn open_tunnel(self: &Arc<Self>) -> TunnelGuard {
+        Self::add(&self.upgrades, 1);
+        self.open_tunnels.fetch_add(1, Ordering::SeqCst);
+        TunnelGuard(self.clone())
+    }
+
     pub(crate) fn observe_latency(&self, latency: Duration) {
         let seconds = latency.as_secs_f64();
         let bucket = LATENCY_BUCKETS.iter().position(|&le| seconds <= le).unwrap_or(LATENCY_BUCKETS.len());
         Self::add(&self.latency_buckets[bucket], 1);
         Self::add(&self.latency_micros, u64::try_from(latency.as_micros()).unwrap_or(u64::MAX));
+    }
+}
+
+/// An open tunnel, counted in [`ProxySnapshot::open_tunnels`] while it lives.
+pub(crate) struct TunnelGuard(Arc<ProxyCounters>);
+
+impl Drop for TunnelGuard {
+    fn drop(&mut self) {
+        if self.0.open_tunnels.fetch_sub(1, Ordering::SeqCst) == 1 {
+            self.0.tunnels_idle.notify_waiters();
+        }
     }
 }
 
@@ -92,11 +114,34 @@ pub struct ProxySnapshot {
     pub bytes_from_upstream: u64,
     /// Protocol upgrades (WebSocket and others) tunnelled to the upstream.
     pub upgrades: u64,
+    /// Of those, the tunnels still open.
+    pub open_tunnels: u64,
     /// Time to the upstream's response head.
     pub latency: LatencySnapshot,
 }
 
 impl ProxyStats {
+    /// Resolves once no tunnel is open (at once if none is): a graceful shutdown waits for it,
+    /// since a tunnel outlives the request that opened it and no connection tracking sees it.
+    ///
+    /// ```
+    /// # tokio::runtime::Runtime::new().unwrap().block_on(async {
+    /// let stats = tower_delta::proxy::ProxyStats::default();
+    /// stats.tunnels_closed().await;
+    /// assert_eq!(stats.snapshot().open_tunnels, 0);
+    /// # });
+    /// ```
+    pub async fn tunnels_closed(&self) {
+        loop {
+            // Created before the check: a Notified hears notify_waiters from its creation on.
+            let idle = self.0.tunnels_idle.notified();
+            if self.0.open_tunnels.load(Ordering::SeqCst) == 0 {
+                return;
+            }
+            idle.await;
+        }
+    }
+
     /// The current values.
     ///
     /// ```
@@ -114,6 +159,7 @@ impl ProxyStats {
             other_errors: get(&c.other),
             bytes_from_upstream: get(&c.bytes_from_upstream),
             upgrades: get(&c.upgrades),
+            open_tunnels: c.open_tunnels.load(Ordering::SeqCst),
             latency: {
                 let mut cumulative = [0; LATENCY_BUCKETS.len() + 1];
                 let mut running = 0;
@@ -144,5 +190,22 @@ mod tests {
         assert_eq!(l.cumulative[6], 4, "40 ms <= 50 ms");
         assert_eq!(l.cumulative[LATENCY_BUCKETS.len() - 1], 4, "a minute is beyond 10 s");
         assert!((l.sum_seconds - 60.046).abs() < 1e-9, "{}", l.sum_seconds);
+    }
+
+    #[tokio::test]
+    async fn tunnels_closed_waits_for_the_last_open_tunnel() {
+        let stats = ProxyStats::default();
+        let (first, second) = (stats.0.open_tunnel(), stats.0.open_tunnel());
+        assert_eq!((stats.snapshot().upgrades, stats.snapshot().open_tunnels), (2, 2));
+        let waiting = tokio::spawn({
+            let stats = stats.clone();
+            async move { stats.tunnels_closed().await }
+        });
+        drop(first);
+        tokio::task::yield_now().await;
+        assert!(!waiting.is_finished(), "one tunnel is still open");
+        drop(second);
+        waiting.await.unwrap();
+        assert_eq!(stats.snapshot().open_tunnels, 0);
     }
 }

@@ -27,10 +27,24 @@ impl Drop for ProxyProcess {
 /// Starts `tower-delta proxy --upstream UPSTREAM` on free loopback ports with `extra` flags,
 /// and returns once it listens.
 pub fn proxy(upstream: &str, extra: &[&str]) -> ProxyProcess {
+    proxy_env(upstream, extra, &[])
+}
+
+/// [`proxy`] with more environment variables.
+pub fn proxy_env(upstream: &str, extra: &[&str], envs: &[(&str, &str)]) -> ProxyProcess {
+    let mut args = vec!["--upstream", upstream, "--listen", "127.0.0.1:0", "--admin", "127.0.0.1:0"];
+    args.extend(extra);
+    proxy_with(&args, envs)
+}
+
+/// `tower-delta proxy ARGS` (all of them: for tests of the flags themselves) with the
+/// environment variables `envs`, once it listens.
+pub fn proxy_with(args: &[&str], envs: &[(&str, &str)]) -> ProxyProcess {
     let mut child = Command::new(env!("CARGO_BIN_EXE_tower-delta"))
-        .args(["proxy", "--upstream", upstream, "--listen", "127.0.0.1:0", "--admin", "127.0.0.1:0"])
-        .args(extra)
+        .arg("proxy")
+        .args(args)
         .env("RUST_LOG", "warn")
+        .envs(envs.iter().copied())
         .stdout(Stdio::piped())
         .spawn()
         .unwrap();

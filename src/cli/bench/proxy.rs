@@ -39,6 +39,10 @@ pub(crate) struct ProxyArgs {
     /// Versions of the changing feed each client fetches.
     #[arg(long, default_value_t = 30)]
     feed_versions: usize,
+    /// Worker threads of the proxy under test (its `--threads`) [default: the proxy's own,
+    /// one per core].
+    #[arg(long, value_name = "N")]
+    proxy_threads: Option<u16>,
     /// Print JSON instead of Markdown tables.
     #[arg(long)]
     json: bool,
@@ -59,6 +63,30 @@ impl Drop for Process {
         let _ = self.0.kill();
         let _ = self.0.wait();
     }
+}
+
+/// CPU seconds (user and system, all threads) used so far by process `pid` and its children
+/// (nginx's workers are its master's), from `/proc`; `None` off Linux.
+fn cpu_seconds(pid: u32) -> Option<f64> {
+    // utime and stime, fields 14 and 15 of /proc/PID/stat, in USER_HZ ticks: 100 per second
+    // on every Linux ABI.
+    fn own(stat: &str) -> Option<(u32, f64)> {
+        let rest = &stat[stat.rfind(')')? + 2..];
+        let fields: Vec<&str> = rest.split_whitespace().collect();
+        let ppid = fields.get(1)?.parse().ok()?;
+        let ticks: u64 = fields.get(11)?.parse::<u64>().ok()? + fields.get(12)?.parse::<u64>().ok()?;
+        Some((ppid, ticks as f64 / 100.0))
+    }
+    let mut total = own(&std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?)?.1;
+    for entry in std::fs::read_dir("/proc").ok()?.flatten() {
+        let Ok(stat) = std::fs::read_to_string(entry.path().join("stat")) else { continue };
+        if let Some((ppid, seconds)) = own(&stat)
+            && ppid == pid
+        {
+            total += seconds;
+        }
+    }
+    Some(total)
 }
 
 /// A temporary directory, removed when dropped.
@@ -144,11 +172,13 @@ fn start_nginx(binary: &str, dir: &Path, proxy_to: Option<&str>) -> Result<(Proc
     Ok((process, addr))
 }
 
-fn start_proxy(upstream: &str) -> Result<(Process, String), String> {
+fn start_proxy(upstream: &str, threads: Option<u16>) -> Result<(Process, String), String> {
     let exe = std::env::current_exe().map_err(|e| e.to_string())?;
+    let threads = threads.map(|n| n.to_string());
     let mut child = Command::new(exe)
         .args(["proxy", "--upstream", &format!("http://{upstream}"), "--listen", "127.0.0.1:0"])
         .args(["--admin", "127.0.0.1:0"])
+        .args(threads.iter().flat_map(|n| ["--threads", n.as_str()]))
         // The per-request log line goes to a terminal otherwise, and would be what is measured.
         .env("RUST_LOG", "warn")
         .stdout(Stdio::piped())
@@ -268,6 +298,9 @@ struct Throughput {
     requests_per_second: f64,
     p50_us: u64,
     p99_us: u64,
+    /// CPU time the answering server (the hop, for the two proxies) used per request:
+    /// independent of how the two cores were shared, unlike req/s.
+    server_cpu_us: Option<f64>,
 }
 
 /// `connections` connections sending `request` back to back for `seconds`, every answer
@@ -404,6 +437,7 @@ fn gunzip(data: &[u8]) -> Result<Vec<u8>, String> {
 #[derive(Debug, serde::Serialize)]
 struct Report {
     connections: usize,
+    proxy_threads: Option<u16>,
     seconds: u64,
     throughput: Vec<Throughput>,
     feed_clients: usize,
@@ -419,7 +453,8 @@ pub(crate) fn bench_proxy(args: &ProxyArgs) -> Result<(), String> {
     std::fs::write(www.join("feed.json"), feed(0)).map_err(|e| e.to_string())?;
     let (_nginx, nginx) = start_nginx(&args.nginx, &dir.0, None)?;
     let (_reference, nginx_proxy) = start_nginx(&args.nginx, &dir.0.join("reference"), Some(&nginx))?;
-    let (_proxy, proxy) = start_proxy(&nginx)?;
+    let (_proxy, proxy) = start_proxy(&nginx, args.proxy_threads)?;
+    let (nginx_pid, reference_pid, proxy_pid) = (_nginx.0.id(), _reference.0.id(), _proxy.0.id());
     let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build().map_err(|e| e.to_string())?;
     let report = runtime.block_on(async {
         // The cached 226: the feed at version 1 against the client's version 0.
@@ -437,12 +472,14 @@ pub(crate) fn bench_proxy(args: &ProxyArgs) -> Result<(), String> {
         ];
         let mut throughput = Vec::new();
         for (scenario, proxy_request, status, plain) in &scenarios {
-            for (server, addr, req, expect) in [
-                ("nginx direct", &nginx, plain, 200),
-                ("nginx proxy_pass → nginx", &nginx_proxy, plain, 200),
-                ("tower-delta proxy → nginx", &proxy, proxy_request, *status),
+            for (server, addr, req, expect, pid) in [
+                ("nginx direct", &nginx, plain, 200, nginx_pid),
+                ("nginx proxy_pass → nginx", &nginx_proxy, plain, 200, reference_pid),
+                ("tower-delta proxy → nginx", &proxy, proxy_request, *status, proxy_pid),
             ] {
+                let cpu_before = cpu_seconds(pid);
                 let (requests, elapsed, latencies) = load(addr, req, expect, args.connections, args.seconds).await?;
+                let cpu = cpu_before.zip(cpu_seconds(pid)).map(|(a, b)| b - a);
                 throughput.push(Throughput {
                     scenario,
                     server,
@@ -450,12 +487,15 @@ pub(crate) fn bench_proxy(args: &ProxyArgs) -> Result<(), String> {
                     requests_per_second: requests as f64 / elapsed,
                     p50_us: percentile(&latencies, 0.50),
                     p99_us: percentile(&latencies, 0.99),
+                    // The warm-up's 50 requests are in the CPU time too.
+                    server_cpu_us: cpu.map(|c| c * 1e6 / (requests + 50) as f64),
                 });
             }
         }
         let feed = changing_feed(&www, &nginx, &proxy, args.feed_clients, args.feed_versions).await?;
         Ok::<_, String>(Report {
             connections: args.connections,
+            proxy_threads: args.proxy_threads,
             seconds: args.seconds,
             throughput,
             feed_clients: args.feed_clients,
@@ -475,18 +515,29 @@ fn print_markdown(report: &Report) {
     let mut out = std::io::stdout().lock();
     let _ = writeln!(
         out,
-        "Throughput: {} keep-alive connections, {} s per scenario and server, loopback.\n",
-        report.connections, report.seconds
+        "Throughput: {} keep-alive connections, {} s per scenario and server, loopback; proxy worker threads: {}.\n",
+        report.connections,
+        report.seconds,
+        report.proxy_threads.map_or("one per core".to_owned(), |n| n.to_string())
     );
-    let _ = writeln!(out, "| scenario | server | req/s | p50 µs | p99 µs | ÷ nginx direct |");
-    let _ = writeln!(out, "|---|---|---|---|---|---|");
+    let _ = writeln!(
+        out,
+        "| scenario | server | req/s | p50 µs | p99 µs | ÷ nginx direct | server CPU µs/request | CPU ÷ nginx proxy_pass |"
+    );
+    let _ = writeln!(out, "|---|---|---|---|---|---|---|---|");
     for group in report.throughput.chunks(3) {
         let direct = group[0].requests_per_second;
+        let reference = group.get(1).and_then(|t| t.server_cpu_us);
         for (i, t) in group.iter().enumerate() {
             let ratio = if i == 0 { String::new() } else { format!("{:.2}", t.requests_per_second / direct) };
+            let cpu = t.server_cpu_us.map_or("-".to_owned(), |c| format!("{c:.1}"));
+            let cpu_ratio = match (i, t.server_cpu_us, reference) {
+                (2, Some(ours), Some(theirs)) if theirs > 0.0 => format!("{:.2}", ours / theirs),
+                _ => String::new(),
+            };
             let _ = writeln!(
                 out,
-                "| {} | {} | {:.0} | {} | {} | {ratio} |",
+                "| {} | {} | {:.0} | {} | {} | {ratio} | {cpu} | {cpu_ratio} |",
                 t.scenario, t.server, t.requests_per_second, t.p50_us, t.p99_us
             );
         }

@@ -2,7 +2,7 @@
 //! defaults.
 
 use std::net::SocketAddr;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use serde::Deserialize;
@@ -15,6 +15,7 @@ use super::{Dictionaries, DictionaryPattern, ProxyArgs, parse_duration, parse_pa
 #[serde(deny_unknown_fields, rename_all = "kebab-case")]
 struct File {
     upstream: Option<String>,
+    upstream_ca: Option<PathBuf>,
     listen: Option<SocketAddr>,
     admin: Option<SocketAddr>,
     max_body: Option<u64>,
@@ -23,6 +24,7 @@ struct File {
     upstream_timeout: Option<String>,
     rewrite_host: Option<bool>,
     shutdown_grace: Option<u64>,
+    threads: Option<u16>,
     dictionaries: Option<String>,
     use_as_dictionary: Option<Vec<String>>,
     dictionary_bytes: Option<u64>,
@@ -32,6 +34,7 @@ struct File {
 #[derive(Debug)]
 pub(super) struct Settings {
     pub(super) upstream: String,
+    pub(super) upstream_ca: Option<PathBuf>,
     pub(super) listen: SocketAddr,
     pub(super) admin: SocketAddr,
     pub(super) max_body: u64,
@@ -40,6 +43,8 @@ pub(super) struct Settings {
     pub(super) upstream_timeout: Duration,
     pub(super) rewrite_host: bool,
     pub(super) shutdown_grace: u64,
+    /// None: tokio's default, one per core.
+    pub(super) threads: Option<u16>,
     pub(super) dictionaries: Dictionaries,
     pub(super) use_as_dictionary: Vec<DictionaryPattern>,
     pub(super) dictionary_bytes: u64,
@@ -86,6 +91,7 @@ pub(super) fn resolve(args: ProxyArgs) -> Result<Settings, String> {
         .ok_or("no upstream: give --upstream URL, TOWER_DELTA_UPSTREAM or `upstream` in --config")?;
     Ok(Settings {
         upstream,
+        upstream_ca: args.upstream_ca.or(file.upstream_ca),
         listen: args.listen.or(file.listen).unwrap_or(SocketAddr::from(([127, 0, 0, 1], 8081))),
         admin: args.admin.or(file.admin).unwrap_or(SocketAddr::from(([127, 0, 0, 1], 9091))),
         max_body: args.max_body.or(file.max_body).unwrap_or(8 << 20),
@@ -94,6 +100,10 @@ pub(super) fn resolve(args: ProxyArgs) -> Result<Settings, String> {
         upstream_timeout,
         rewrite_host: args.rewrite_host.or(file.rewrite_host).unwrap_or(false),
         shutdown_grace: args.shutdown_grace.or(file.shutdown_grace).unwrap_or(10),
+        threads: match args.threads.or(file.threads) {
+            Some(0) => return Err(in_file("threads", "must be at least 1".into())),
+            threads => threads,
+        },
         dictionaries,
         use_as_dictionary,
         dictionary_bytes: args.dictionary_bytes.or(file.dictionary_bytes).unwrap_or(128 << 20),
@@ -108,6 +118,7 @@ mod tests {
     fn every_flag_is_a_key_and_unknown_keys_are_named() {
         let all = r#"
             upstream = "http://127.0.0.1:8000"
+            upstream-ca = "ca.pem"
             listen = "127.0.0.1:1"
             admin = "127.0.0.1:2"
             max-body = 1
@@ -116,6 +127,7 @@ mod tests {
             upstream-timeout = "2s"
             rewrite-host = true
             shutdown-grace = 4
+            threads = 1
             dictionaries = "always"
             use-as-dictionary = ["/a/*"]
             dictionary-bytes = 5

@@ -144,6 +144,7 @@ pub(super) async fn render(observed: &Observed) -> String {
         p.latency.sum_seconds,
     );
     m.counter("tower_delta_upgrades_total", "Protocol upgrades (WebSocket) tunnelled to the upstream.", p.upgrades);
+    m.gauge("tower_delta_upgrades_open", "Tunnels open now; a graceful shutdown waits for them.", p.open_tunnels);
     m.counter("tower_delta_upstream_bytes_total", "Body bytes received from the upstream.", p.bytes_from_upstream);
     m.counter(
         "tower_delta_client_bytes_total",
