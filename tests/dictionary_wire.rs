@@ -20,21 +20,7 @@ use tower_delta::dictionary::{
 
 mod common;
 use common::dictionary_peers::{google_brotli_decode_dcb, zstd_cli_decode_dcz};
-use common::{Scratch, Wire, lcg_bytes};
-
-/// LOD `n` of a made-up model: LOD n+1 repeats most of LOD n, as aligned LODs do.
-fn lod(n: u32) -> Vec<u8> {
-    let mut body = String::from("<X3D><Scene><Shape><IndexedFaceSet coordIndex=\"");
-    for i in 0..1500 + n * 300 {
-        body.push_str(&format!("{} {} {} -1 ", i, i + 1, (i * 7) % 3000));
-    }
-    body.push_str("\"><Coordinate point=\"");
-    for i in 0..1000 + n * 200 {
-        body.push_str(&format!("{:.4} {:.4} {:.4} ", (i as f64).sin(), (i as f64).cos(), i as f64 * 0.001));
-    }
-    body.push_str("\"/></IndexedFaceSet></Shape></Scene></X3D>");
-    body.into_bytes()
-}
+use common::{Scratch, Wire, lcg_bytes, lod};
 
 async fn origin(req: Request<Incoming>) -> Result<Response<Full<Bytes>>, Infallible> {
     let path = req.uri().path().to_owned();

@@ -146,7 +146,9 @@ fn every_lod_is_a_dictionary_for_the_next_one_over_rfc_9842() {
     let server = start(&model_args());
     let dir = Scratch::new("serve-dictionaries");
     let low = get_from(&server, "localhost", "/models/suzanne/lod/lod030", &[]);
-    assert_eq!(low.header("use-as-dictionary"), Some(r#"match="/models/suzanne/lod/*""#));
+    // `lod{/*}?`: the listed LODs and the cuts (`lod?faces=R`); a browser's URL Pattern engine
+    // agreeing is checked in tests/player.rs.
+    assert_eq!(low.header("use-as-dictionary"), Some(r#"match="/models/suzanne/lod{/*}?""#));
     assert!(low.all("vary").join(",").to_ascii_lowercase().contains("available-dictionary"));
     let high = get_from(&server, "localhost", "/models/suzanne/lod/lod070", &[]);
     let offer =
@@ -166,6 +168,7 @@ fn every_lod_is_a_dictionary_for_the_next_one_over_rfc_9842() {
         tower_delta::dictionary::DictionaryHash::of(&listed.body).to_header_value()
     );
     let cut = get_from(&server, "localhost", "/models/bunny/lod?faces=0.35", &[]);
+    assert_eq!(cut.header("use-as-dictionary"), Some(r#"match="/models/bunny/lod{/*}?""#));
     let cut_dcz = get_from(&server, "localhost", "/models/bunny/lod?faces=0.35", &[&offer, "Accept-Encoding: dcz"]);
     assert_eq!(cut_dcz.header("content-encoding"), Some("dcz"));
     assert_eq!(zstd_cli_decode_dcz(&dir, &listed.body, &cut_dcz.body).unwrap(), cut.body);
@@ -234,6 +237,64 @@ fn continuous_models_cut_any_ratio_and_delta_it_against_a_listed_lod() {
 }
 
 #[cfg(unix)]
+fn post(server: &Server, path: &str, body: &[u8]) -> Wire {
+    let mut stream = TcpStream::connect(&server.addr).unwrap();
+    let head = format!(
+        "POST {path} HTTP/1.1\r\nHost: test\r\nConnection: close\r\nContent-Type: application/json\r\nContent-Length: {}\r\n\r\n",
+        body.len()
+    );
+    stream.write_all(head.as_bytes()).unwrap();
+    stream.write_all(body).unwrap();
+    let mut bytes = Vec::new();
+    stream.read_to_end(&mut bytes).unwrap();
+    Wire::parse(&bytes)
+}
+
+/// A model added at /author joins serve's catalog: `/models` lists it, and its LODs go through
+/// the same delta and dictionary layers as the others, so serve's flags apply to it.
+#[test]
+fn an_authored_model_is_listed_and_served_under_serve_s_own_flags() {
+    use base64::Engine;
+    let lods: Vec<serde_json::Value> = ["lod030.x3d", "lod070.x3d"]
+        .iter()
+        .map(|name| {
+            let bytes = std::fs::read(models().join("suzanne/dlod").join(name)).unwrap();
+            serde_json::json!({ "name": name, "data": base64::engine::general_purpose::STANDARD.encode(bytes) })
+        })
+        .collect();
+    let upload = serde_json::json!({ "id": "monkey", "lods": lods }).to_string();
+    let suzanne = format!("suzanne={}", models().join("suzanne/dlod").display());
+    for (flags, layered) in [(&[][..], true), (&["--max-body", "1000", "--dictionaries", "off"][..], false)] {
+        let data = Scratch::new("serve-authored");
+        let mut args: Vec<String> =
+            vec!["--model".into(), suzanne.clone(), "--data".into(), data.0.display().to_string()];
+        args.extend(flags.iter().map(|f| f.to_string()));
+        let server = start(&args);
+        assert_eq!(post(&server, "/author/models", upload.as_bytes()).status, 201);
+        let list: serde_json::Value = serde_json::from_slice(&get(&server, "/models", &[]).body).unwrap();
+        let monkey = list.as_array().unwrap().iter().find(|m| m["id"] == "monkey").expect("the authored model listed");
+        assert_eq!(monkey["kind"], "discrete");
+        let reps: Vec<&str> =
+            monkey["representations"].as_array().unwrap().iter().map(|r| r["url"].as_str().unwrap()).collect();
+        assert_eq!(reps.len(), 2, "{monkey}");
+        assert!(list.as_array().unwrap().iter().any(|m| m["id"] == "suzanne"));
+        let low = get_from(&server, "localhost", reps[0], &[]);
+        let high = get_from(&server, "localhost", reps[1], &[]);
+        let inm = format!("If-None-Match: {}", low.header("etag").unwrap());
+        let answer = get_from(&server, "localhost", reps[1], &["A-IM: vcdiff", &inm]);
+        if layered {
+            assert_eq!(low.header("use-as-dictionary"), Some(r#"match="/models/monkey/lod{/*}?""#));
+            assert_eq!(answer.status, 226);
+            assert_eq!(xdelta3_apply(&low.body, &answer.body), high.body);
+        } else {
+            // --dictionaries off and a --max-body below the LODs' size: neither layer acts.
+            assert_eq!(low.header("use-as-dictionary"), None);
+            assert_eq!(answer.status, 200);
+            assert_eq!(answer.body, high.body);
+        }
+    }
+}
+
 #[test]
 fn sigterm_shuts_down_cleanly() {
     let mut server = start(&model_args());

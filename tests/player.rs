@@ -436,7 +436,8 @@ fn a_continuous_model_walks_its_listed_ratios_and_the_automatic_policy_refines_i
   const start = model.currentLOD.id;
   const top = model.representations[model.representations.length - 1].id;
   const stop = model.auto({ interval: 100 });
-  const deadline = performance.now() + 20000;
+  // A bound for a loaded machine, not a speed expectation: each step waits for the last.
+  const deadline = performance.now() + 60000;
   while (model.currentLOD.id !== top && performance.now() < deadline) await new Promise((r) => setTimeout(r, 100));
   stop();
   const reached = model.currentLOD.id;
@@ -445,7 +446,11 @@ fn a_continuous_model_walks_its_listed_ratios_and_the_automatic_policy_refines_i
   // Calls made together run one after the other, in call order; a number is a qualityRanking.
   const lowest = model.representations[0].id;
   const [down, best] = await Promise.all([model.changeLOD(lowest), model.changeLOD(1)]);
-  return { start, top, reached, hash, steps, queued: [down.from, down.to, best.from, best.to, model.currentLOD.id] };
+  const queued = [down.from, down.to, best.from, best.to, model.currentLOD.id];
+  // A cut not listed in the MPD: the LODs' match pattern covers it, so the browser offers a
+  // dictionary for it too.
+  const cut = await model.changeLOD({ url: "/models/monkey/lod?faces=0.4" });
+  return { start, top, reached, hash, steps, queued, cut: { transport: cut.transport, hash: await model.geometryHash() } };
 })()"#;
     let report = run_chromium(&format!("{}/models/monkey/viewer", server.base), script, &flags(&[]));
     let result = &report["result"];
@@ -459,6 +464,11 @@ fn a_continuous_model_walks_its_listed_ratios_and_the_automatic_policy_refines_i
     }
     let (low, high) = (reps[0].as_str(), reps[reps.len() - 1].as_str());
     assert_eq!(result["queued"], serde_json::json!([high, low, low, high, high]), "{result}");
+    let cut = geometry(&get(&server.base, "/models/monkey/lod?faces=0.4"));
+    assert_eq!(result["cut"]["hash"].as_str(), Some(cut.sha256.as_str()), "{result}");
+    assert_eq!(result["cut"]["transport"], "dictionary", "{result}");
+    let wire = wire_response(&report, "/models/monkey/lod?faces=0.4");
+    assert!(matches!(wire["content-encoding"].as_str(), Some("dcb" | "dcz")), "{wire:?}");
 }
 
 /// Status, header block (as sent) and body of a curl request with `headers`.
@@ -647,6 +657,117 @@ fn the_player_swaps_geometry_x3dom_keeps_outside_the_dom_and_in_a_shape_of_the_p
     }
 }
 
+/// X_ITE's files (npm, pinned in tests/peers), served over loopback HTTP: a page may load a
+/// classic script from another origin, so the test page itself stays on serve's origin.
+fn serve_x_ite() -> String {
+    use std::io::Write;
+    let dist = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/peers/node_modules/x_ite/dist");
+    assert!(dist.join("x_ite.min.js").is_file(), "X_ITE is required: npm ci --prefix tests/peers (.ci/run does)");
+    let listener = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let addr = listener.local_addr().unwrap();
+    std::thread::spawn(move || {
+        for stream in listener.incoming() {
+            let Ok(mut stream) = stream else { continue };
+            let dist = dist.clone();
+            std::thread::spawn(move || {
+                let mut reader = BufReader::new(stream.try_clone().unwrap());
+                let mut line = String::new();
+                let _ = reader.read_line(&mut line);
+                loop {
+                    let mut header = String::new();
+                    if reader.read_line(&mut header).map_or(true, |n| n == 0) || header == "\r\n" {
+                        break;
+                    }
+                }
+                let path = line.split_whitespace().nth(1).unwrap_or("/").split('?').next().unwrap_or("/");
+                let relative = path.trim_start_matches('/');
+                let safe = !relative.split('/').any(|c| c == ".." || c.is_empty());
+                let body = safe.then(|| std::fs::read(dist.join(relative)).ok()).flatten();
+                let kind = if relative.ends_with("js") { "text/javascript" } else { "application/octet-stream" };
+                let (status, body) = match body {
+                    Some(body) => ("200 OK", body),
+                    None => ("404 Not Found", b"not found".to_vec()),
+                };
+                let head = format!(
+                    "HTTP/1.1 {status}\r\nContent-Type: {kind}\r\nContent-Length: {}\r\nConnection: close\r\n\r\n",
+                    body.len()
+                );
+                let _ = stream.write_all(head.as_bytes());
+                let _ = stream.write_all(&body);
+            });
+        }
+    });
+    format!("http://{addr}")
+}
+
+/// The player with its renderer-neutral DOM adapter (no X3DOM anywhere on the page) driving
+/// X_ITE, an X3D browser nobody here wrote whose DOM integration turns attribute changes into
+/// scene-graph updates: after changeLOD, X_ITE's own nodes (read through its SAI) hold the new
+/// LOD's indices and points, and the page's DOM hashes to the server's LOD.
+#[test]
+fn the_dom_adapter_drives_x_ite_an_x3d_browser_other_than_x3dom() {
+    let x_ite = serve_x_ite();
+    let server = suzanne();
+    let lod030 = String::from_utf8(get(&server.base, "/models/suzanne/lod/lod030")).unwrap();
+    let ifs_start = lod030.find("<IndexedFaceSet").unwrap();
+    let ifs_end = lod030.find("</IndexedFaceSet>").unwrap() + "</IndexedFaceSet>".len();
+    let scene = serde_json::to_string(&format!(
+        "<x3d-canvas id=\"canvas\" style=\"width:640px;height:480px\"><X3D profile=\"Interchange\" version=\"4.0\"><Scene>\
+         <Viewpoint position=\"0 0 4\"></Viewpoint><Shape DEF=\"written\"><Appearance><Material></Material></Appearance>{}</Shape>\
+         </Scene></X3D></x3d-canvas>",
+        &lod030[ifs_start..ifs_end]
+    ))
+    .unwrap();
+    let script = format!(
+        r#"(async () => {{
+  document.body.innerHTML = {scene};
+  await new Promise((loaded, failed) => {{
+    const s = document.createElement("script");
+    s.src = "{x_ite}/x_ite.min.js";
+    s.onload = loaded;
+    s.onerror = () => failed(new Error("x_ite.min.js did not load"));
+    document.head.appendChild(s);
+  }});
+  if (window.x3dom) throw new Error("X3DOM is on the page");
+  const browser = X3D.getBrowser(document.getElementById("canvas"));
+  const node = () => {{ try {{ return browser.currentScene.getNamedNode("written"); }} catch {{ return null; }} }};
+  const counts = () => {{ const g = node().geometry; return {{ indices: g.coordIndex.length, points: g.coord.point.length }}; }};
+  const wait = async (until, what) => {{
+    const deadline = performance.now() + 30000;
+    while (!until()) {{
+      if (performance.now() > deadline) throw new Error(`X_ITE: ${{what}}`);
+      await new Promise((r) => setTimeout(r, 50));
+    }}
+  }};
+  await wait(() => node() && node().geometry, "the scene never held the Shape");
+  const before = counts();
+  // The page's copy of lod030 came from the server, as a page's geometry does: fetched, the
+  // browser keeps it as a dictionary for the model's other LODs.
+  await (await fetch("/models/suzanne/lod/lod030")).text();
+  const {{ Player }} = await import("/player/player.js");
+  const player = new Player();
+  const model = await player.register({{ shape: "written", mpd: "/models/suzanne/manifest.mpd", current: "lod030" }});
+  const report = await model.changeLOD("lod100");
+  // X_ITE's mutation observer applies the change to its nodes asynchronously.
+  await wait(() => counts().indices !== before.indices, "its nodes never took the new coordIndex");
+  await new Promise((r) => setTimeout(r, 200));
+  return {{ adapter: model.adapter.name, transport: report.transport, hash: await model.geometryHash(),
+           before, after: counts(), version: browser.getVersion() }};
+}})()"#
+    );
+    let report = run_chromium(&format!("{}/player/", server.base), &script, &flags(&[]));
+    let result = &report["result"];
+    let (low, high) = (geometry(lod030.as_bytes()), geometry(&get(&server.base, "/models/suzanne/lod/lod100")));
+    assert_eq!(result["adapter"], "dom", "{result}");
+    assert_eq!(result["version"], "15.0.1", "{result}");
+    assert_eq!(result["before"]["indices"].as_u64(), Some(low.per_node[0].0 as u64), "{result}");
+    assert_eq!(result["before"]["points"].as_u64(), Some(low.per_node[0].1 as u64), "{result}");
+    assert_eq!(result["after"]["indices"].as_u64(), Some(high.per_node[0].0 as u64), "{result}");
+    assert_eq!(result["after"]["points"].as_u64(), Some(high.per_node[0].1 as u64), "{result}");
+    assert_eq!(result["hash"].as_str(), Some(high.sha256.as_str()), "{result}");
+    assert_eq!(result["transport"], "dictionary", "{result}");
+}
+
 /// An upload request for `/author/models`: (file name, bandwidth, bytes) per LOD.
 fn upload_json(id: &str, lods: &[(&str, Option<u64>, &[u8])]) -> String {
     use base64::Engine;
@@ -711,7 +832,14 @@ fn an_author_uploads_discrete_lods_and_the_directions_snippet_plays_the_model() 
   const snippet = page.getElementById("snippet").textContent;
   const frame = document.createElement("iframe");
   frame.style.width = "700px"; frame.style.height = "520px";
-  frame.srcdoc = "<!DOCTYPE html><html><body>" + snippet + "</body></html>";
+  // What the page showed before the player changed it: the first old value of each geometry
+  // attribute, caught by an observer that runs before the snippet (the change can be over
+  // before any polling would see the lowest LOD). No attributeFilter: the Inline's elements
+  // come from an XML document and keep their names' case.
+  const observe = "window.before = {{}}; new MutationObserver((ms) => {{ for (const m of ms) {{ " +
+    "const k = m.attributeName.toLowerCase(); if ((k === 'coordindex' || k === 'point') && !(k in window.before)) " +
+    "window.before[k] = m.oldValue; }} }}).observe(document, {{ subtree: true, attributes: true, attributeOldValue: true }});";
+  frame.srcdoc = "<!DOCTYPE html><html><head><script>" + observe + "</script></head><body>" + snippet + "</body></html>";
   document.body.appendChild(frame);
   const g = await import("/player/geometry.js");
   const hash = async () => {{
@@ -719,12 +847,17 @@ fn an_author_uploads_discrete_lods_and_the_directions_snippet_plays_the_model() 
     const nodes = inline ? g.geometryElements(inline) : [];
     return nodes.length ? g.geometryHash(nodes) : null;
   }};
+  const shownFirst = async () => {{
+    const before = frame.contentWindow && frame.contentWindow.before;
+    if (!before || before.coordindex == null || before.point == null) return null;
+    return g.hex(await g.sha256(new TextEncoder().encode(g.geometryText([{{ index: before.coordindex, point: before.point }}]))));
+  }};
   let first = null, last = null, same = 0;
   const deadline = performance.now() + 30000;
   while (performance.now() < deadline) {{
     await new Promise((r) => setTimeout(r, 200));
     const h = await hash();
-    if (h && !first) first = h;
+    first = await shownFirst();
     same = h && h === last ? same + 1 : 0;
     last = h;
     if (first && h !== first && same >= 3) break;

@@ -65,8 +65,15 @@ struct Step {
     vcdiff: Option<usize>,
     vcdiff_gzip: Option<usize>,
     attributes_vcdiff_gzip: Option<usize>,
-    /// `dcb` against the previous LOD: what a browser holding it as a dictionary would receive.
+    /// `dcb` against the previous LOD at brotli quality 11 (`serve --dcb-quality 11`): what a
+    /// browser holding it as a dictionary would receive.
     dcb: Option<usize>,
+    /// The same at `serve`'s default quality, [`dictionary::DEFAULT_DCB_QUALITY`] (5).
+    dcb_default: Option<usize>,
+    /// `dcz` against the previous LOD at `serve`'s default zstd level ([`SERVE_DCZ_LEVEL`]).
+    dcz: Option<usize>,
+    /// Time the quality-11 `dcb` encode took, ms (`serve` does it once per pair and caches it).
+    dcb_ms: Option<f64>,
 }
 
 impl Step {
@@ -104,6 +111,14 @@ struct Variant {
     progressive_overhead_dcb: f64,
     /// Σ dcb of the consecutive steps ÷ Σ bytes of their targets, %.
     chain_dcb_percent: f64,
+    /// The progressive overhead and chain with `serve`'s default `dcb` quality.
+    progressive_overhead_dcb_default: f64,
+    chain_dcb_default_percent: f64,
+    /// The progressive overhead and chain with `dcz` at `serve`'s default level.
+    progressive_overhead_dcz: f64,
+    chain_dcz_percent: f64,
+    /// The slowest quality-11 `dcb` encode of the consecutive steps, ms.
+    dcb_ms_max: f64,
     build_ms: Option<u128>,
     extract_ms: Option<f64>,
 }
@@ -211,12 +226,18 @@ fn variant(name: &str, model: &Model, args: &LodArgs, build_ms: Option<u128>) ->
     let first = steps.first().map_or(0, Step::sent);
     let highest_brotli = highest.map_or(1, |h| brotli(h.x3d.as_bytes()).len().max(1)) as f64;
     let progressive_overhead = (first + chain.iter().map(|s| s.sent()).sum::<usize>()) as f64 / highest_brotli;
-    let progressive_overhead_dcb =
-        (first + chain.iter().map(|s| s.dcb.unwrap_or(s.brotli)).sum::<usize>()) as f64 / highest_brotli;
+    let overhead = |f: &dyn Fn(&Step) -> Option<usize>| {
+        (first + chain.iter().map(|s| f(s).unwrap_or(s.brotli)).sum::<usize>()) as f64 / highest_brotli
+    };
     Variant {
         name: name.to_owned(),
-        progressive_overhead_dcb,
+        progressive_overhead_dcb: overhead(&|s: &Step| s.dcb),
         chain_dcb_percent: percent(&|s: &Step| s.dcb.unwrap_or(s.brotli)),
+        progressive_overhead_dcb_default: overhead(&|s: &Step| s.dcb_default),
+        chain_dcb_default_percent: percent(&|s: &Step| s.dcb_default.unwrap_or(s.brotli)),
+        progressive_overhead_dcz: overhead(&|s: &Step| s.dcz),
+        chain_dcz_percent: percent(&|s: &Step| s.dcz.unwrap_or(s.brotli)),
+        dcb_ms_max: chain.iter().filter_map(|s| s.dcb_ms).fold(0.0, f64::max),
         lods: lod_rows,
         chain_percent: percent(&|s: &Step| s.sent()),
         chain_brotli_percent: percent(&|s: &Step| s.brotli),
@@ -245,7 +266,11 @@ fn concat(lod: &Lod) -> tower_delta::lod::Mesh {
 
 fn step(from: Option<&std::sync::Arc<Lod>>, to: &Lod, encoder: &Encoder) -> Step {
     let target = to.x3d.as_bytes();
-    let dcb = from.and_then(|from| dcb(from.x3d.as_bytes(), target));
+    let started = Instant::now();
+    let dcb_best = from.and_then(|from| dcb(from.x3d.as_bytes(), target, 11));
+    let dcb_ms = from.map(|_| started.elapsed().as_secs_f64() * 1000.0);
+    let dcb_default = from.and_then(|from| dcb(from.x3d.as_bytes(), target, dictionary::DEFAULT_DCB_QUALITY));
+    let dcz_default = from.and_then(|from| dcz(from.x3d.as_bytes(), target));
     let (vcdiff, vcdiff_gzip, attributes) = match from {
         Some(from) => {
             let delta = encoder.encode(from.x3d.as_bytes(), target);
@@ -267,7 +292,10 @@ fn step(from: Option<&std::sync::Arc<Lod>>, to: &Lod, encoder: &Encoder) -> Step
         vcdiff,
         vcdiff_gzip,
         attributes_vcdiff_gzip: attributes,
-        dcb,
+        dcb: dcb_best,
+        dcb_default,
+        dcz: dcz_default,
+        dcb_ms,
     }
 }
 
@@ -296,11 +324,22 @@ fn brotli(data: &[u8]) -> Vec<u8> {
     out
 }
 
-/// The bytes of a `dcb` response (RFC 9842: 36-byte header, then brotli at quality 11 with
+/// The bytes of a `dcb` response (RFC 9842: 36-byte header, then brotli at `quality` with
 /// `dictionary` as its custom dictionary), checked by decoding it back; `None` if either fails.
-fn dcb(dictionary: &[u8], data: &[u8]) -> Option<usize> {
-    let body = dictionary::encode_dcb(dictionary, &DictionaryHash::of(dictionary), data, 11).ok()?;
+fn dcb(dictionary: &[u8], data: &[u8], quality: u32) -> Option<usize> {
+    let body = dictionary::encode_dcb(dictionary, &DictionaryHash::of(dictionary), data, quality).ok()?;
     let back = dictionary::decode_dcb(dictionary, &body, data.len()).ok()?;
+    (back == data).then_some(body.len())
+}
+
+/// `tower-delta serve`'s default `--dcz-level`; the bench measures what serve sends unless told.
+const SERVE_DCZ_LEVEL: i32 = 9;
+
+/// The bytes of a `dcz` response (RFC 9842: 40-byte header, then zstd with `dictionary` as its
+/// prefix) at serve's default level, checked by decoding it back; `None` if either fails.
+fn dcz(dictionary: &[u8], data: &[u8]) -> Option<usize> {
+    let body = dictionary::encode_dcz(dictionary, &DictionaryHash::of(dictionary), data, SERVE_DCZ_LEVEL).ok()?;
+    let back = dictionary::decode_dcz(dictionary, &body, data.len()).ok()?;
     (back == data).then_some(body.len())
 }
 
@@ -322,9 +361,9 @@ fn print_markdown(report: &Report) {
         }
         println!();
         println!(
-            "| step | full X3D | gzip | brotli | vcdiff | vcdiff+gzip | attributes vcdiff+gzip | saved vs full | dcb (brotli, previous LOD as dictionary) |"
+            "| step | full X3D | gzip | brotli | vcdiff | vcdiff+gzip | attributes vcdiff+gzip | saved vs full | dcb q11 (previous LOD as dictionary) | dcb q5 (serve's default) | dcz 9 (serve's default) |"
         );
-        println!("|---|---:|---:|---:|---:|---:|---:|---:|---:|");
+        println!("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
         for s in &v.steps {
             let label = match &s.from {
                 Some(f) => format!("{f} → {}", s.to),
@@ -332,7 +371,7 @@ fn print_markdown(report: &Report) {
             };
             let opt = |x: Option<usize>| x.map_or("–".to_owned(), |x| x.to_string());
             println!(
-                "| {label} | {} | {} | {} | {} | {} | {} | {:.1} % | {} |",
+                "| {label} | {} | {} | {} | {} | {} | {} | {:.1} % | {} | {} | {} |",
                 s.full,
                 s.gzip,
                 s.brotli,
@@ -340,18 +379,25 @@ fn print_markdown(report: &Report) {
                 opt(s.vcdiff_gzip),
                 opt(s.attributes_vcdiff_gzip),
                 100.0 * (1.0 - s.sent() as f64 / s.full as f64),
-                opt(s.dcb)
+                opt(s.dcb),
+                opt(s.dcb_default),
+                opt(s.dcz)
             );
         }
         println!();
         println!(
-            "Chain (consecutive steps), as % of the target files' bytes: vcdiff+gzip **{:.1} %**, dcb {:.1} %, brotli of each file {:.1} %, gzip {:.1} %. Progressive overhead (brotli of the first LOD + all steps ÷ brotli of the highest LOD alone): vcdiff+gzip **{:.3}**, dcb {:.3}.\n",
+            "Chain (consecutive steps), as % of the target files' bytes: vcdiff+gzip **{:.1} %**, dcb q11 **{:.1} %**, dcb q5 {:.1} %, dcz 9 {:.1} %, brotli of each file {:.1} %, gzip {:.1} %. Progressive overhead (brotli of the first LOD + all steps ÷ brotli of the highest LOD alone): vcdiff+gzip **{:.3}**, dcb q11 **{:.3}**, dcb q5 {:.3}, dcz 9 {:.3}. Slowest dcb q11 encode of a step: {:.0} ms.\n",
             v.chain_percent,
             v.chain_dcb_percent,
+            v.chain_dcb_default_percent,
+            v.chain_dcz_percent,
             v.chain_brotli_percent,
             v.chain_gzip_percent,
             v.progressive_overhead,
-            v.progressive_overhead_dcb
+            v.progressive_overhead_dcb,
+            v.progressive_overhead_dcb_default,
+            v.progressive_overhead_dcz,
+            v.dcb_ms_max
         );
     }
 }

@@ -14,6 +14,31 @@ mod signal;
 mod tls;
 mod vcdiff;
 
+/// Where `serve` and `proxy` use RFC 9842 dictionary compression (`--dictionaries`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub(crate) enum Dictionaries {
+    /// Requests over HTTPS only (never, on the proxy's plain-HTTP listener).
+    Tls,
+    /// HTTPS, and plain HTTP to a loopback host (which browsers treat as secure).
+    Loopback,
+    /// Every request (behind a TLS terminator that accepts nothing else).
+    Always,
+    /// Never: the dictionary layer is left out.
+    Off,
+}
+
+impl Dictionaries {
+    fn secure_context(self) -> Option<tower_delta::dictionary::SecureContext> {
+        use tower_delta::dictionary::SecureContext;
+        match self {
+            Dictionaries::Tls => Some(SecureContext::Tls),
+            Dictionaries::Loopback => Some(SecureContext::TlsOrLoopback),
+            Dictionaries::Always => Some(SecureContext::Always),
+            Dictionaries::Off => None,
+        }
+    }
+}
+
 /// Delta-encoded HTTP: RFC 3229 deltas, VCDIFF, shared dictionaries, 3D levels of detail.
 #[derive(Debug, Parser)]
 #[command(name = "tower-delta", version, about, long_about = None)]

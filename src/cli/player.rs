@@ -8,19 +8,18 @@ use std::collections::HashMap;
 use std::fmt::Write as _;
 use std::io::Write as _;
 use std::path::PathBuf;
-use std::sync::{Arc, RwLock};
+use std::sync::Arc;
 
 use axum::Router;
 use axum::body::Body;
 use axum::extract::{Path, Request, State};
-use axum::middleware::{self, Next};
 use axum::response::{IntoResponse, Response};
 use axum::routing::get;
 use bytes::Bytes;
 
-use super::authoring;
+use super::authoring::{self, Library};
+use super::serve::Catalog;
 use http::{HeaderMap, HeaderValue, StatusCode, header};
-use tower_delta::dictionary::SecureContext;
 use tower_delta::negotiate::{AcceptEncoding, IfNoneMatch, ListLimits};
 use tower_delta::store::StrongTag;
 
@@ -76,23 +75,17 @@ fn gzip(body: &[u8]) -> Option<Bytes> {
 
 struct Web {
     assets: HashMap<String, Asset>,
-    /// Model id → (title, lowest representation id), of the models `serve` has (authored ones
-    /// join as they are stored).
-    models: RwLock<HashMap<String, (String, String)>>,
+    /// The models `serve` has, authored ones included as they are stored.
+    catalog: Arc<Catalog>,
     /// `TOWER_DELTA_WEB_DIR`: read our own files from this `web/` directory on every request
     /// instead of the embedded copies, so the front end can be edited without a rebuild.
     dev_dir: Option<PathBuf>,
 }
 
 /// The browser-side routes in front of `app` (which keeps everything else, layers and fallback
-/// included), for the models given as (id, title, lowest representation id); authored models
-/// come from the data directory `data` and are served with dictionaries where `secure` says.
-pub(crate) fn router(
-    models: impl IntoIterator<Item = (String, String, String)>,
-    data: PathBuf,
-    secure: Option<SecureContext>,
-    app: Router,
-) -> Result<Router, String> {
+/// included): the player's files, a viewer and a directions page for every model of `catalog`,
+/// and the authoring pages, which add models to `library`.
+pub(crate) fn router(catalog: Arc<Catalog>, library: Arc<Library>, app: Router) -> Result<Router, String> {
     let mut assets = HashMap::new();
     for (name, content_type, bytes) in OWN {
         assets.insert(format!("player/{name}"), Asset::new(content_type, Bytes::from_static(bytes)));
@@ -108,46 +101,16 @@ pub(crate) fn router(
     if let Some(dir) = &dev_dir {
         tracing::info!("serving /player/ files from {}", dir.display());
     }
-    let models: HashMap<_, _> = models.into_iter().map(|(id, title, lowest)| (id, (title, lowest))).collect();
-    let taken = models.keys().cloned().collect();
-    let web = Arc::new(Web { assets, models: RwLock::new(models), dev_dir });
-    let known = web.clone();
-    let library = Arc::new(authoring::Library::open(
-        data,
-        taken,
-        Box::new(move |id, authored| {
-            if let Ok(mut models) = known.models.write() {
-                models.insert(id.to_owned(), authored.summary());
-            }
-        }),
-    )?);
-    let authored = authoring::models_router(library.clone(), secure);
-    let front = Router::new()
+    let web = Arc::new(Web { assets, catalog, dev_dir });
+    Ok(Router::new()
         .route("/player", get(|| async { axum::response::Redirect::permanent("/player/") }))
         .route("/player/", get(index))
         .route("/player/{*file}", get(asset))
         .route("/models/{id}/viewer", get(viewer))
         .route("/models/{id}/directions", get(directions))
         .with_state(web)
-        .merge(authoring::author_router(library.clone()))
-        .fallback_service(app);
-    // An authored model's LODs, MPD and scene go to its own layered routes before routing.
-    Ok(front.layer(middleware::from_fn(move |request: Request, next: Next| {
-        let to_authored = library.serves(request.uri().path()).then(|| authored.clone());
-        async move {
-            match to_authored {
-                Some(mut service) => {
-                    let _ = std::future::poll_fn(|cx| tower_service::Service::<Request>::poll_ready(&mut service, cx))
-                        .await;
-                    match tower_service::Service::call(&mut service, request).await {
-                        Ok(response) => response,
-                        Err(never) => match never {},
-                    }
-                }
-                None => next.run(request).await,
-            }
-        }
-    })))
+        .merge(authoring::author_router(library))
+        .fallback_service(app))
 }
 
 async fn asset(State(web): State<Arc<Web>>, Path(file): Path<String>, request: Request) -> Response {
@@ -245,7 +208,7 @@ fn snippet(id: &str, lowest: &str) -> String {
 }
 
 async fn viewer(State(web): State<Arc<Web>>, Path(id): Path<String>) -> Response {
-    let Some((title, lowest)) = web.models.read().ok().and_then(|m| m.get(&id).cloned()) else {
+    let Some((title, lowest)) = web.catalog.summary(&id) else {
         return text(StatusCode::NOT_FOUND, "model not found\n".to_owned());
     };
     let (head, missing) = if x3dom_available() {
@@ -305,10 +268,9 @@ async fn viewer(State(web): State<Arc<Web>>, Path(id): Path<String>) -> Response
 }
 
 async fn index(State(web): State<Arc<Web>>) -> Response {
-    let mut models: Vec<_> = web.models.read().map(|m| m.clone().into_iter().collect()).unwrap_or_default();
-    models.sort();
     let mut list = String::new();
-    for (id, (title, _)) in models {
+    for id in web.catalog.ids() {
+        let Some((title, _)) = web.catalog.summary(&id) else { continue };
         let id = escape(&id);
         let _ = writeln!(list, "<li><a href=\"/models/{id}/viewer\">{}</a></li>", escape(&title));
     }
@@ -351,7 +313,7 @@ while the model is on screen and the last step was fast (<code>fastMs</code>).</
 
 /// The directions page of a model: the snippet that adds it to a page, and where its parts are.
 async fn directions(State(web): State<Arc<Web>>, Path(id): Path<String>) -> Response {
-    let Some((title, lowest)) = web.models.read().ok().and_then(|m| m.get(&id).cloned()) else {
+    let Some((title, lowest)) = web.catalog.summary(&id) else {
         return text(StatusCode::NOT_FOUND, "model not found\n".to_owned());
     };
     let id_html = escape(&id);

@@ -7,7 +7,7 @@ use std::collections::BTreeMap;
 use std::fmt::Write as _;
 use std::net::SocketAddr;
 use std::path::PathBuf;
-use std::sync::Arc;
+use std::sync::{Arc, RwLock};
 use std::time::{Duration, Instant};
 
 use axum::Router;
@@ -21,13 +21,14 @@ use clap::Args;
 use http::{HeaderValue, StatusCode, header};
 use tower_delta::delta::DeltaLayer;
 use tower_delta::dictionary::sdch::{SdchDictionary, SdchLayer};
-use tower_delta::dictionary::{DictionaryLayer, SecureContext, UseAsDictionary, train_dictionary};
+use tower_delta::dictionary::{DictionaryLayer, UseAsDictionary, train_dictionary};
 use tower_delta::lod::generate;
 use tower_delta::lod::model::{LoadOptions, Lod, Model, ModelKind};
 use tower_delta::store::{
     DictionaryStore, InstanceStore, MemoryDeltaCache, MemoryDictionaryStore, MemoryStore, ResourceKey, StrongTag,
 };
 
+use super::Dictionaries;
 use super::signal::shutdown_signal;
 use super::tls::{self, TlsArgs};
 
@@ -99,30 +100,6 @@ pub(crate) struct ServeArgs {
     tls: TlsArgs,
 }
 
-/// Where `serve` uses RFC 9842 dictionary compression.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
-enum Dictionaries {
-    /// Requests over HTTPS only.
-    Tls,
-    /// HTTPS, and plain HTTP to a loopback host.
-    Loopback,
-    /// Every request (behind a TLS terminator).
-    Always,
-    /// Never.
-    Off,
-}
-
-impl Dictionaries {
-    fn secure_context(self) -> Option<SecureContext> {
-        match self {
-            Dictionaries::Tls => Some(SecureContext::Tls),
-            Dictionaries::Loopback => Some(SecureContext::TlsOrLoopback),
-            Dictionaries::Always => Some(SecureContext::Always),
-            Dictionaries::Off => None,
-        }
-    }
-}
-
 fn parse_model(text: &str) -> Result<(String, PathBuf), String> {
     let (id, path) = text.split_once('=').ok_or("expected ID=PATH")?;
     let valid = !id.is_empty() && id.bytes().all(|b| b.is_ascii_alphanumeric() || b == b'-' || b == b'_' || b == b'.');
@@ -168,8 +145,64 @@ struct Entry {
 /// How many cut ETags a model remembers before it starts over.
 const MAX_CUT_TAGS: usize = 256;
 
-struct Catalog {
-    models: BTreeMap<String, Entry>,
+/// The models `serve` has: those of `--model` (or the generated ones) from start-up, and the
+/// authored ones as they are stored. The routes, the viewer pages and the authoring side share
+/// it, so an authored model is served exactly as the others are, through the same layers.
+pub(crate) struct Catalog {
+    models: RwLock<BTreeMap<String, Arc<Entry>>>,
+    store: MemoryStore,
+    dictionaries: MemoryDictionaryStore,
+}
+
+impl Catalog {
+    fn get(&self, id: &str) -> Option<Arc<Entry>> {
+        self.models.read().ok()?.get(id).cloned()
+    }
+
+    fn entries(&self) -> Vec<Arc<Entry>> {
+        self.models.read().map(|m| m.values().cloned().collect()).unwrap_or_default()
+    }
+
+    /// Whether a model of this id is served.
+    pub(crate) fn contains(&self, id: &str) -> bool {
+        self.models.read().is_ok_and(|m| m.contains_key(id))
+    }
+
+    /// The ids of every model, in order.
+    pub(crate) fn ids(&self) -> Vec<String> {
+        self.models.read().map(|m| m.keys().cloned().collect()).unwrap_or_default()
+    }
+
+    /// A model's title and lowest representation id, as the viewer pages want them.
+    pub(crate) fn summary(&self, id: &str) -> Option<(String, String)> {
+        let entry = self.get(id)?;
+        let lowest = entry.served.first().map(|s| s.lod.id.clone()).unwrap_or_default();
+        Some((entry.model.title().to_owned(), lowest))
+    }
+
+    /// Adds a model, or replaces the one of that id. Its listed LODs become delta bases and
+    /// dictionaries at once, so a client that fetched one before a restart still gets deltas.
+    pub(crate) async fn add(&self, model: Model) {
+        let served: Vec<Served> = model.lods().iter().cloned().map(Served::new).collect();
+        let scope = ResourceKey::new(model_scope(model.id()));
+        for s in &served {
+            let tag = StrongTag::of(&s.body);
+            self.store.insert(&scope, &tag, s.body.clone()).await;
+            self.dictionaries.insert(tag, s.body.clone()).await;
+        }
+        let scene = Bytes::from(scene_stub(&model));
+        let entry = Arc::new(Entry { served, scene, cut_tags: Default::default(), model });
+        if let Ok(mut models) = self.models.write() {
+            models.insert(entry.model.id().to_owned(), entry);
+        }
+    }
+}
+
+/// The URL pattern of a model's LODs, `/models/{id}/lod{/*}?`: the listed ones
+/// (`lod/{representation}`) and the cuts (`lod?faces=R`; a pattern given as a path matches any
+/// query). `lod/*` would leave the cuts out.
+fn dictionary_pattern(id: &str) -> String {
+    format!("/models/{id}/lod{{/*}}?")
 }
 
 /// The resource key every LOD of a model shares: the delta scope.
@@ -202,21 +235,17 @@ async fn serve(args: ServeArgs) -> Result<(), String> {
     let store =
         MemoryStore::builder().max_bytes(args.store_bytes).max_instances_per_resource(64).no_time_to_live().build();
     let dictionaries = MemoryDictionaryStore::new(args.dictionary_bytes);
-    let mut catalog = Catalog { models: BTreeMap::new() };
+    let catalog = Arc::new(Catalog {
+        models: RwLock::new(BTreeMap::new()),
+        store: store.clone(),
+        dictionaries: dictionaries.clone(),
+    });
     for model in models {
-        let served: Vec<Served> = model.lods().iter().cloned().map(Served::new).collect();
-        // The listed LODs are bases from the start, so a client that fetched one before a
-        // restart still gets deltas.
-        let scope = ResourceKey::new(model_scope(model.id()));
-        for s in &served {
-            let tag = StrongTag::of(&s.body);
-            store.insert(&scope, &tag, s.body.clone()).await;
-            dictionaries.insert(tag, s.body.clone()).await;
-        }
-        let scene = Bytes::from(scene_stub(&model));
-        catalog.models.insert(model.id().to_owned(), Entry { model, served, scene, cut_tags: Default::default() });
+        catalog.add(model).await;
     }
-    let catalog = Arc::new(catalog);
+    // Models stored by /author earlier: the same catalog, so the same layers and flags.
+    let data = super::authoring::data_dir(args.data.clone());
+    let library = Arc::new(super::authoring::Library::open(data, catalog.clone()).await?);
     let catalog_for_sdch = catalog.clone();
 
     let delta = DeltaLayer::new()
@@ -253,8 +282,8 @@ async fn serve(args: ServeArgs) -> Result<(), String> {
                 .dcz_level(args.dcz_level)
                 .dcb_quality(args.dcb_quality)
                 .use_as_dictionary(|parts: &http::request::Parts| {
-                    // Any LOD of a model, listed or cut, is a dictionary for the listed ones.
-                    lod_model(parts.uri.path()).map(|id| UseAsDictionary::new(format!("/models/{id}/lod/*")))
+                    // Any LOD of a model, listed or cut, is a dictionary for every other.
+                    lod_model(parts.uri.path()).map(|id| UseAsDictionary::new(dictionary_pattern(id)))
                 }),
         ),
         None => app,
@@ -264,11 +293,7 @@ async fn serve(args: ServeArgs) -> Result<(), String> {
         None => app,
     };
     // The browser side in front; the rest (layers, their fallback included) untouched behind.
-    let models = catalog_for_sdch.models.iter().map(|(id, e)| {
-        (id.clone(), e.model.title().to_owned(), e.served.first().map(|s| s.lod.id.clone()).unwrap_or_default())
-    });
-    let data = super::authoring::data_dir(args.data.clone());
-    let app = super::player::router(models, data, args.dictionaries.secure_context(), app)?;
+    let app = super::player::router(catalog_for_sdch.clone(), library, app)?;
     let app = app.layer(middleware::from_fn(log));
 
     let listener = tokio::net::TcpListener::bind(args.listen).await.map_err(|e| format!("{}: {e}", args.listen))?;
@@ -318,7 +343,8 @@ async fn sdch_layer(domain: &str, catalog: &Catalog, cap: usize, max_body: u64) 
     };
     let mut layer = SdchLayer::new().max_body(max_body).level(6);
     let mut lods = Vec::new();
-    for (id, entry) in &catalog.models {
+    for entry in catalog.entries() {
+        let id = entry.model.id();
         let Some(lowest) = entry.served.first() else { continue };
         let scope = format!("/models/{id}");
         layer = layer.dictionary(format!("{scope}/dictionary.sdch"), dictionary(&scope, &lowest.body)?);
@@ -422,7 +448,7 @@ fn x3d_response(body: Bytes, etag: Option<HeaderValue>) -> Response {
 }
 
 async fn lod(State(catalog): State<Arc<Catalog>>, Path((id, representation)): Path<(String, String)>) -> Response {
-    let Some(entry) = catalog.models.get(&id) else { return not_found("model") };
+    let Some(entry) = catalog.get(&id) else { return not_found("model") };
     match entry.served.iter().find(|s| s.lod.id == representation) {
         Some(s) => x3d_response(s.body.clone(), Some(s.etag.clone())),
         None => not_found("representation"),
@@ -430,7 +456,7 @@ async fn lod(State(catalog): State<Arc<Catalog>>, Path((id, representation)): Pa
 }
 
 async fn cut(State(catalog): State<Arc<Catalog>>, Path(id): Path<String>, request: Request) -> Response {
-    let Some(entry) = catalog.models.get(&id) else { return not_found("model") };
+    let Some(entry) = catalog.get(&id) else { return not_found("model") };
     if entry.model.kind() != ModelKind::Continuous {
         return (StatusCode::NOT_FOUND, format!("{id} is a discrete model: pick a representation from its MPD\n"))
             .into_response();
@@ -442,10 +468,8 @@ async fn cut(State(catalog): State<Arc<Catalog>>, Path(id): Path<String>, reques
     };
     let full = entry.model.full_faces() as f64;
     let ratio = if value <= 1.0 { value } else { (value / full).min(1.0) };
-    let catalog = catalog.clone();
     // Cutting and hashing a LOD of a large model takes milliseconds: off the async threads.
     let cut = tokio::task::spawn_blocking(move || {
-        let entry = catalog.models.get(&id)?;
         let lod = entry.model.at_ratio(ratio)?;
         let known = entry.cut_tags.lock().ok().and_then(|tags| tags.get(&(lod.faces, lod.vertices)).cloned());
         match known {
@@ -470,14 +494,14 @@ async fn cut(State(catalog): State<Arc<Catalog>>, Path(id): Path<String>, reques
 }
 
 async fn manifest(State(catalog): State<Arc<Catalog>>, Path(id): Path<String>) -> Response {
-    let Some(entry) = catalog.models.get(&id) else { return not_found("model") };
+    let Some(entry) = catalog.get(&id) else { return not_found("model") };
     // BaseURLs resolve against the MPD's own URL, /models/{id}/manifest.mpd.
     let xml = entry.model.manifest(|lod| format!("lod/{}", lod.id)).to_xml();
     ([(header::CONTENT_TYPE, "application/dash+xml"), (header::CACHE_CONTROL, "no-cache")], xml).into_response()
 }
 
 async fn scene(State(catalog): State<Arc<Catalog>>, Path(id): Path<String>) -> Response {
-    let Some(entry) = catalog.models.get(&id) else { return not_found("model") };
+    let Some(entry) = catalog.get(&id) else { return not_found("model") };
     x3d_response(entry.scene.clone(), None)
 }
 
@@ -534,8 +558,8 @@ fn escape(text: &str) -> String {
 
 async fn list(State(catalog): State<Arc<Catalog>>) -> Response {
     let models: Vec<serde_json::Value> = catalog
-        .models
-        .values()
+        .entries()
+        .iter()
         .map(|e| {
             let id = e.model.id();
             serde_json::json!({
@@ -570,7 +594,7 @@ async fn index(State(catalog): State<Arc<Catalog>>) -> Response {
          a client that holds any LOD of a model and sends <code>A-IM: vcdiff, gzip</code> with <code>If-None-Match</code> \
          gets the next one as a <code>226 IM Used</code> delta.</p>\n",
     );
-    for e in catalog.models.values() {
+    for e in catalog.entries() {
         let id = escape(e.model.id());
         let _ = write!(
             html,

@@ -54,22 +54,47 @@ pub fn dechunk(mut b: &[u8]) -> Vec<u8> {
     }
 }
 
-/// Applies a VCDIFF delta to `base` with `xdelta3 -d`.
-pub fn xdelta3_apply(base: &[u8], delta: &[u8]) -> Vec<u8> {
+/// Runs `xdelta3 ARGS -s SOURCE INPUT OUTPUT` on bytes in a scratch directory; the output.
+fn xdelta3(args: &[&str], source: &[u8], input: &[u8]) -> Vec<u8> {
     let dir = std::env::temp_dir().join(format!(
         "tower-delta-xdelta3-{}-{:?}",
         std::process::id(),
         std::thread::current().id()
     ));
     std::fs::create_dir_all(&dir).unwrap();
-    let (s, d, o) = (dir.join("base"), dir.join("delta"), dir.join("out"));
-    std::fs::write(&s, base).unwrap();
-    std::fs::write(&d, delta).unwrap();
-    let status = std::process::Command::new("xdelta3").args(["-d", "-f", "-s"]).arg(&s).arg(&d).arg(&o).status();
-    assert!(status.is_ok_and(|s| s.success()), "xdelta3 must be installed and accept the delta");
+    let (s, i, o) = (dir.join("source"), dir.join("input"), dir.join("output"));
+    std::fs::write(&s, source).unwrap();
+    std::fs::write(&i, input).unwrap();
+    let status = std::process::Command::new("xdelta3").args(args).args(["-f", "-s"]).arg(&s).arg(&i).arg(&o).status();
+    assert!(status.is_ok_and(|s| s.success()), "xdelta3 {args:?} must be installed and succeed");
     let out = std::fs::read(&o).unwrap();
     let _ = std::fs::remove_dir_all(&dir);
     out
+}
+
+/// Applies a VCDIFF delta to `base` with `xdelta3 -d`.
+pub fn xdelta3_apply(base: &[u8], delta: &[u8]) -> Vec<u8> {
+    xdelta3(&["-d"], base, delta)
+}
+
+/// The delta `xdelta3 -9` makes from `base` to `target`, in the strict RFC 3284 form we write
+/// (`-S none -A -n`): the peer our deltas' sizes are held to.
+pub fn xdelta3_encode(base: &[u8], target: &[u8]) -> Vec<u8> {
+    xdelta3(&["-9", "-S", "none", "-A", "-n", "-e"], base, target)
+}
+
+/// LOD `n` of a made-up model: LOD n+1 repeats most of LOD n, as aligned LODs do.
+pub fn lod(n: u32) -> Vec<u8> {
+    let mut body = String::from("<X3D><Scene><Shape><IndexedFaceSet coordIndex=\"");
+    for i in 0..1500 + n * 300 {
+        body.push_str(&format!("{} {} {} -1 ", i, i + 1, (i * 7) % 3000));
+    }
+    body.push_str("\"><Coordinate point=\"");
+    for i in 0..1000 + n * 200 {
+        body.push_str(&format!("{:.4} {:.4} {:.4} ", (i as f64).sin(), (i as f64).cos(), i as f64 * 0.001));
+    }
+    body.push_str("\"/></IndexedFaceSet></Shape></Scene></X3D>");
+    body.into_bytes()
 }
 
 /// A temporary directory, removed when dropped.

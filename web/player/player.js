@@ -462,12 +462,22 @@ async function undelta(got, base) {
   }
 }
 
-/** Does Use-As-Dictionary's `match` (a URL pattern; `*` matches anything) cover `url`? */
+/** Does Use-As-Dictionary's `match` (a URL pattern, RFC 9842 §2.1.1) cover `url`? The
+ * browser's own URLPattern decides where it has one, as it is what decides which dictionary the
+ * browser offers; elsewhere only `*` wildcards are understood. */
 function matchesDictionary(header, dictionaryUrl, url) {
   const m = /(?:^|[;,\s])match="((?:[^"\\]|\\.)*)"/.exec(header);
   if (!m) return false;
-  const pattern = new URL(m[1].replace(/\\(.)/g, "$1"), dictionaryUrl);
+  const source = m[1].replace(/\\(.)/g, "$1");
   const target = new URL(url, document.baseURI);
+  if (globalThis.URLPattern) {
+    try {
+      return new URLPattern(source, dictionaryUrl).test(target.href);
+    } catch {
+      return false;
+    }
+  }
+  const pattern = new URL(source, dictionaryUrl);
   if (pattern.origin !== target.origin) return false;
   const escaped = decodeURI(pattern.pathname + pattern.search)
     .split("*")
