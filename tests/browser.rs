@@ -44,6 +44,9 @@ fn start(extra: &[&str]) -> Server {
         .args(extra)
         .env("RUST_LOG", "info")
         .env("NO_COLOR", "1")
+        // These tests check what Chromium does with on-the-fly `dcz`; tests/lod_serve.rs
+        // checks prepared pairs.
+        .env("TOWER_DELTA_PREPARE", "off")
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()

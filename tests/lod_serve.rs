@@ -34,6 +34,9 @@ fn start(args: &[String]) -> Server {
         .args(["serve", "--listen", "127.0.0.1:0"])
         .args(args)
         .env("RUST_LOG", "warn")
+        // Preparation at brotli 11 would take a core for minutes in a debug build; the test of
+        // it turns it on.
+        .env("TOWER_DELTA_PREPARE", "off")
         .stdout(Stdio::piped())
         .spawn()
         .unwrap();
@@ -176,6 +179,70 @@ fn every_lod_is_a_dictionary_for_the_next_one_over_rfc_9842() {
     let plain = get(&server, "/models/suzanne/lod/lod070", &[&offer, "Accept-Encoding: dcz"]);
     assert_eq!(plain.header("content-encoding"), None);
     assert_eq!(plain.body, high.body);
+}
+
+#[test]
+fn prepared_pairs_are_sent_as_the_smaller_of_brotli_11_and_zstd_19() {
+    use tower_delta::dictionary::{DictionaryHash, encode_dcb, encode_dcz};
+    let mut child = Command::new(env!("CARGO_BIN_EXE_tower-delta"))
+        .args(["serve", "--listen", "127.0.0.1:0", "--prepare", "all", "--model"])
+        .arg(format!("suzanne={}", models().join("suzanne/dlod").display()))
+        .env("RUST_LOG", "info")
+        .env("NO_COLOR", "1")
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut line = String::new();
+    BufReader::new(child.stdout.take().unwrap()).read_line(&mut line).unwrap();
+    let addr = line.trim().strip_prefix("tower-delta serve: http://").and_then(|a| a.strip_suffix('/')).unwrap();
+    let log = BufReader::new(child.stderr.take().unwrap());
+    let server = Server { addr: addr.to_owned(), child };
+    // Every pair of suzanne's six LODs is queued at start-up; the log says when all are done.
+    // The log is drained to its end, so that the server never writes to a closed pipe.
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        for line in log.lines().map_while(Result::ok) {
+            if line.contains("dictionary pairs prepared") {
+                let _ = tx.send(line);
+            }
+        }
+    });
+    let line = rx.recv_timeout(std::time::Duration::from_secs(120)).expect("preparation logged");
+    assert!(line.contains("pairs=15"), "{line}");
+
+    let dir = Scratch::new("serve-prepared");
+    // Two steps apart: `all` prepares more than the adjacent pairs.
+    let low = get_from(&server, "localhost", "/models/suzanne/lod/lod040", &[]).body;
+    let high = get_from(&server, "localhost", "/models/suzanne/lod/lod070", &[]).body;
+    let hash = DictionaryHash::of(&low);
+    let offer = format!("Available-Dictionary: {}", hash.to_header_value());
+    let dcb = encode_dcb(&low, &hash, &high, 11).unwrap();
+    let dcz = encode_dcz(&low, &hash, &high, 19).unwrap();
+    // On the fly (brotli 5, zstd 9) these would be larger: what makes preparing worth it.
+    assert!(dcb.len() < encode_dcb(&low, &hash, &high, 5).unwrap().len());
+    assert!(dcz.len() < encode_dcz(&low, &hash, &high, 9).unwrap().len());
+
+    let both = get_from(&server, "localhost", "/models/suzanne/lod/lod070", &[&offer, "Accept-Encoding: br, dcb, dcz"]);
+    let (coding, expected) = if dcb.len() < dcz.len() { ("dcb", &dcb) } else { ("dcz", &dcz) };
+    assert_eq!(both.header("content-encoding"), Some(coding));
+    assert_eq!(&both.body, expected);
+    let only_dcz = get_from(&server, "localhost", "/models/suzanne/lod/lod070", &[&offer, "Accept-Encoding: dcz"]);
+    assert_eq!(only_dcz.header("content-encoding"), Some("dcz"));
+    assert_eq!(only_dcz.body, dcz);
+    assert_eq!(zstd_cli_decode_dcz(&dir, &low, &only_dcz.body).unwrap(), high);
+    let only_dcb = get_from(&server, "localhost", "/models/suzanne/lod/lod070", &[&offer, "Accept-Encoding: dcb"]);
+    assert_eq!(only_dcb.header("content-encoding"), Some("dcb"));
+    assert_eq!(only_dcb.body, dcb);
+    assert_eq!(google_brotli_decode_dcb(&dir, &low, &only_dcb.body).unwrap(), high);
+    // An explicit preference still wins over size.
+    let rated = get_from(
+        &server,
+        "localhost",
+        "/models/suzanne/lod/lod070",
+        &[&offer, &format!("Accept-Encoding: {coding};q=0.5, {}", if coding == "dcb" { "dcz" } else { "dcb" })],
+    );
+    assert_ne!(rated.header("content-encoding"), Some(coding));
 }
 
 #[test]

@@ -43,6 +43,9 @@ fn shared_models() -> PathBuf {
 fn start(models: &[(&str, PathBuf)], extra: &[&str]) -> Server {
     let mut command = Command::new(env!("CARGO_BIN_EXE_tower-delta"));
     command.args(["serve", "--listen", "127.0.0.1:0"]);
+    // Preparation at brotli 11 would take a core for minutes in a debug build (tests/lod_serve.rs
+    // checks it).
+    command.env("TOWER_DELTA_PREPARE", "off");
     for (id, path) in models {
         command.arg("--model").arg(format!("{id}={}", path.display()));
     }

@@ -43,7 +43,10 @@ fn suzanne() -> String {
 
 fn bin() -> Command {
     let mut command = Command::new(env!("CARGO_BIN_EXE_tower-delta"));
-    command.args(["serve", "--listen", "127.0.0.1:0", "--model", &suzanne()]).env("RUST_LOG", "warn");
+    command
+        .args(["serve", "--listen", "127.0.0.1:0", "--model", &suzanne()])
+        .env("RUST_LOG", "warn")
+        .env("TOWER_DELTA_PREPARE", "off");
     command
 }
 

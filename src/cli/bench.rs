@@ -68,10 +68,16 @@ struct Step {
     /// `dcb` against the previous LOD at brotli quality 11 (`serve --dcb-quality 11`): what a
     /// browser holding it as a dictionary would receive.
     dcb: Option<usize>,
-    /// The same at `serve`'s default quality, [`dictionary::DEFAULT_DCB_QUALITY`] (5).
+    /// The same at `serve`'s on-the-fly quality, [`dictionary::DEFAULT_DCB_QUALITY`] (5).
     dcb_default: Option<usize>,
-    /// `dcz` against the previous LOD at `serve`'s default zstd level ([`SERVE_DCZ_LEVEL`]).
+    /// `dcz` against the previous LOD at `serve`'s on-the-fly zstd level ([`SERVE_DCZ_LEVEL`]).
     dcz: Option<usize>,
+    /// `dcz` at the level `serve` prepares pairs with ([`dictionary::PREPARED_DCZ_LEVEL`]).
+    dcz_prepared: Option<usize>,
+    /// What `serve` with its defaults sends a browser accepting both codings once the pair is
+    /// prepared (consecutive LODs: `--prepare adjacent`): the smaller of `dcb` at quality 11
+    /// and `dcz` at 19; for other pairs, `dcz` on the fly.
+    served: Option<usize>,
     /// Time the quality-11 `dcb` encode took, ms (`serve` does it once per pair and caches it).
     dcb_ms: Option<f64>,
 }
@@ -117,6 +123,9 @@ struct Variant {
     /// The progressive overhead and chain with `dcz` at `serve`'s default level.
     progressive_overhead_dcz: f64,
     chain_dcz_percent: f64,
+    /// The same with what `serve` sends by default once its pairs are prepared.
+    progressive_overhead_served: f64,
+    chain_served_percent: f64,
     /// The slowest quality-11 `dcb` encode of the consecutive steps, ms.
     dcb_ms_max: f64,
     build_ms: Option<u128>,
@@ -210,13 +219,13 @@ fn variant(name: &str, model: &Model, args: &LodArgs, build_ms: Option<u128>) ->
         .collect();
     let mut steps = Vec::new();
     if let Some(first) = lods.first() {
-        steps.push(step(None, first, &encoder));
+        steps.push(step(None, first, &encoder, false));
     }
     for pair in lods.windows(2) {
-        steps.push(step(Some(&pair[0]), &pair[1], &encoder));
+        steps.push(step(Some(&pair[0]), &pair[1], &encoder, true));
     }
     if lods.len() > 2 {
-        steps.push(step(lods.first(), &lods[lods.len() - 1], &encoder));
+        steps.push(step(lods.first(), &lods[lods.len() - 1], &encoder, false));
     }
     let chain: Vec<&Step> = steps.iter().skip(1).take(lods.len().saturating_sub(1)).collect();
     let target_bytes: usize = chain.iter().map(|s| s.full).sum();
@@ -237,6 +246,8 @@ fn variant(name: &str, model: &Model, args: &LodArgs, build_ms: Option<u128>) ->
         chain_dcb_default_percent: percent(&|s: &Step| s.dcb_default.unwrap_or(s.brotli)),
         progressive_overhead_dcz: overhead(&|s: &Step| s.dcz),
         chain_dcz_percent: percent(&|s: &Step| s.dcz.unwrap_or(s.brotli)),
+        progressive_overhead_served: overhead(&|s: &Step| s.served),
+        chain_served_percent: percent(&|s: &Step| s.served.unwrap_or(s.brotli)),
         dcb_ms_max: chain.iter().filter_map(|s| s.dcb_ms).fold(0.0, f64::max),
         lods: lod_rows,
         chain_percent: percent(&|s: &Step| s.sent()),
@@ -264,13 +275,15 @@ fn concat(lod: &Lod) -> tower_delta::lod::Mesh {
     all
 }
 
-fn step(from: Option<&std::sync::Arc<Lod>>, to: &Lod, encoder: &Encoder) -> Step {
+fn step(from: Option<&std::sync::Arc<Lod>>, to: &Lod, encoder: &Encoder, prepared: bool) -> Step {
     let target = to.x3d.as_bytes();
     let started = Instant::now();
     let dcb_best = from.and_then(|from| dcb(from.x3d.as_bytes(), target, 11));
     let dcb_ms = from.map(|_| started.elapsed().as_secs_f64() * 1000.0);
     let dcb_default = from.and_then(|from| dcb(from.x3d.as_bytes(), target, dictionary::DEFAULT_DCB_QUALITY));
-    let dcz_default = from.and_then(|from| dcz(from.x3d.as_bytes(), target));
+    let dcz_default = from.and_then(|from| dcz(from.x3d.as_bytes(), target, SERVE_DCZ_LEVEL));
+    let dcz_prepared = from.and_then(|from| dcz(from.x3d.as_bytes(), target, dictionary::PREPARED_DCZ_LEVEL));
+    let served = if prepared { [dcb_best, dcz_prepared].into_iter().flatten().min() } else { dcz_default };
     let (vcdiff, vcdiff_gzip, attributes) = match from {
         Some(from) => {
             let delta = encoder.encode(from.x3d.as_bytes(), target);
@@ -295,6 +308,8 @@ fn step(from: Option<&std::sync::Arc<Lod>>, to: &Lod, encoder: &Encoder) -> Step
         dcb: dcb_best,
         dcb_default,
         dcz: dcz_default,
+        dcz_prepared,
+        served,
         dcb_ms,
     }
 }
@@ -336,9 +351,9 @@ fn dcb(dictionary: &[u8], data: &[u8], quality: u32) -> Option<usize> {
 const SERVE_DCZ_LEVEL: i32 = 9;
 
 /// The bytes of a `dcz` response (RFC 9842: 40-byte header, then zstd with `dictionary` as its
-/// prefix) at serve's default level, checked by decoding it back; `None` if either fails.
-fn dcz(dictionary: &[u8], data: &[u8]) -> Option<usize> {
-    let body = dictionary::encode_dcz(dictionary, &DictionaryHash::of(dictionary), data, SERVE_DCZ_LEVEL).ok()?;
+/// prefix) at `level`, checked by decoding it back; `None` if either fails.
+fn dcz(dictionary: &[u8], data: &[u8], level: i32) -> Option<usize> {
+    let body = dictionary::encode_dcz(dictionary, &DictionaryHash::of(dictionary), data, level).ok()?;
     let back = dictionary::decode_dcz(dictionary, &body, data.len()).ok()?;
     (back == data).then_some(body.len())
 }
@@ -361,9 +376,9 @@ fn print_markdown(report: &Report) {
         }
         println!();
         println!(
-            "| step | full X3D | gzip | brotli | vcdiff | vcdiff+gzip | attributes vcdiff+gzip | saved vs full | dcb q11 (previous LOD as dictionary) | dcb q5 (serve's default) | dcz 9 (serve's default) |"
+            "| step | full X3D | gzip | brotli | vcdiff | vcdiff+gzip | attributes vcdiff+gzip | saved vs full | dcb q11 (previous LOD as dictionary) | dcb q5 (on the fly) | dcz 9 (on the fly) | dcz 19 | serve's default (prepared) |"
         );
-        println!("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
+        println!("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
         for s in &v.steps {
             let label = match &s.from {
                 Some(f) => format!("{f} → {}", s.to),
@@ -371,7 +386,7 @@ fn print_markdown(report: &Report) {
             };
             let opt = |x: Option<usize>| x.map_or("–".to_owned(), |x| x.to_string());
             println!(
-                "| {label} | {} | {} | {} | {} | {} | {} | {:.1} % | {} | {} | {} |",
+                "| {label} | {} | {} | {} | {} | {} | {} | {:.1} % | {} | {} | {} | {} | {} |",
                 s.full,
                 s.gzip,
                 s.brotli,
@@ -381,22 +396,26 @@ fn print_markdown(report: &Report) {
                 100.0 * (1.0 - s.sent() as f64 / s.full as f64),
                 opt(s.dcb),
                 opt(s.dcb_default),
-                opt(s.dcz)
+                opt(s.dcz),
+                opt(s.dcz_prepared),
+                opt(s.served)
             );
         }
         println!();
         println!(
-            "Chain (consecutive steps), as % of the target files' bytes: vcdiff+gzip **{:.1} %**, dcb q11 **{:.1} %**, dcb q5 {:.1} %, dcz 9 {:.1} %, brotli of each file {:.1} %, gzip {:.1} %. Progressive overhead (brotli of the first LOD + all steps ÷ brotli of the highest LOD alone): vcdiff+gzip **{:.3}**, dcb q11 **{:.3}**, dcb q5 {:.3}, dcz 9 {:.3}. Slowest dcb q11 encode of a step: {:.0} ms.\n",
+            "Chain (consecutive steps), as % of the target files' bytes: vcdiff+gzip **{:.1} %**, dcb q11 **{:.1} %**, dcb q5 {:.1} %, dcz 9 {:.1} %, serve's default **{:.1} %**, brotli of each file {:.1} %, gzip {:.1} %. Progressive overhead (brotli of the first LOD + all steps ÷ brotli of the highest LOD alone): vcdiff+gzip **{:.3}**, dcb q11 **{:.3}**, dcb q5 {:.3}, dcz 9 {:.3}, serve's default **{:.3}**. Slowest dcb q11 encode of a step: {:.0} ms.\n",
             v.chain_percent,
             v.chain_dcb_percent,
             v.chain_dcb_default_percent,
             v.chain_dcz_percent,
+            v.chain_served_percent,
             v.chain_brotli_percent,
             v.chain_gzip_percent,
             v.progressive_overhead,
             v.progressive_overhead_dcb,
             v.progressive_overhead_dcb_default,
             v.progressive_overhead_dcz,
+            v.progressive_overhead_served,
             v.dcb_ms_max
         );
     }

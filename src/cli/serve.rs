@@ -32,6 +32,30 @@ use super::Dictionaries;
 use super::signal::shutdown_signal;
 use super::tls::{self, TlsArgs};
 
+/// Which pairs of LODs `serve` compresses ahead of requests.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub(crate) enum Prepare {
+    /// Every listed LOD against each lower one: any step up a client may take.
+    All,
+    /// Every listed LOD against the next lower one: a client walking up one step at a time.
+    Adjacent,
+    /// None: every dictionary-compressed body is computed when first asked for.
+    Off,
+}
+
+impl Prepare {
+    /// The (dictionary, content) index pairs of `n` LODs ordered by quality, nearest steps
+    /// first: those are the ones clients take most.
+    fn pairs(self, n: usize) -> Vec<(usize, usize)> {
+        let gaps = match self {
+            Prepare::All => n.saturating_sub(1),
+            Prepare::Adjacent => n.min(2).saturating_sub(1),
+            Prepare::Off => 0,
+        };
+        (1..=gaps).flat_map(|gap| (0..n - gap).map(move |i| (i, i + gap))).collect()
+    }
+}
+
 #[derive(Debug, Args)]
 pub(crate) struct ServeArgs {
     /// Address to listen on.
@@ -76,6 +100,20 @@ pub(crate) struct ServeArgs {
     /// Brotli quality of `dcb` responses (2–11). Computed once per pair of LODs and cached.
     #[arg(long, default_value_t = 5, value_parser = clap::value_parser!(u32).range(2..=11))]
     dcb_quality: u32,
+    /// Which pairs of listed LODs are compressed ahead of requests, in the background from
+    /// start-up (and when a model is authored), at `--prepare-dcz-level` and
+    /// `--prepare-dcb-quality`, one pair at a time on one core: `adjacent` (each LOD against
+    /// the next lower one: a client walking up), `all` (against every lower one) or `off`.
+    /// Prepared pairs get bodies up to a third smaller than the on-the-fly settings give; a
+    /// request that comes first is compressed on the fly.
+    #[arg(long, env = "TOWER_DELTA_PREPARE", value_enum, default_value_t = Prepare::Adjacent)]
+    prepare: Prepare,
+    /// zstd level of prepared `dcz` bodies (1–22).
+    #[arg(long, default_value_t = tower_delta::dictionary::PREPARED_DCZ_LEVEL, value_parser = clap::value_parser!(i32).range(1..=22))]
+    prepare_dcz_level: i32,
+    /// Brotli quality of prepared `dcb` bodies (2–11).
+    #[arg(long, default_value_t = tower_delta::dictionary::PREPARED_DCB_QUALITY, value_parser = clap::value_parser!(u32).range(2..=11))]
+    prepare_dcb_quality: u32,
     /// Serve SDCH too, for clients reaching the server under this domain (SDCH dictionaries
     /// name the domain they are for, and must not be a bare top-level name such as
     /// `localhost`). Each model gets a dictionary made from its lowest LOD at
@@ -152,6 +190,9 @@ pub(crate) struct Catalog {
     models: RwLock<BTreeMap<String, Arc<Entry>>>,
     store: MemoryStore,
     dictionaries: MemoryDictionaryStore,
+    prepare: Prepare,
+    /// Where pairs to prepare go: (dictionary, content). `None` without dictionary transport.
+    preparer: Option<tokio::sync::mpsc::UnboundedSender<(Bytes, Bytes)>>,
 }
 
 impl Catalog {
@@ -181,7 +222,8 @@ impl Catalog {
     }
 
     /// Adds a model, or replaces the one of that id. Its listed LODs become delta bases and
-    /// dictionaries at once, so a client that fetched one before a restart still gets deltas.
+    /// dictionaries at once, so a client that fetched one before a restart still gets deltas,
+    /// and the pairs of `--prepare` are queued for compression.
     pub(crate) async fn add(&self, model: Model) {
         let served: Vec<Served> = model.lods().iter().cloned().map(Served::new).collect();
         let scope = ResourceKey::new(model_scope(model.id()));
@@ -189,6 +231,11 @@ impl Catalog {
             let tag = StrongTag::of(&s.body);
             self.store.insert(&scope, &tag, s.body.clone()).await;
             self.dictionaries.insert(tag, s.body.clone()).await;
+        }
+        if let Some(preparer) = &self.preparer {
+            for (from, to) in self.prepare.pairs(served.len()) {
+                let _ = preparer.send((served[from].body.clone(), served[to].body.clone()));
+            }
         }
         let scene = Bytes::from(scene_stub(&model));
         let entry = Arc::new(Entry { served, scene, cut_tags: Default::default(), model });
@@ -208,6 +255,29 @@ fn dictionary_pattern(id: &str) -> String {
 /// The resource key every LOD of a model shares: the delta scope.
 fn model_scope(id: &str) -> String {
     format!("/models/{id}/lod")
+}
+
+/// Compresses queued pairs one at a time, so that preparation takes one core at most and
+/// requests keep the rest; logs when the queue runs dry.
+fn spawn_preparer(layer: DictionaryLayer) -> tokio::sync::mpsc::UnboundedSender<(Bytes, Bytes)> {
+    let (tx, mut rx) = tokio::sync::mpsc::unbounded_channel::<(Bytes, Bytes)>();
+    tokio::spawn(async move {
+        let (mut pairs, mut started) = (0u64, Instant::now());
+        while let Some((dictionary, content)) = rx.recv().await {
+            if pairs == 0 {
+                started = Instant::now();
+            }
+            let (from, to) = (dictionary.len(), content.len());
+            let sizes = layer.prepare(dictionary, content).await;
+            tracing::debug!(from, to, dcz = sizes.dcz, dcb = sizes.dcb, "dictionary pair prepared");
+            pairs += 1;
+            if rx.is_empty() {
+                tracing::info!(pairs, elapsed_ms = started.elapsed().as_millis() as u64, "dictionary pairs prepared");
+                pairs = 0;
+            }
+        }
+    });
+    tx
 }
 
 pub(crate) fn run(args: ServeArgs) -> Result<(), String> {
@@ -235,10 +305,32 @@ async fn serve(args: ServeArgs) -> Result<(), String> {
     let store =
         MemoryStore::builder().max_bytes(args.store_bytes).max_instances_per_resource(64).no_time_to_live().build();
     let dictionaries = MemoryDictionaryStore::new(args.dictionary_bytes);
+    let dictionary_layer = args.dictionaries.secure_context().map(|secure| {
+        DictionaryLayer::new()
+            .with_dictionary_store(dictionaries.clone())
+            .with_encoded_cache(MemoryDeltaCache::new(args.delta_cache_bytes))
+            .secure_context(secure)
+            .max_body(args.max_body)
+            .max_dictionary(args.max_body)
+            .dcz_level(args.dcz_level)
+            .dcb_quality(args.dcb_quality)
+            .prepared_dcz_level(args.prepare_dcz_level)
+            .prepared_dcb_quality(args.prepare_dcb_quality)
+            .use_as_dictionary(|parts: &http::request::Parts| {
+                // Any LOD of a model, listed or cut, is a dictionary for every other.
+                lod_model(parts.uri.path()).map(|id| UseAsDictionary::new(dictionary_pattern(id)))
+            })
+    });
+    let preparer = match (&dictionary_layer, args.prepare) {
+        (Some(layer), prepare) if prepare != Prepare::Off => Some(spawn_preparer(layer.clone())),
+        _ => None,
+    };
     let catalog = Arc::new(Catalog {
         models: RwLock::new(BTreeMap::new()),
         store: store.clone(),
         dictionaries: dictionaries.clone(),
+        prepare: args.prepare,
+        preparer,
     });
     for model in models {
         catalog.add(model).await;
@@ -271,21 +363,8 @@ async fn serve(args: ServeArgs) -> Result<(), String> {
         .with_state(catalog)
         .layer(delta);
     // Outside the delta layer: 226 answers pass through it, and it compresses the 200s.
-    let app = match args.dictionaries.secure_context() {
-        Some(secure) => app.layer(
-            DictionaryLayer::new()
-                .with_dictionary_store(dictionaries)
-                .with_encoded_cache(MemoryDeltaCache::new(args.delta_cache_bytes))
-                .secure_context(secure)
-                .max_body(args.max_body)
-                .max_dictionary(args.max_body)
-                .dcz_level(args.dcz_level)
-                .dcb_quality(args.dcb_quality)
-                .use_as_dictionary(|parts: &http::request::Parts| {
-                    // Any LOD of a model, listed or cut, is a dictionary for every other.
-                    lod_model(parts.uri.path()).map(|id| UseAsDictionary::new(dictionary_pattern(id)))
-                }),
-        ),
+    let app = match dictionary_layer {
+        Some(layer) => app.layer(layer),
         None => app,
     };
     let app = match &args.sdch_domain {
@@ -624,4 +703,20 @@ async fn index(State(catalog): State<Arc<Catalog>>) -> Response {
     }
     html.push_str("</body></html>\n");
     ([(header::CONTENT_TYPE, "text/html; charset=utf-8")], html).into_response()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::Prepare;
+
+    #[test]
+    fn prepare_lists_nearest_steps_first_and_every_upward_pair_once() {
+        assert_eq!(Prepare::Adjacent.pairs(4), [(0, 1), (1, 2), (2, 3)]);
+        assert_eq!(Prepare::All.pairs(4), [(0, 1), (1, 2), (2, 3), (0, 2), (1, 3), (0, 3)]);
+        assert_eq!(Prepare::Off.pairs(4), []);
+        for prepare in [Prepare::All, Prepare::Adjacent] {
+            assert_eq!(prepare.pairs(1), []);
+            assert_eq!(prepare.pairs(0), []);
+        }
+    }
 }

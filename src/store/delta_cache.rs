@@ -70,6 +70,10 @@ pub trait DeltaCache: Clone + Send + Sync + 'static {
     fn get_or_compute<F>(&self, key: DeltaKey, compute: F) -> impl Future<Output = Option<Bytes>> + Send
     where
         F: Future<Output = Option<Bytes>> + Send;
+
+    /// Stores `value` for `key`, replacing what was there: for results computed ahead of any
+    /// request (and better than an on-the-fly one).
+    fn insert(&self, key: DeltaKey, value: Option<Bytes>) -> impl Future<Output = ()> + Send;
 }
 
 /// An in-process [`DeltaCache`] bounded by bytes (moka; concurrent computations of one key are
@@ -154,6 +158,10 @@ impl DeltaCache for MemoryDeltaCache {
     {
         self.deltas.get_with(key, compute).await
     }
+
+    async fn insert(&self, key: DeltaKey, value: Option<Bytes>) {
+        self.deltas.insert(key, value).await;
+    }
 }
 
 #[cfg(test)]
@@ -197,6 +205,19 @@ mod tests {
                 })
                 .await;
             assert_ne!(plain, gz);
+        });
+    }
+
+    #[test]
+    fn insert_replaces_a_computed_result() {
+        block_on(async {
+            let cache = MemoryDeltaCache::new(1 << 20);
+            let key = DeltaKey::new(ResourceKey::new("/r"), StrongTag::of(b"a"), StrongTag::of(b"b"), "dcb");
+            cache.get_or_compute(key.clone(), async { Some(Bytes::from_static(b"on the fly")) }).await;
+            cache.insert(key.clone(), Some(Bytes::from_static(b"better"))).await;
+            assert_eq!(cache.get(&key).await, Some(Some(Bytes::from_static(b"better"))));
+            let again = cache.get_or_compute(key, async { unreachable!("cached") }).await;
+            assert_eq!(again.as_deref(), Some(&b"better"[..]));
         });
     }
 

@@ -196,6 +196,10 @@ mod tests {
                 })
                 .await
         }
+
+        async fn insert(&self, key: crate::store::DeltaKey, value: Option<Bytes>) {
+            self.0.insert(key, value).await;
+        }
     }
 
     #[tokio::test]

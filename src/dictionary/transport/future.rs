@@ -59,8 +59,8 @@ impl RequestContext {
     }
 }
 
-/// The hash of `Available-Dictionary` and the dictionary codings of `Accept-Encoding`, in the
-/// order to try. A hash without a coding, a coding without a hash, a field that is not one
+/// The hash of `Available-Dictionary` and the dictionary codings of `Accept-Encoding` that share
+/// the highest q-value, in the configured preference. A hash without a coding, a coding without a hash, a field that is not one
 /// 32-byte byte sequence: `None`, and the response goes out as the inner service made it.
 /// `Dictionary-ID` is never consulted: the hash alone says which bytes the client holds.
 fn offer(
@@ -78,7 +78,11 @@ fn offer(
     let mut codings: Vec<_> = preference.into_iter().filter(|c| ae.explicitly_accepts(c.as_str())).collect();
     // Higher q first; the sort is stable, so equal q-values keep the configured preference.
     codings.sort_by_key(|c| std::cmp::Reverse(ae.quality(c.as_str())));
-    (!codings.is_empty()).then_some((hash, codings))
+    // Only the best rated: between them the server may pick the smaller body; a coding the
+    // client rates lower is never sent when a better one is acceptable.
+    let best = ae.quality(codings.first()?.as_str());
+    codings.retain(|c| ae.quality(c.as_str()) == best);
+    Some((hash, codings))
 }
 
 pub(crate) async fn respond<B, D, C, P>(
@@ -145,12 +149,11 @@ where
                         Some(t) => t,
                         None => StrongTag::of_off_thread(body.clone()).await,
                     };
-                    let coding = codings[0];
-                    let encoded = encoded(&layer, coding, *hash, dict_tag, dictionary, body_tag, body.clone()).await;
-                    if let Some(encoded) = encoded {
+                    let encoded = encoded(&layer, codings, *hash, dict_tag, dictionary, body_tag, body.clone()).await;
+                    if let Some((coding, encoded)) = encoded {
                         return compressed(&ctx, &layer, parts, coding, encoded, body.len());
                     }
-                    tracing::debug!(path = ctx.path, coding = coding.as_str(), "dictionary: declined, not smaller");
+                    tracing::debug!(path = ctx.path, "dictionary: declined, not smaller");
                     Counters::add(&stats.declined, 1);
                 }
             }
@@ -204,21 +207,62 @@ async fn register<D: DictionaryStore, C, P>(
     Some(tag)
 }
 
-/// The compressed body (cached), or `None` when it is no smaller than the body.
+/// The cache key of `body` compressed with `coding` against `dictionary`.
+pub(super) fn cache_key(coding: DictionaryCoding, dictionary: StrongTag, body: StrongTag) -> DeltaKey {
+    // Both tags are SHA-256 of bytes, so one namespace serves every resource.
+    DeltaKey::new(ResourceKey::new("rfc9842"), dictionary, body, coding.as_str())
+}
+
+/// `body` compressed against `dictionary`, or `None` when that is no smaller (or failed).
+pub(super) fn encode(
+    coding: DictionaryCoding,
+    dictionary: &[u8],
+    hash: &DictionaryHash,
+    body: &[u8],
+    level: i32,
+    quality: u32,
+) -> Option<Bytes> {
+    let out = match coding {
+        DictionaryCoding::Dcz => encode_dcz(dictionary, hash, body, level),
+        DictionaryCoding::Dcb => encode_dcb(dictionary, hash, body, quality),
+    };
+    match out {
+        Ok(out) => (out.len() < body.len()).then(|| Bytes::from(out)),
+        Err(e) => {
+            tracing::warn!(error = %e, "dictionary: compression failed");
+            None
+        }
+    }
+}
+
+/// The coding to send and its body: the smallest cached one among the codings the client
+/// rates best (a prepared pair may hold a `dcb` body smaller than the preferred `dcz`), else
+/// the first of them, computed now and cached. `None`: no smaller than the body.
 async fn encoded<D, C: DeltaCache, P>(
     layer: &DictionaryLayer<D, C, P>,
-    coding: DictionaryCoding,
+    codings: &[DictionaryCoding],
     hash: DictionaryHash,
     dict_tag: StrongTag,
     dictionary: Bytes,
     body_tag: StrongTag,
     body: Bytes,
-) -> Option<Bytes> {
-    // Both tags are SHA-256 of bytes, so one namespace serves every resource.
-    let key = DeltaKey::new(ResourceKey::new("rfc9842"), dict_tag, body_tag, coding.as_str());
-    if let Some(cached) = layer.cache.get(&key).await {
-        return cached;
+) -> Option<(DictionaryCoding, Bytes)> {
+    let first = *codings.first()?;
+    let mut best: Option<(DictionaryCoding, Bytes)> = None;
+    let mut declined = false;
+    for &coding in codings {
+        match layer.cache.get(&cache_key(coding, dict_tag.clone(), body_tag.clone())).await {
+            Some(Some(cached)) if best.as_ref().is_none_or(|(_, b)| cached.len() < b.len()) => {
+                best = Some((coding, cached));
+            }
+            Some(None) if coding == first => declined = true,
+            _ => {}
+        }
     }
+    if best.is_some() || declined {
+        return best;
+    }
+    let key = cache_key(first, dict_tag, body_tag);
     let (level, quality) = (layer.config.dcz_level, layer.config.dcb_quality);
     let permits = layer.config.encoders.clone();
     let cache = layer.cache.clone();
@@ -228,19 +272,7 @@ async fn encoded<D, C: DeltaCache, P>(
             .get_or_compute(key, async move {
                 let _permit = permits.acquire_owned().await.ok();
                 Counters::add(&computed.0.encodings_computed, 1);
-                let work = move || {
-                    let out = match coding {
-                        DictionaryCoding::Dcz => encode_dcz(&dictionary, &hash, &body, level),
-                        DictionaryCoding::Dcb => encode_dcb(&dictionary, &hash, &body, quality),
-                    };
-                    match out {
-                        Ok(out) => (out.len() < body.len()).then(|| Bytes::from(out)),
-                        Err(e) => {
-                            tracing::warn!(error = %e, "dictionary: compression failed");
-                            None
-                        }
-                    }
-                };
+                let work = move || encode(first, &dictionary, &hash, &body, level, quality);
                 match tokio::runtime::Handle::try_current() {
                     Ok(handle) => handle.spawn_blocking(work).await.ok().flatten(),
                     Err(_) => work(),
@@ -250,10 +282,11 @@ async fn encoded<D, C: DeltaCache, P>(
     };
     // Detached, as in the delta layer: a client that goes away must not abort the work, or
     // the next request would start it again.
-    match tokio::runtime::Handle::try_current() {
+    let encoded = match tokio::runtime::Handle::try_current() {
         Ok(handle) => handle.spawn(fill).await.ok().flatten(),
         Err(_) => fill.await,
-    }
+    };
+    encoded.map(|e| (first, e))
 }
 
 fn compressed<B>(
@@ -324,10 +357,7 @@ mod tests {
         let got = |pairs: &[(&str, &str)]| offer(&headers(pairs), pref, limits).map(|(_, c)| c);
         use DictionaryCoding::{Dcb, Dcz};
         assert_eq!(got(&[("available-dictionary", &hash), ("accept-encoding", "br, dcb, dcz")]), Some(vec![Dcz, Dcb]));
-        assert_eq!(
-            got(&[("available-dictionary", &hash), ("accept-encoding", "dcb, dcz;q=0.5")]),
-            Some(vec![Dcb, Dcz])
-        );
+        assert_eq!(got(&[("available-dictionary", &hash), ("accept-encoding", "dcb, dcz;q=0.5")]), Some(vec![Dcb]));
         assert_eq!(got(&[("available-dictionary", &hash), ("accept-encoding", "dcz;q=0, dcb")]), Some(vec![Dcb]));
         assert_eq!(got(&[("available-dictionary", &hash), ("accept-encoding", "*")]), None);
         assert_eq!(got(&[("available-dictionary", &hash), ("accept-encoding", "gzip")]), None);

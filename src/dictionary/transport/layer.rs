@@ -4,10 +4,18 @@ use super::service::DictionaryCompression;
 use super::stats::DictionaryStats;
 use super::{DictionaryCoding, SecureContext};
 use crate::delta::{DefaultPredicate, Predicate};
-use crate::dictionary::UseAsDictionary;
+use crate::dictionary::{DictionaryHash, UseAsDictionary};
 use crate::negotiate::ListLimits;
-use crate::store::{DeltaCache, DictionaryStore, MemoryDeltaCache, MemoryDictionaryStore};
+use crate::store::{DeltaCache, DictionaryStore, MemoryDeltaCache, MemoryDictionaryStore, StrongTag};
+use bytes::Bytes;
 use std::sync::Arc;
+
+/// zstd level of [`DictionaryLayer::prepare`] by default: zstd's strongest before its
+/// `--ultra` levels, whose windows a browser may refuse.
+pub const PREPARED_DCZ_LEVEL: i32 = 19;
+
+/// Brotli quality of [`DictionaryLayer::prepare`] by default: the best brotli has.
+pub const PREPARED_DCB_QUALITY: u32 = 11;
 
 /// Which responses become dictionaries: the `Use-As-Dictionary` value for a request, or `None`.
 pub(crate) type Rule = Arc<dyn Fn(&http::request::Parts) -> Option<UseAsDictionary> + Send + Sync>;
@@ -21,6 +29,9 @@ pub(crate) struct Config {
     pub(crate) preference: [DictionaryCoding; 2],
     pub(crate) dcz_level: i32,
     pub(crate) dcb_quality: u32,
+    /// Settings of [`DictionaryLayer::prepare`], which runs ahead of requests.
+    pub(crate) prepared_dcz_level: i32,
+    pub(crate) prepared_dcb_quality: u32,
     pub(crate) private: bool,
     pub(crate) limits: ListLimits,
     pub(crate) rule: Option<Rule>,
@@ -38,6 +49,8 @@ impl std::fmt::Debug for Config {
             .field("preference", &self.preference)
             .field("dcz_level", &self.dcz_level)
             .field("dcb_quality", &self.dcb_quality)
+            .field("prepared_dcz_level", &self.prepared_dcz_level)
+            .field("prepared_dcb_quality", &self.prepared_dcb_quality)
             .field("private", &self.private)
             .field("rule", &self.rule.is_some())
             .finish_non_exhaustive()
@@ -101,6 +114,8 @@ impl Default for DictionaryLayer {
                 preference: [DictionaryCoding::Dcz, DictionaryCoding::Dcb],
                 dcz_level: crate::dictionary::DEFAULT_DCZ_LEVEL,
                 dcb_quality: crate::dictionary::DEFAULT_DCB_QUALITY,
+                prepared_dcz_level: PREPARED_DCZ_LEVEL,
+                prepared_dcb_quality: PREPARED_DCB_QUALITY,
                 private: true,
                 limits: ListLimits::default(),
                 rule: None,
@@ -207,6 +222,20 @@ impl<D, C, P> DictionaryLayer<D, C, P> {
         self
     }
 
+    /// zstd level of the `dcz` bodies [`prepare`](Self::prepare) computes (default
+    /// [`PREPARED_DCZ_LEVEL`]).
+    pub fn prepared_dcz_level(mut self, level: i32) -> Self {
+        self.config_mut().prepared_dcz_level = level;
+        self
+    }
+
+    /// Brotli quality of the `dcb` bodies [`prepare`](Self::prepare) computes, 2–11 (default
+    /// [`PREPARED_DCB_QUALITY`]).
+    pub fn prepared_dcb_quality(mut self, quality: u32) -> Self {
+        self.config_mut().prepared_dcb_quality = quality.clamp(2, 11);
+        self
+    }
+
     /// Whether dictionary-compressed responses get `Cache-Control: private` (default true).
     /// `Vary: accept-encoding, available-dictionary` is correct for shared caches, but a CDN
     /// that ignores it would replay a `dcz` body to clients that cannot decode it.
@@ -238,10 +267,141 @@ impl<D, C, P> DictionaryLayer<D, C, P> {
     }
 }
 
+impl<D: DictionaryStore, C: DeltaCache, P> DictionaryLayer<D, C, P> {
+    /// Compresses `content` against `dictionary` with both codings, at the prepared settings
+    /// ([`prepared_dcb_quality`](Self::prepared_dcb_quality),
+    /// [`prepared_dcz_level`](Self::prepared_dcz_level)), ahead of any request, and keeps the
+    /// results in the encoded cache; the dictionary goes into the dictionary store.
+    ///
+    /// The settings a response is compressed with on the fly must be quick, since a client
+    /// waits for them; a server that knows which transitions its clients make (the LODs of a
+    /// model, the versions of a file) spends the time once, at start-up, for bodies up to a
+    /// third smaller. A prepared body replaces an on-the-fly one of the same pair (when
+    /// smaller), and with equal q-values the client gets the smaller of the codings it
+    /// accepts that are cached. Runs on blocking threads, within
+    /// [`max_concurrent_encodings`](Self::max_concurrent_encodings); returns the bodies' sizes
+    /// (`None`: no smaller than `content`).
+    ///
+    /// ```
+    /// use bytes::Bytes;
+    /// use tower_delta::dictionary::DictionaryLayer;
+    ///
+    /// # tokio::runtime::Runtime::new().unwrap().block_on(async {
+    /// let layer = DictionaryLayer::new().prepared_dcb_quality(11);
+    /// let v1 = Bytes::from("<Coordinate point='0 0 0 1 0 0 0 1 0'/>".repeat(40));
+    /// let v2 = Bytes::from("<Coordinate point='0 0 0 1 0 0 0 1 0'/>".repeat(50));
+    /// let sizes = layer.prepare(v1, v2).await;
+    /// assert!(sizes.dcb.is_some_and(|n| n < 100));
+    /// # });
+    /// ```
+    pub async fn prepare(&self, dictionary: Bytes, content: Bytes) -> PreparedSizes {
+        let _permit = self.config.encoders.clone().acquire_owned().await.ok();
+        let (level, quality) = (self.config.prepared_dcz_level, self.config.prepared_dcb_quality);
+        let work = move || {
+            let hash = DictionaryHash::of(&dictionary);
+            let dict_tag = StrongTag::of(&dictionary);
+            let body_tag = StrongTag::of(&content);
+            let dcz = super::future::encode(DictionaryCoding::Dcz, &dictionary, &hash, &content, level, quality);
+            let dcb = super::future::encode(DictionaryCoding::Dcb, &dictionary, &hash, &content, level, quality);
+            (dictionary, dict_tag, body_tag, dcz, dcb)
+        };
+        let (dictionary, dict_tag, body_tag, dcz, dcb) = match tokio::runtime::Handle::try_current() {
+            Ok(handle) => match handle.spawn_blocking(work).await {
+                Ok(done) => done,
+                Err(_) => return PreparedSizes::default(),
+            },
+            Err(_) => work(),
+        };
+        if self.store.get(&dict_tag).await.is_none() {
+            self.store.insert(dict_tag.clone(), dictionary).await;
+        }
+        let sizes = PreparedSizes { dcz: dcz.as_ref().map(Bytes::len), dcb: dcb.as_ref().map(Bytes::len) };
+        for (coding, body) in [(DictionaryCoding::Dcz, dcz), (DictionaryCoding::Dcb, dcb)] {
+            let key = super::future::cache_key(coding, dict_tag.clone(), body_tag.clone());
+            let better = match (self.cache.get(&key).await, &body) {
+                (Some(Some(cached)), Some(new)) => new.len() < cached.len(),
+                (Some(Some(_)), None) => false,
+                _ => true,
+            };
+            if better {
+                self.cache.insert(key, body).await;
+            }
+        }
+        super::stats::Counters::add(&self.stats.0.prepared, 1);
+        sizes
+    }
+}
+
+/// What [`DictionaryLayer::prepare`] computed: each coding's body size, `None` where it was no
+/// smaller than the content (the response then goes out uncompressed, as on the fly).
+///
+/// ```
+/// let sizes = tower_delta::dictionary::PreparedSizes::default();
+/// assert_eq!(sizes.dcz, None);
+/// ```
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+#[non_exhaustive]
+pub struct PreparedSizes {
+    /// Bytes of the `dcz` body.
+    pub dcz: Option<usize>,
+    /// Bytes of the `dcb` body.
+    pub dcb: Option<usize>,
+}
+
 impl<Inner, D: Clone, C: Clone, P: Clone> tower_layer::Layer<Inner> for DictionaryLayer<D, C, P> {
     type Service = DictionaryCompression<Inner, D, C, P>;
 
     fn layer(&self, inner: Inner) -> Self::Service {
         DictionaryCompression { inner, layer: self.clone() }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::dictionary::{SecureTransport, encode_dcb};
+    use http::{Request, Response};
+    use http_body_util::{BodyExt, Full};
+    use tower::{Service, ServiceBuilder, ServiceExt};
+
+    fn text(n: usize) -> Bytes {
+        (0..n).map(|i| format!("{} {} {}\n", i * 7 % 1000, i * 13 % 997, i % 89)).collect::<String>().into()
+    }
+
+    #[test]
+    fn a_prepared_body_replaces_the_on_the_fly_one() {
+        tokio::runtime::Runtime::new().unwrap().block_on(async {
+            let (v1, v2) = (text(3000), text(3500));
+            let layer = DictionaryLayer::new()
+                .use_as_dictionary(|_: &http::request::Parts| Some(UseAsDictionary::new("/*")))
+                .dcb_quality(2)
+                .prepared_dcb_quality(11);
+            let body = v2.clone();
+            let mut svc = ServiceBuilder::new().layer(layer.clone()).service_fn(move |_req: Request<()>| {
+                let body = body.clone();
+                async move { Ok::<_, std::convert::Infallible>(Response::new(Full::new(body))) }
+            });
+            let hash = DictionaryHash::of(&v1);
+            layer.store.insert(StrongTag::of(&v1), v1.clone()).await;
+            let mut fetch = async || {
+                let mut req = Request::get("/v")
+                    .header("accept-encoding", "dcb")
+                    .header("available-dictionary", hash.to_header_value())
+                    .body(())
+                    .unwrap();
+                req.extensions_mut().insert(SecureTransport);
+                let res = svc.ready().await.unwrap().call(req).await.unwrap();
+                assert_eq!(res.headers()["content-encoding"], "dcb");
+                res.into_body().collect().await.unwrap().to_bytes()
+            };
+            let on_the_fly = fetch().await;
+            assert_eq!(on_the_fly, encode_dcb(&v1, &hash, &v2, 2).unwrap());
+            let sizes = layer.prepare(v1.clone(), v2.clone()).await;
+            let prepared = encode_dcb(&v1, &hash, &v2, 11).unwrap();
+            assert!(prepared.len() < on_the_fly.len(), "{} vs {}", prepared.len(), on_the_fly.len());
+            assert_eq!(sizes.dcb, Some(prepared.len()));
+            assert_eq!(fetch().await, prepared);
+            assert_eq!(layer.stats().snapshot().prepared, 1);
+        });
     }
 }

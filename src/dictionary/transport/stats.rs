@@ -14,6 +14,7 @@ pub(crate) struct Counters {
     pub(crate) refused: AtomicU64,
     pub(crate) declined: AtomicU64,
     pub(crate) encodings_computed: AtomicU64,
+    pub(crate) prepared: AtomicU64,
     pub(crate) bytes_saved: AtomicU64,
 }
 
@@ -56,6 +57,8 @@ pub struct DictionarySnapshot {
     pub declined: u64,
     /// Compressions computed (the rest came from the cache).
     pub encodings_computed: u64,
+    /// Pairs compressed ahead of requests by [`DictionaryLayer::prepare`](super::DictionaryLayer::prepare).
+    pub prepared: u64,
     /// Body bytes not sent thanks to dictionary compression.
     pub bytes_saved: u64,
 }
@@ -75,6 +78,7 @@ impl DictionaryStats {
             refused: get(&c.refused),
             declined: get(&c.declined),
             encodings_computed: get(&c.encodings_computed),
+            prepared: get(&c.prepared),
             bytes_saved: get(&c.bytes_saved),
         }
     }
