@@ -12,8 +12,10 @@
 //!
 //! ```text
 //! apt-get install -y wrk
-//! cargo run --release --example layer_bench [SECONDS]
+//! cargo run --release --example layer_bench [SECONDS] [ROW]
 //! ```
+//!
+//! With ROW, only the rows whose name contains it run (for profiling one path).
 
 use bytes::Bytes;
 use http::{Request, Response};
@@ -207,7 +209,14 @@ async fn main() {
     // cores of its own.
     println!("| server | req/s | MB/s | ratio | server CPU µs/request | bare CPU ÷ this CPU |");
     println!("|---|---|---|---|---|---|");
-    let results: Vec<(f64, f64, f64)> = rows.iter().map(|(_, addr, headers)| wrk(*addr, seconds, headers)).collect();
+    let only = std::env::args().nth(2);
+    let results: Vec<(f64, f64, f64)> = rows
+        .iter()
+        .map(|(name, addr, headers)| match &only {
+            Some(only) if !name.contains(only.as_str()) => (f64::NAN, f64::NAN, f64::NAN),
+            _ => wrk(*addr, seconds, headers),
+        })
+        .collect();
     for (i, ((name, _, _), (rps, mbps, cpu))) in rows.iter().zip(&results).enumerate() {
         let against = |bare: usize, what: &str| {
             (format!("{:.2} × bare, {what}", rps / results[bare].0), format!("{:.2}", results[bare].2 / cpu))

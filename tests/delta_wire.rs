@@ -256,6 +256,33 @@ async fn the_first_held_strong_tag_is_the_base_and_is_named() {
 }
 
 #[tokio::test]
+async fn a_cached_delta_answers_after_its_base_left_the_store() {
+    // Two instances per resource: a third one evicts v1, but the delta v1 → v2 computed while
+    // v1 was held stays cached, and it alone reconstructs v2 exactly.
+    use tower_delta::store::{InstanceStore, ResourceKey, StrongTag};
+    let store = tower_delta::store::MemoryStore::builder().max_instances_per_resource(2).build();
+    let s = start(DeltaLayer::new().with_store(store.clone())).await;
+    s.set("/m", &model(1));
+    let v1 = raw(&s, &get("/m", &[])).await;
+    let t1 = v1.header("etag").unwrap().to_owned();
+    s.set("/m", &model(2));
+    let headers = ["A-IM: vcdiff".to_owned(), format!("If-None-Match: {t1}")];
+    let headers: Vec<&str> = headers.iter().map(String::as_str).collect();
+    let first = raw(&s, &get("/m", &headers)).await;
+    assert_eq!(first.status, 226);
+    let resource = ResourceKey::new("/m");
+    store.insert(&resource, &StrongTag::of(b"other"), Bytes::from_static(b"other")).await;
+    store.run_pending_tasks().await;
+    let base = StrongTag::from_opaque(t1.trim_matches('"')).unwrap();
+    assert!(store.get(&resource, &base).await.is_none(), "v1 was evicted");
+    let again = raw(&s, &get("/m", &headers)).await;
+    assert_eq!(again.status, 226);
+    assert_eq!(again.header("delta-base"), Some(t1.as_str()));
+    assert_eq!(again.body, first.body);
+    assert_eq!(xdelta3_apply(&v1.body, &again.body), model(2));
+}
+
+#[tokio::test]
 async fn other_preconditions_leave_the_answer_to_the_inner_service() {
     // RFC 9110 §13.2.2 evaluates If-Match and If-Unmodified-Since before If-None-Match, and
     // Range/If-Range after it; rather than second-guess them the layer sends what the inner

@@ -192,7 +192,8 @@ where
                 .is_none_or(|v| EntityTag::parse(crate::negotiate::trim(v)).is_some_and(|t| t.strong_eq(&current)))
     });
     let coding = if range_im { None } else { stacked(&a_im) };
-    if wants_delta && let Some(response) = delta_response(&ctx, &layer, &inm, coding, resume, &tag, &body, &parts).await
+    if wants_delta
+        && let Some(response) = delta_response(&ctx, &layer, &inm, coding, resume, &tag, &body, &mut parts).await
     {
         return response;
     }
@@ -230,67 +231,81 @@ async fn delta_response<B, S, C, P>(
     resume: Option<&[u8]>,
     tag: &StrongTag,
     body: &Bytes,
-    parts: &http::response::Parts,
+    parts: &mut http::response::Parts,
 ) -> Option<Response<DeltaBody<B>>>
 where
     S: InstanceStore,
     C: DeltaCache,
 {
     let stats = &layer.stats.0;
-    let mut found = None;
-    for candidate in inm.strong_tags() {
-        let Some(base_tag) = StrongTag::from_entity_tag(candidate) else {
-            continue;
-        };
-        if let Some(base) = layer.store.get(&ctx.resource, &base_tag).await {
-            found = Some((base_tag, base));
-            break;
-        }
-    }
-    let Some((base_tag, base)) = found else {
-        tracing::debug!(resource = ctx.resource.as_str(), "delta: no offered strong tag is held");
-        Counters::add(&stats.base_misses, 1);
-        return None;
-    };
-    Counters::add(&stats.base_hits, 1);
     let im = match coding {
         None => "vcdiff",
         Some(Coding::Gzip) => "vcdiff, gzip",
         Some(Coding::Deflate) => "vcdiff, deflate",
     };
-    let key = DeltaKey::new(ctx.resource.clone(), base_tag.clone(), tag.clone(), im);
-    let probe_key = key.clone();
-    let level = layer.config.level;
-    let target = body.clone();
-    let computed = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
-    let flag = computed.clone();
-    let cache = layer.cache.clone();
-    let permits = layer.config.encoders.clone();
-    let fill = async move {
-        cache
-            .get_or_compute(key, async move {
-                flag.store(true, std::sync::atomic::Ordering::Relaxed);
-                // Bounded concurrency: each encode holds a core for up to max_body of work.
-                let _permit = permits.acquire_owned().await.ok();
-                compute_delta(base, target, level, coding).await
-            })
-            .await
-    };
-    // Detached from this request: a client that disconnects must not abort the computation,
-    // or the next request would start it again (and an attacker could repeat that forever).
-    // A cached result needs no task.
-    let delta = match layer.cache.get(&probe_key).await {
-        Some(cached) => cached,
-        None => match tokio::runtime::Handle::try_current() {
-            Ok(handle) => handle.spawn(fill).await.ok().flatten(),
-            Err(_) => fill.await,
-        },
-    };
-    if computed.load(std::sync::atomic::Ordering::Relaxed) {
-        Counters::add(&stats.deltas_computed, 1);
-    } else {
-        Counters::add(&stats.delta_cache_hits, 1);
+    // The first offered strong tag that is a base: one whose delta is cached (which answers
+    // without the base itself, so a popular transition costs one lookup) or whose instance the
+    // store holds.
+    let mut found = None;
+    for candidate in inm.strong_tags() {
+        let Some(base_tag) = StrongTag::from_entity_tag(candidate) else {
+            continue;
+        };
+        let key = DeltaKey::new(ctx.resource.clone(), base_tag.clone(), tag.clone(), im);
+        if let Some(delta) = layer.cache.get(&key).await {
+            found = Some((base_tag, Base::Cached(delta)));
+            break;
+        }
+        if let Some(base) = layer.store.get(&ctx.resource, &base_tag).await {
+            found = Some((base_tag, Base::Held(key, base)));
+            break;
+        }
     }
+    let (base_tag, delta) = match found {
+        None => {
+            tracing::debug!(resource = ctx.resource.as_str(), "delta: no offered strong tag is held");
+            Counters::add(&stats.base_misses, 1);
+            return None;
+        }
+        Some((base_tag, Base::Cached(delta))) => {
+            Counters::add(&stats.base_hits, 1);
+            Counters::add(&stats.delta_cache_hits, 1);
+            (base_tag, delta)
+        }
+        Some((base_tag, Base::Held(key, base))) => {
+            Counters::add(&stats.base_hits, 1);
+            let level = layer.config.level;
+            let target = body.clone();
+            let computed = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+            let flag = computed.clone();
+            let cache = layer.cache.clone();
+            let permits = layer.config.encoders.clone();
+            let fill = async move {
+                cache
+                    .get_or_compute(key, async move {
+                        flag.store(true, std::sync::atomic::Ordering::Relaxed);
+                        // Bounded concurrency: each encode holds a core for up to max_body of work.
+                        let _permit = permits.acquire_owned().await.ok();
+                        compute_delta(base, target, level, coding).await
+                    })
+                    .await
+            };
+            // Detached from this request: a client that disconnects must not abort the
+            // computation, or the next request would start it again (and an attacker could
+            // repeat that forever).
+            let delta = match tokio::runtime::Handle::try_current() {
+                Ok(handle) => handle.spawn(fill).await.ok().flatten(),
+                Err(_) => fill.await,
+            };
+            // Another request may have computed it in the meantime: then this was a cache hit.
+            if computed.load(std::sync::atomic::Ordering::Relaxed) {
+                Counters::add(&stats.deltas_computed, 1);
+            } else {
+                Counters::add(&stats.delta_cache_hits, 1);
+            }
+            (base_tag, delta)
+        }
+    };
     let Some(delta) = delta else {
         tracing::debug!(resource = ctx.resource.as_str(), base = %base_tag, "delta: declined, no smaller than the body");
         return None;
@@ -304,7 +319,9 @@ where
         "delta: 226"
     );
     Counters::add(&stats.delta, 1);
-    let mut headers = parts.headers.clone();
+    // Past this point the 226 is sent: the 200's headers are taken, not copied.
+    let cache_control = delta_cache_control(&parts.headers);
+    let mut headers = std::mem::take(&mut parts.headers);
     // A satisfiable single range of the delta turns this into `IM: vcdiff, range`; anything
     // else gets the whole delta.
     let (delta, im) = match resume.and_then(|r| byte_range(r, delta.len())) {
@@ -325,13 +342,21 @@ where
         headers.insert(DELTA_BASE.clone(), value);
     }
     headers.remove(ACCEPT_RANGES);
-    set(&mut headers, CACHE_CONTROL, &delta_cache_control(&parts.headers));
+    headers.insert(CACHE_CONTROL, cache_control);
     let mut r = Response::new(DeltaBody::full(delta, None));
     *r.status_mut() = StatusCode::from_u16(IM_USED).unwrap_or(StatusCode::OK);
     *r.version_mut() = parts.version;
     *r.headers_mut() = headers;
-    *r.extensions_mut() = parts.extensions.clone();
+    *r.extensions_mut() = std::mem::take(&mut parts.extensions);
     Some(r)
+}
+
+/// How an offered base is usable.
+enum Base {
+    /// Its delta to the current instance is cached (`None`: a remembered decline).
+    Cached(Option<Bytes>),
+    /// The store holds it; the delta is computed under this key.
+    Held(DeltaKey, Bytes),
 }
 
 /// One `bytes=` range (RFC 9110 §14.1.2) of a representation of `len` bytes, as inclusive
@@ -417,7 +442,7 @@ fn compress(data: &[u8], coding: Coding) -> Option<Vec<u8>> {
 /// RFC 3229 §10.8.2: `no-store, im` keeps caches that do not understand 226 from storing it;
 /// the resource's own freshness directives follow, except those that would invite shared
 /// caches (`public`) or repeat ours.
-fn delta_cache_control(headers: &HeaderMap) -> String {
+fn delta_cache_control(headers: &HeaderMap) -> HeaderValue {
     let mut out = String::from("no-store, im");
     for value in headers.get_all(CACHE_CONTROL).iter().filter_map(|v| v.to_str().ok()) {
         for directive in value.split(',').map(str::trim).filter(|d| !d.is_empty()) {
@@ -428,7 +453,8 @@ fn delta_cache_control(headers: &HeaderMap) -> String {
             }
         }
     }
-    out
+    // The directives came from valid field values and are joined by ", ": still valid.
+    HeaderValue::from_str(&out).unwrap_or(HeaderValue::from_static("no-store, im"))
 }
 
 /// RFC 9110 §15.4.5: a 304 carries the fields a 200 would have among Cache-Control,
@@ -456,8 +482,7 @@ fn inner_strong_tag(headers: &HeaderMap, trust: bool) -> Option<StrongTag> {
 
 /// The tag of the newest instance held for `resource`, if its bytes are `body`'s.
 async fn newest_if_same<S: InstanceStore>(store: &S, resource: &ResourceKey, body: &Bytes) -> Option<StrongTag> {
-    let newest = store.recent_tags(resource).await.into_iter().next()?;
-    let held = store.get(resource, &newest).await?;
+    let (newest, held) = store.newest(resource).await?;
     // Services that serve a shared buffer hand back the very bytes we hold: no need to compare.
     let same_buffer = held.as_ptr() == body.as_ptr() && held.len() == body.len();
     (same_buffer || held == *body).then_some(newest)

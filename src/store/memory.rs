@@ -114,6 +114,14 @@ impl InstanceStore for MemoryStore {
             None => Vec::new(),
         }
     }
+
+    async fn newest(&self, resource: &ResourceKey) -> Option<(StrongTag, Bytes)> {
+        // The newest tag alone, not the list: this runs on every response.
+        let list = self.recent.get(resource).await?;
+        let tag = list.lock().unwrap_or_else(|e| e.into_inner()).back()?.clone();
+        let body = self.instances.get(&(resource.clone(), tag.clone())).await?;
+        Some((tag, body))
+    }
 }
 
 /// Builder of [`MemoryStore`].
@@ -222,6 +230,41 @@ mod tests {
             assert_eq!(store.recent_tags(&r).await, [tags[2].clone(), tags[1].clone()]);
             assert_eq!(store.get(&r, &tags[1]).await, Some(body(10, 1)));
             assert_eq!(store.get(&r, &tags[2]).await, Some(body(10, 2)));
+        });
+    }
+
+    /// A store that only has the required methods, for the trait's own `newest`.
+    #[derive(Clone)]
+    struct Plain(MemoryStore);
+
+    impl InstanceStore for Plain {
+        async fn get(&self, resource: &ResourceKey, tag: &StrongTag) -> Option<Bytes> {
+            self.0.get(resource, tag).await
+        }
+        async fn insert(&self, resource: &ResourceKey, tag: &StrongTag, body: Bytes) {
+            self.0.insert(resource, tag, body).await;
+        }
+        async fn recent_tags(&self, resource: &ResourceKey) -> Vec<StrongTag> {
+            self.0.recent_tags(resource).await
+        }
+    }
+
+    #[test]
+    fn newest_is_the_last_inserted_and_agrees_with_the_trait_default() {
+        block_on(async {
+            let store = MemoryStore::builder().max_instances_per_resource(2).build();
+            let plain = Plain(store.clone());
+            let r = ResourceKey::new("/r");
+            assert_eq!(store.newest(&r).await, None);
+            assert_eq!(plain.newest(&r).await, None);
+            let (a, b) = (StrongTag::of(b"a"), StrongTag::of(b"b"));
+            store.insert(&r, &a, body(1, b'a')).await;
+            store.insert(&r, &b, body(1, b'b')).await;
+            assert_eq!(store.newest(&r).await, Some((b.clone(), body(1, b'b'))));
+            store.insert(&r, &a, body(1, b'a')).await;
+            assert_eq!(store.newest(&r).await, Some((a.clone(), body(1, b'a'))));
+            assert_eq!(plain.newest(&r).await, store.newest(&r).await);
+            assert_eq!(store.newest(&ResourceKey::new("/other")).await, None);
         });
     }
 

@@ -55,4 +55,15 @@ pub trait InstanceStore: Clone + Send + Sync + 'static {
     /// already evicted: callers must treat a later `get` miss as normal). A client uses this
     /// to offer its bases in If-None-Match.
     fn recent_tags(&self, resource: &ResourceKey) -> impl Future<Output = Vec<StrongTag>> + Send;
+
+    /// The newest instance held for `resource` and its tag. The layer compares each response
+    /// with it, so that an unchanged instance is neither hashed nor stored again; a store
+    /// that can answer in one lookup should override this.
+    fn newest(&self, resource: &ResourceKey) -> impl Future<Output = Option<(StrongTag, Bytes)>> + Send {
+        async move {
+            let tag = self.recent_tags(resource).await.into_iter().next()?;
+            let body = self.get(resource, &tag).await?;
+            Some((tag, body))
+        }
+    }
 }
