@@ -5,6 +5,7 @@
 //!    request (as a handler rendering a page makes);
 //! 2. hyper + DeltaLayer answering plain GETs (200: buffer, tag, keep), both ways;
 //! 3. hyper + DeltaLayer answering a delta request from its cache (226), both ways;
+//!    (2 and 3 also with a fresh buffer carrying its own strong ETag, which the layer trusts);
 //! 4. bare hyper serving a body as large as that 226 (the fair comparison for 3).
 //!
 //! Beside req/s, each row gives the CPU time the server process used per request, which does
@@ -135,30 +136,50 @@ async fn main() {
 
     // `fresh`: the inner service builds a new buffer per request (as a handler rendering a
     // page does) instead of handing out one shared `Bytes` (as an in-memory file cache does).
-    let layered = |body: Bytes, fresh: bool| {
-        ServiceBuilder::new().layer(DeltaLayer::new()).service(tower::service_fn(move |_req: Request<Incoming>| {
-            let body = if fresh { Bytes::from(body.to_vec()) } else { body.clone() };
-            async move { Ok::<_, Infallible>(Response::new(Full::new(body))) }
-        }))
+    // `trust`: the inner service sends a strong ETag of its own and the layer trusts it (as
+    // `serve` does), so it neither compares nor hashes the body.
+    let etag = |body: &Bytes| http::HeaderValue::from_str(&tower_delta::store::StrongTag::of(body).header_value());
+    let respond = move |body: Bytes, tag: Option<http::HeaderValue>| {
+        let mut response = Response::new(Full::new(body));
+        if let Some(tag) = tag {
+            response.headers_mut().insert(http::header::ETAG, tag);
+        }
+        response
+    };
+    let layered = |body: Bytes, fresh: bool, trust: bool| {
+        let tag = trust.then(|| etag(&body).expect("tag"));
+        ServiceBuilder::new().layer(DeltaLayer::new().trust_inner_etag(trust)).service(tower::service_fn(
+            move |_req: Request<Incoming>| {
+                let body = if fresh { Bytes::from(body.to_vec()) } else { body.clone() };
+                let tag = tag.clone();
+                async move { Ok::<_, Infallible>(respond(body, tag)) }
+            },
+        ))
     };
     // The delta servers first serve v1 (so they hold it as a base), then v2.
     let flip = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
-    let delta_server = |fresh: bool| {
+    let delta_server = |fresh: bool, trust: bool| {
         let f = flip.clone();
         let (a, b) = (v1.clone(), v2.clone());
-        ServiceBuilder::new().layer(DeltaLayer::new()).service(tower::service_fn(move |_req: Request<Incoming>| {
-            let body = if f.load(std::sync::atomic::Ordering::Relaxed) { b.clone() } else { a.clone() };
-            let body = if fresh { Bytes::from(body.to_vec()) } else { body };
-            async move { Ok::<_, Infallible>(Response::new(Full::new(body))) }
-        }))
+        let (tag_a, tag_b) = (etag(&a).expect("tag"), etag(&b).expect("tag"));
+        ServiceBuilder::new().layer(DeltaLayer::new().trust_inner_etag(trust)).service(tower::service_fn(
+            move |_req: Request<Incoming>| {
+                let second = f.load(std::sync::atomic::Ordering::Relaxed);
+                let (body, tag) = if second { (b.clone(), tag_b.clone()) } else { (a.clone(), tag_a.clone()) };
+                let body = if fresh { Bytes::from(body.to_vec()) } else { body };
+                async move { Ok::<_, Infallible>(respond(body, trust.then_some(tag))) }
+            },
+        ))
     };
 
     let bare = serve_bare(v2.clone(), false).await;
     let bare_fresh = serve_bare(v2.clone(), true).await;
-    let full = serve(layered(v2.clone(), false)).await;
-    let full_fresh = serve(layered(v2.clone(), true)).await;
-    let delta = serve(delta_server(false)).await;
-    let delta_fresh = serve(delta_server(true)).await;
+    let full = serve(layered(v2.clone(), false, false)).await;
+    let full_fresh = serve(layered(v2.clone(), true, false)).await;
+    let full_trusted = serve(layered(v2.clone(), true, true)).await;
+    let delta = serve(delta_server(false, false)).await;
+    let delta_fresh = serve(delta_server(true, false)).await;
+    let delta_trusted = serve(delta_server(true, true)).await;
     // One request by hand: returns (status, body length).
     let probe = |addr: SocketAddr, headers: &[String]| {
         tokio::task::spawn_blocking({
@@ -182,11 +203,13 @@ async fn main() {
     };
     probe(delta, &[]).await.expect("probe");
     probe(delta_fresh, &[]).await.expect("probe");
+    probe(delta_trusted, &[]).await.expect("probe");
     flip.store(true, std::sync::atomic::Ordering::Relaxed);
     let h = vec![String::from("A-IM: vcdiff"), format!("If-None-Match: {}", tag1.header_value())];
     let (status, delta_len) = probe(delta, &h).await.expect("probe");
     assert_eq!(status, 226, "the delta server must answer 226");
     assert_eq!(probe(delta_fresh, &h).await.expect("probe").0, 226);
+    assert_eq!(probe(delta_trusted, &h).await.expect("probe").0, 226);
     let same_size = serve_bare(v2.slice(..delta_len), false).await;
 
     let rows = [
@@ -194,8 +217,10 @@ async fn main() {
         ("DeltaLayer, 200, shared buffer", full, Vec::new()),
         ("bare hyper, full body, fresh buffer per request", bare_fresh, Vec::new()),
         ("DeltaLayer, 200, fresh buffer per request", full_fresh, Vec::new()),
+        ("DeltaLayer trusting the inner ETag, 200, fresh buffer", full_trusted, Vec::new()),
         ("DeltaLayer, cached 226, shared buffer", delta, h.clone()),
-        ("DeltaLayer, cached 226, fresh buffer per request", delta_fresh, h),
+        ("DeltaLayer, cached 226, fresh buffer per request", delta_fresh, h.clone()),
+        ("DeltaLayer trusting the inner ETag, cached 226, fresh buffer", delta_trusted, h),
         ("bare hyper, body the size of the 226", same_size, Vec::new()),
     ];
     println!(
@@ -223,8 +248,8 @@ async fn main() {
         };
         let (ratio, cpu_ratio) = match i {
             1 => against(0, "shared buffer"),
-            3 => against(2, "fresh buffer"),
-            4 | 5 => against(6, "same-size body"),
+            3 | 4 => against(2, "fresh buffer"),
+            5..=7 => against(8, "same-size body"),
             _ => (String::new(), String::new()),
         };
         println!("| {name} | {rps:.0} | {mbps:.1} | {ratio} | {cpu:.1} | {cpu_ratio} |");

@@ -567,6 +567,46 @@ async fn in_process_tower_use_with_collect() {
     assert_eq!(r.into_body().collect().await.unwrap().to_bytes(), "static body");
 }
 
+#[tokio::test]
+async fn trusted_inner_tags_keep_the_store_s_recency() {
+    // The inner service tags its versions itself ("v1".."v3") and the layer trusts them. The
+    // store keeps two instances per resource: serving v1 again after v2 makes it the newest,
+    // so v3 then evicts v2, not v1.
+    use tower::{Service, ServiceExt};
+    use tower_delta::store::{InstanceStore, MemoryStore, ResourceKey, StrongTag};
+    let store = MemoryStore::builder().max_instances_per_resource(2).build();
+    let layer = DeltaLayer::new().with_store(store.clone()).trust_inner_etag(true);
+    let mut svc = ServiceBuilder::new().layer(layer).service_fn(|req: Request<()>| async move {
+        let v: u32 = req.headers()["x-version"].to_str().unwrap().parse().unwrap();
+        let mut r = Response::new(Full::new(Bytes::from(model(v))));
+        r.headers_mut().insert("etag", format!("\"v{v}\"").parse().unwrap());
+        Ok::<_, Infallible>(r)
+    });
+    let mut fetch = async |v: u32, headers: &[(&str, &str)]| {
+        let mut req = Request::get("/m").header("x-version", v.to_string());
+        for (k, val) in headers {
+            req = req.header(*k, *val);
+        }
+        let r = svc.ready().await.unwrap().call(req.body(()).unwrap()).await.unwrap();
+        let status = r.status();
+        (status, r.into_body().collect().await.unwrap().to_bytes())
+    };
+    for v in [1, 2, 1, 3] {
+        assert_eq!(fetch(v, &[]).await.0, StatusCode::OK);
+    }
+    store.run_pending_tasks().await;
+    let held = |v: u32| {
+        let store = store.clone();
+        async move { store.get(&ResourceKey::new("/m"), &StrongTag::from_opaque(&format!("v{v}")).unwrap()).await }
+    };
+    assert!(held(2).await.is_none(), "v2 was the oldest");
+    assert_eq!(held(1).await.as_deref(), Some(&model(1)[..]));
+    assert_eq!(held(3).await.as_deref(), Some(&model(3)[..]));
+    let (status, delta) = fetch(3, &[("a-im", "vcdiff"), ("if-none-match", "\"v1\"")]).await;
+    assert_eq!(status.as_u16(), 226);
+    assert_eq!(xdelta3_apply(&model(1), &delta), model(3));
+}
+
 mod client {
     //! The client layer in front of hyper-util's pooled client, against the server above.
 

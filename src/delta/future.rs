@@ -143,9 +143,16 @@ where
         Some(_) => None,
         None => newest_if_same(&layer.store, &ctx.resource, &body).await,
     };
-    let already_held = unchanged.is_some();
+    let mut already_held = unchanged.is_some();
     let tag = match (trusted, unchanged) {
-        (Some(tag), _) | (None, Some(tag)) => tag,
+        (Some(tag), _) => {
+            // A trusted tag names these bytes. As for an untrusted one, the newest instance
+            // is not stored again (a lookup costs less than an insert on every request); an
+            // older one is, which makes it the newest.
+            already_held = layer.store.newest(&ctx.resource).await.is_some_and(|(newest, _)| newest == tag);
+            tag
+        }
+        (None, Some(tag)) => tag,
         (None, None) => StrongTag::of_off_thread(body.clone()).await,
     };
     if let Some(value) = tag.to_field() {
