@@ -324,7 +324,7 @@ fn compressed<B>(
     Response::from_parts(parts, body)
 }
 
-fn tag_of(hash: &DictionaryHash) -> StrongTag {
+pub(super) fn tag_of(hash: &DictionaryHash) -> StrongTag {
     use base64::Engine;
     let opaque = base64::engine::general_purpose::URL_SAFE_NO_PAD.encode(hash.as_bytes());
     // Base64url is always valid etagc.

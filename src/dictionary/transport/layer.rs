@@ -299,7 +299,7 @@ impl<D: DictionaryStore, C: DeltaCache, P> DictionaryLayer<D, C, P> {
         let (level, quality) = (self.config.prepared_dcz_level, self.config.prepared_dcb_quality);
         let work = move || {
             let hash = DictionaryHash::of(&dictionary);
-            let dict_tag = StrongTag::of(&dictionary);
+            let dict_tag = super::future::tag_of(&hash);
             let body_tag = StrongTag::of(&content);
             let dcz = super::future::encode(DictionaryCoding::Dcz, &dictionary, &hash, &content, level, quality);
             let dcb = super::future::encode(DictionaryCoding::Dcb, &dictionary, &hash, &content, level, quality);
