@@ -19,7 +19,9 @@ use tower_delta::dictionary::{
 };
 
 mod common;
-use common::dictionary_peers::{google_brotli_decode_dcb, zstd_cli_decode_dcz};
+use common::dictionary_peers::{
+    google_brotli_decode, google_brotli_decode_dcb, gzip_cli_decode, zstd_cli_decode, zstd_cli_decode_dcz,
+};
 use common::{Scratch, Wire, lcg_bytes, lod};
 
 async fn origin(req: Request<Incoming>) -> Result<Response<Full<Bytes>>, Infallible> {
@@ -441,4 +443,81 @@ async fn compressed_responses_are_private_and_tags_weak() {
     let w = raw(addr, &get("/lod/1", &["A-IM: vcdiff", &format!("If-None-Match: {}", first.header("etag").unwrap())]))
         .await;
     assert_eq!(w.status, 304);
+}
+
+#[tokio::test]
+async fn without_a_dictionary_plain_codings_by_q_value_decoded_by_their_own_tools() {
+    let addr = start(layer().plain_compression(true)).await;
+    let identity = raw(addr, &get("/lod/2", &[])).await;
+    assert_eq!(identity.header("content-encoding"), None, "no Accept-Encoding: identity");
+    let dir = Scratch::new("dict-wire-plain");
+    type Decoder = fn(&Scratch, &[u8]) -> Result<Vec<u8>, String>;
+    let cases: [(&str, &str, Decoder); 5] = [
+        (BROWSER, "br", google_brotli_decode),
+        ("Accept-Encoding: gzip, zstd", "zstd", zstd_cli_decode),
+        ("Accept-Encoding: gzip;q=1, br;q=0.5", "gzip", gzip_cli_decode),
+        ("Accept-Encoding: x-gzip", "gzip", gzip_cli_decode),
+        ("Accept-Encoding: zstd;q=0.9, br;q=0.8", "zstd", zstd_cli_decode),
+    ];
+    for (accept, coding, decode) in cases {
+        let w = raw(addr, &get("/lod/2", &[accept])).await;
+        assert_eq!(w.status, 200);
+        assert_eq!(w.header("content-encoding"), Some(coding), "{accept}");
+        assert_eq!(w.header("content-length"), Some(w.body.len().to_string().as_str()));
+        assert!(w.body.len() < identity.body.len() / 2, "{accept}: {} bytes", w.body.len());
+        assert_eq!(decode(&dir, &w.body).unwrap(), identity.body, "{accept}");
+        assert!(vary_has_both(&w), "{:?}", w.headers);
+        assert_eq!(w.header("accept-ranges"), None, "ranges would name identity bytes");
+        assert!(!w.all("cache-control").join(",").contains("private"), "plain codings stay shareable");
+    }
+    for accept in ["Accept-Encoding: *", "Accept-Encoding: br;q=0, gzip;q=0", "Accept-Encoding: deflate, identity"] {
+        let w = raw(addr, &get("/lod/2", &[accept])).await;
+        assert_eq!(w.header("content-encoding"), None, "{accept}");
+        assert_eq!(w.body, identity.body);
+    }
+    // A dictionary the client holds wins over a plain coding; one it does not hold leaves it.
+    let w = next_lod(addr, "/lod/2", &[BROWSER]).await;
+    assert_eq!(w.header("content-encoding"), Some("dcz"));
+    let unknown = available(b"not a dictionary anybody served");
+    let w = raw(addr, &get("/lod/2", &[&unknown, BROWSER])).await;
+    assert_eq!(w.header("content-encoding"), Some("br"));
+    // HEAD: the headers GET gets.
+    let got = raw(addr, &get("/lod/3", &[BROWSER])).await;
+    let head = raw(addr, &format!("HEAD /lod/3 HTTP/1.1\r\n{BROWSER}")).await;
+    assert!(head.body.is_empty());
+    for name in ["content-encoding", "content-length", "vary", "use-as-dictionary"] {
+        assert_eq!(head.header(name), got.header(name), "{name}");
+    }
+    // What is not eligible, or would not shrink, goes out as it was.
+    for path in ["/noise", "/gzipped", "/no-transform", "/partial"] {
+        let w = raw(addr, &get(path, &[BROWSER])).await;
+        assert_ne!(w.header("content-encoding"), Some("br"), "{path}");
+    }
+    // Off by default.
+    let addr = start(layer()).await;
+    assert_eq!(raw(addr, &get("/lod/2", &[BROWSER])).await.header("content-encoding"), None);
+}
+
+#[tokio::test]
+async fn plain_codings_keep_deltas_and_revalidation_working_over_the_delta_layer() {
+    let svc = ServiceBuilder::new()
+        .layer(layer().plain_compression(true))
+        // Every LOD a base for every other, as `serve` scopes them.
+        .layer(DeltaLayer::new().scope(|_: &http::request::Parts| tower_delta::store::ResourceKey::new("lods")))
+        .service(tower::service_fn(origin));
+    let addr = serve(svc, false).await;
+    let plain = raw(addr, &get("/lod/1", &[])).await;
+    let strong = plain.header("etag").unwrap().to_owned();
+    let w = raw(addr, &get("/lod/1", &[BROWSER])).await;
+    assert_eq!(w.header("content-encoding"), Some("br"));
+    assert_eq!(w.header("etag"), Some(format!("W/{strong}").as_str()), "a coding of the instance: weak");
+    let w = raw(addr, &get("/lod/1", &[BROWSER, &format!("If-None-Match: W/{strong}")])).await;
+    assert_eq!(w.status, 304);
+    assert!(vary_has_both(&w), "{:?}", w.headers);
+    // A delta is never content-coded on top: the client asked for what it can apply.
+    let w = raw(addr, &get("/lod/2", &[BROWSER, "A-IM: vcdiff", &format!("If-None-Match: {strong}")])).await;
+    assert_eq!(w.status, 226);
+    assert_eq!(w.header("content-encoding"), None);
+    let target = raw(addr, &get("/lod/2", &[])).await;
+    assert_eq!(common::xdelta3_apply(&plain.body, &w.body), target.body);
 }

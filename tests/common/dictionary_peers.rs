@@ -178,3 +178,21 @@ pub fn google_brotli_decode_dcb(dir: &Scratch, dictionary: &[u8], body: &[u8]) -
     }
     google_brotli(dir, &["decode"], dictionary, &body[36..])
 }
+
+/// Decodes a plain `br` body (no dictionary) with Google's brotli.
+pub fn google_brotli_decode(dir: &Scratch, body: &[u8]) -> Result<Vec<u8>, String> {
+    google_brotli(dir, &["decode"], &[], body)
+}
+
+/// Decodes a plain `zstd` body with the zstd CLI, refusing windows over 8 MiB (RFC 9659).
+pub fn zstd_cli_decode(dir: &Scratch, body: &[u8]) -> Result<Vec<u8>, String> {
+    let input = dir.file("plain.zst", body);
+    zstd(&["-d", "-M8MB"], &[&input])
+}
+
+/// Decodes a `gzip` body with the gzip CLI.
+pub fn gzip_cli_decode(dir: &Scratch, body: &[u8]) -> Result<Vec<u8>, String> {
+    let input = dir.file("plain.gz", body);
+    let out = Command::new("gzip").arg("-dc").arg(&input).output().expect("gzip is installed");
+    if out.status.success() { Ok(out.stdout) } else { Err(String::from_utf8_lossy(&out.stderr).into_owned()) }
+}

@@ -4,6 +4,7 @@
 use super::DictionaryCoding;
 use super::cors::FetchMetadata;
 use super::layer::DictionaryLayer;
+use super::plain::PlainCoding;
 use super::stats::Counters;
 use crate::delta::{BoxError, DeltaBody, Predicate};
 use crate::dictionary::{DictionaryHash, UseAsDictionary, encode_dcb, encode_dcz, parse_available_dictionary};
@@ -35,6 +36,9 @@ pub(crate) struct RequestContext {
     /// The dictionary the client named and the codings it accepts for it, best first. Empty
     /// codings or no valid hash: nothing to compress with.
     offer: Option<(DictionaryHash, Vec<DictionaryCoding>)>,
+    /// The codings without a dictionary the client rates best, in the preferred order; empty
+    /// when it names none or the layer does not compress without a dictionary.
+    plain: Vec<PlainCoding>,
     /// RFC 9842 §8: false when the request did not come from a secure context.
     secure: bool,
     fetch: FetchMetadata,
@@ -46,12 +50,20 @@ impl RequestContext {
         Counters::add(&layer.stats.0.requests, 1);
         let config = &layer.config;
         let get = parts.method == Method::GET || parts.method == Method::HEAD;
-        let offer = get.then(|| offer(&parts.headers, config.preference, config.limits)).flatten();
+        let accept = get.then(|| {
+            AcceptEncoding::parse(parts.headers.get_all(ACCEPT_ENCODING).iter().map(|v| v.as_bytes()), config.limits)
+        });
+        let offer = accept.as_ref().and_then(|ae| offer(&parts.headers, ae, config.preference));
+        let plain = match &accept {
+            Some(ae) if config.plain => PlainCoding::accepted(ae),
+            _ => Vec::new(),
+        };
         RequestContext {
             head: parts.method == Method::HEAD,
             get,
             path: parts.uri.path().to_owned(),
             offer,
+            plain,
             secure: config.secure.allows(parts),
             fetch: FetchMetadata::capture(&parts.headers),
             use_as: if get { config.rule.as_ref().and_then(|rule| rule(parts)) } else { None },
@@ -65,8 +77,8 @@ impl RequestContext {
 /// `Dictionary-ID` is never consulted: the hash alone says which bytes the client holds.
 fn offer(
     headers: &HeaderMap,
+    ae: &AcceptEncoding,
     preference: [DictionaryCoding; 2],
-    limits: crate::negotiate::ListLimits,
 ) -> Option<(DictionaryHash, Vec<DictionaryCoding>)> {
     let mut values = headers.get_all(&AVAILABLE_DICTIONARY).iter();
     let (Some(value), None) = (values.next(), values.next()) else {
@@ -74,7 +86,6 @@ fn offer(
         return None;
     };
     let hash = parse_available_dictionary(value.as_bytes()).ok()?;
-    let ae = AcceptEncoding::parse(headers.get_all(ACCEPT_ENCODING).iter().map(|v| v.as_bytes()), limits);
     let mut codings: Vec<_> = preference.into_iter().filter(|c| ae.explicitly_accepts(c.as_str())).collect();
     // Higher q first; the sort is stable, so equal q-values keep the configured preference.
     codings.sort_by_key(|c| std::cmp::Reverse(ae.quality(c.as_str())));
@@ -145,13 +156,14 @@ where
                     Counters::add(&stats.dictionary_misses, 1);
                 }
                 Some(dictionary) => {
-                    let body_tag = match body_tag {
+                    let tag = match body_tag.take() {
                         Some(t) => t,
                         None => StrongTag::of_off_thread(body.clone()).await,
                     };
-                    let encoded = encoded(&layer, codings, *hash, dict_tag, dictionary, body_tag, body.clone()).await;
+                    body_tag = Some(tag.clone());
+                    let encoded = encoded(&layer, codings, *hash, dict_tag, dictionary, tag, body.clone()).await;
                     if let Some((coding, encoded)) = encoded {
-                        return compressed(&ctx, &layer, parts, coding, encoded, body.len());
+                        return compressed(&ctx, &layer, parts, Coding::Dictionary(coding), encoded, body.len());
                     }
                     tracing::debug!(path = ctx.path, "dictionary: declined, not smaller");
                     Counters::add(&stats.declined, 1);
@@ -159,9 +171,34 @@ where
             }
         }
     }
+    if !ctx.plain.is_empty() {
+        let body_tag = match body_tag {
+            Some(t) => t,
+            None => StrongTag::of_off_thread(body.clone()).await,
+        };
+        if let Some((coding, encoded)) = plain_encoded(&layer, &ctx.plain, body_tag, body.clone()).await {
+            return compressed(&ctx, &layer, parts, Coding::Plain(coding), encoded, body.len());
+        }
+    }
     set_length(&mut parts.headers, body.len());
     let body = if ctx.head { DeltaBody::empty() } else { DeltaBody::full(body, trailers) };
     Response::from_parts(parts, body)
+}
+
+/// A coding the layer sends: with the client's dictionary, or without one.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Coding {
+    Dictionary(DictionaryCoding),
+    Plain(PlainCoding),
+}
+
+impl Coding {
+    fn as_str(self) -> &'static str {
+        match self {
+            Coding::Dictionary(c) => c.as_str(),
+            Coding::Plain(c) => c.as_str(),
+        }
+    }
 }
 
 /// Announces and keeps the response as a dictionary when the rule or the inner service says
@@ -247,11 +284,40 @@ async fn encoded<D, C: DeltaCache, P>(
     body_tag: StrongTag,
     body: Bytes,
 ) -> Option<(DictionaryCoding, Bytes)> {
-    let first = *codings.first()?;
-    let mut best: Option<(DictionaryCoding, Bytes)> = None;
+    let keys = codings.iter().map(|&c| (c, cache_key(c, dict_tag.clone(), body_tag.clone()))).collect();
+    let (level, quality) = (layer.config.dcz_level, layer.config.dcb_quality);
+    cached_or_computed(layer, keys, move |first| encode(first, &dictionary, &hash, &body, level, quality)).await
+}
+
+/// As [`encoded`], without a dictionary.
+async fn plain_encoded<D, C: DeltaCache, P>(
+    layer: &DictionaryLayer<D, C, P>,
+    codings: &[PlainCoding],
+    body_tag: StrongTag,
+    body: Bytes,
+) -> Option<(PlainCoding, Bytes)> {
+    let keys = codings.iter().map(|&c| (c, c.cache_key(body_tag.clone()))).collect();
+    let settings = layer.config.on_the_fly();
+    cached_or_computed(layer, keys, move |first: PlainCoding| first.encode(&body, settings)).await
+}
+
+/// The smallest body cached under `keys`, else (unless the first coding was found no smaller
+/// before) the first coding's body, computed by `compute` on the blocking pool, at most
+/// `max_concurrent_encodings` at a time, and cached.
+async fn cached_or_computed<K, D, C, P>(
+    layer: &DictionaryLayer<D, C, P>,
+    keys: Vec<(K, DeltaKey)>,
+    compute: impl FnOnce(K) -> Option<Bytes> + Send + 'static,
+) -> Option<(K, Bytes)>
+where
+    K: Copy + PartialEq + Send + 'static,
+    C: DeltaCache,
+{
+    let (first, first_key) = keys.first().cloned()?;
+    let mut best: Option<(K, Bytes)> = None;
     let mut declined = false;
-    for &coding in codings {
-        match layer.cache.get(&cache_key(coding, dict_tag.clone(), body_tag.clone())).await {
+    for (coding, key) in keys {
+        match layer.cache.get(&key).await {
             Some(Some(cached)) if best.as_ref().is_none_or(|(_, b)| cached.len() < b.len()) => {
                 best = Some((coding, cached));
             }
@@ -262,17 +328,15 @@ async fn encoded<D, C: DeltaCache, P>(
     if best.is_some() || declined {
         return best;
     }
-    let key = cache_key(first, dict_tag, body_tag);
-    let (level, quality) = (layer.config.dcz_level, layer.config.dcb_quality);
     let permits = layer.config.encoders.clone();
     let cache = layer.cache.clone();
     let computed = layer.stats.clone();
     let fill = async move {
         cache
-            .get_or_compute(key, async move {
+            .get_or_compute(first_key, async move {
                 let _permit = permits.acquire_owned().await.ok();
                 Counters::add(&computed.0.encodings_computed, 1);
-                let work = move || encode(first, &dictionary, &hash, &body, level, quality);
+                let work = move || compute(first);
                 match tokio::runtime::Handle::try_current() {
                     Ok(handle) => handle.spawn_blocking(work).await.ok().flatten(),
                     Err(_) => work(),
@@ -293,7 +357,7 @@ fn compressed<B>(
     ctx: &RequestContext,
     layer: &DictionaryLayer<impl Sized, impl Sized, impl Sized>,
     mut parts: http::response::Parts,
-    coding: DictionaryCoding,
+    coding: Coding,
     encoded: Bytes,
     identity_len: usize,
 ) -> Response<DeltaBody<B>> {
@@ -305,7 +369,14 @@ fn compressed<B>(
         sent = encoded.len(),
         "dictionary: compressed"
     );
-    Counters::add(if coding == DictionaryCoding::Dcz { &stats.dcz } else { &stats.dcb }, 1);
+    Counters::add(
+        match coding {
+            Coding::Dictionary(DictionaryCoding::Dcz) => &stats.dcz,
+            Coding::Dictionary(DictionaryCoding::Dcb) => &stats.dcb,
+            Coding::Plain(_) => &stats.plain,
+        },
+        1,
+    );
     Counters::add(&stats.bytes_saved, identity_len.saturating_sub(encoded.len()) as u64);
     let headers = &mut parts.headers;
     headers.remove(CONTENT_ENCODING);
@@ -313,11 +384,14 @@ fn compressed<B>(
     set_length(headers, encoded.len());
     // Ranges and digests describe the identity bytes, not these.
     headers.remove(ACCEPT_RANGES);
-    for name in ["content-digest", "content-md5", "digest"] {
+    for name in ["content-digest", "repr-digest", "content-md5", "digest"] {
         headers.remove(name);
     }
     weaken_etag(headers);
-    if layer.config.private {
+    // Only dictionary codings: a shared cache keying on `Accept-Encoding` alone would hand a
+    // body that needs a dictionary to a client without it. Plain codings are what every
+    // cache knows how to vary on.
+    if layer.config.private && matches!(coding, Coding::Dictionary(_)) {
         make_private(headers);
     }
     let body = if ctx.head { DeltaBody::empty() } else { DeltaBody::full(encoded, None) };
@@ -354,7 +428,11 @@ mod tests {
         let hash = DictionaryHash::of(b"d").to_header_value();
         let pref = [DictionaryCoding::Dcz, DictionaryCoding::Dcb];
         let limits = crate::negotiate::ListLimits::default();
-        let got = |pairs: &[(&str, &str)]| offer(&headers(pairs), pref, limits).map(|(_, c)| c);
+        let got = |pairs: &[(&str, &str)]| {
+            let h = headers(pairs);
+            let ae = AcceptEncoding::parse(h.get_all(ACCEPT_ENCODING).iter().map(|v| v.as_bytes()), limits);
+            offer(&h, &ae, pref).map(|(_, c)| c)
+        };
         use DictionaryCoding::{Dcb, Dcz};
         assert_eq!(got(&[("available-dictionary", &hash), ("accept-encoding", "br, dcb, dcz")]), Some(vec![Dcz, Dcb]));
         assert_eq!(got(&[("available-dictionary", &hash), ("accept-encoding", "dcb, dcz;q=0.5")]), Some(vec![Dcb]));

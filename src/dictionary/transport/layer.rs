@@ -1,5 +1,6 @@
 //! The layer: configuration shared by every service it wraps.
 
+use super::plain::{GZIP_LEVEL, PREPARED_GZIP_LEVEL, PlainCoding, Settings};
 use super::service::DictionaryCompression;
 use super::stats::DictionaryStats;
 use super::{DictionaryCoding, SecureContext};
@@ -33,10 +34,29 @@ pub(crate) struct Config {
     pub(crate) prepared_dcz_level: i32,
     pub(crate) prepared_dcb_quality: u32,
     pub(crate) private: bool,
+    /// Compress with `br`, `zstd` or `gzip` when no dictionary coding applies.
+    pub(crate) plain: bool,
     pub(crate) limits: ListLimits,
     pub(crate) rule: Option<Rule>,
     /// Permits for concurrent encodings.
     pub(crate) encoders: Arc<tokio::sync::Semaphore>,
+}
+
+impl Config {
+    /// The settings of codings without a dictionary computed while a client waits: the same
+    /// effort as the dictionary codings'.
+    pub(crate) fn on_the_fly(&self) -> Settings {
+        Settings { brotli_quality: self.dcb_quality, zstd_level: self.dcz_level, gzip_level: GZIP_LEVEL }
+    }
+
+    /// As [`Config::on_the_fly`], for [`DictionaryLayer::prepare_plain`].
+    fn prepared(&self) -> Settings {
+        Settings {
+            brotli_quality: self.prepared_dcb_quality,
+            zstd_level: self.prepared_dcz_level,
+            gzip_level: PREPARED_GZIP_LEVEL,
+        }
+    }
 }
 
 impl std::fmt::Debug for Config {
@@ -52,6 +72,7 @@ impl std::fmt::Debug for Config {
             .field("prepared_dcz_level", &self.prepared_dcz_level)
             .field("prepared_dcb_quality", &self.prepared_dcb_quality)
             .field("private", &self.private)
+            .field("plain", &self.plain)
             .field("rule", &self.rule.is_some())
             .finish_non_exhaustive()
     }
@@ -117,6 +138,7 @@ impl Default for DictionaryLayer {
                 prepared_dcz_level: PREPARED_DCZ_LEVEL,
                 prepared_dcb_quality: PREPARED_DCB_QUALITY,
                 private: true,
+                plain: false,
                 limits: ListLimits::default(),
                 rule: None,
                 encoders: Arc::new(tokio::sync::Semaphore::new(
@@ -244,6 +266,47 @@ impl<D, C, P> DictionaryLayer<D, C, P> {
         self
     }
 
+    /// Whether responses that get no dictionary coding are compressed without one (default
+    /// false): with `br`, `zstd` or `gzip`, whichever the client names in `Accept-Encoding`
+    /// with the highest q-value (`*` does not count; `x-gzip` is `gzip`). Between codings it
+    /// rates equally (browsers send no q-values) the smallest cached body is sent, else `br`,
+    /// then `zstd`, then `gzip` is computed, at [`dcb_quality`](Self::dcb_quality),
+    /// [`dcz_level`](Self::dcz_level) and gzip level 6, and cached by the body's SHA-256.
+    /// [`prepare_plain`](Self::prepare_plain) computes them ahead at the prepared settings.
+    ///
+    /// That is the first load of a resource, a client that holds no dictionary, and any
+    /// request outside the secure context: the ones a server would otherwise send
+    /// uncompressed, or leave to another compression layer, which would then also compress
+    /// what this one declined and cache nothing. The response gets what a dictionary-coded
+    /// one gets (a weak `ETag`, no `Accept-Ranges`, `Vary`), but not `Cache-Control: private`.
+    /// Responses already content-coded, and non-200 ones (a `226 IM Used` among them) pass
+    /// through as before.
+    ///
+    /// ```
+    /// use http::{Request, Response};
+    /// use http_body_util::{BodyExt, Full};
+    /// use tower::{ServiceBuilder, ServiceExt};
+    /// use tower_delta::dictionary::DictionaryLayer;
+    ///
+    /// # tokio::runtime::Runtime::new().unwrap().block_on(async {
+    /// let page = "<Coordinate point='0 0 0 1 0 0 0 1 0'/>".repeat(100);
+    /// let svc = ServiceBuilder::new().layer(DictionaryLayer::new().plain_compression(true)).service_fn(
+    ///     move |_req: Request<()>| {
+    ///         let page = page.clone();
+    ///         async move { Ok::<_, std::convert::Infallible>(Response::new(Full::from(page))) }
+    ///     },
+    /// );
+    /// let req = Request::get("/scene.x3d").header("accept-encoding", "gzip, br").body(()).unwrap();
+    /// let res = svc.oneshot(req).await.unwrap();
+    /// assert_eq!(res.headers()["content-encoding"], "br");
+    /// assert!(res.into_body().collect().await.unwrap().to_bytes().len() < 100);
+    /// # });
+    /// ```
+    pub fn plain_compression(mut self, on: bool) -> Self {
+        self.config_mut().plain = on;
+        self
+    }
+
     /// How many bodies may be compressed at once (default: the number of CPUs).
     pub fn max_concurrent_encodings(mut self, n: usize) -> Self {
         self.config_mut().encoders = Arc::new(tokio::sync::Semaphore::new(n.max(1)));
@@ -315,25 +378,77 @@ impl<D: DictionaryStore, C: DeltaCache, P> DictionaryLayer<D, C, P> {
         if self.store.get(&dict_tag).await.is_none() {
             self.store.insert(dict_tag.clone(), dictionary).await;
         }
-        let sizes = PreparedSizes { dcz: dcz.as_ref().map(Bytes::len), dcb: dcb.as_ref().map(Bytes::len) };
+        let sizes = PreparedSizes {
+            dcz: dcz.as_ref().map(Bytes::len),
+            dcb: dcb.as_ref().map(Bytes::len),
+            ..PreparedSizes::default()
+        };
         for (coding, body) in [(DictionaryCoding::Dcz, dcz), (DictionaryCoding::Dcb, dcb)] {
-            let key = super::future::cache_key(coding, dict_tag.clone(), body_tag.clone());
-            let better = match (self.cache.get(&key).await, &body) {
-                (Some(Some(cached)), Some(new)) => new.len() < cached.len(),
-                (Some(Some(_)), None) => false,
-                _ => true,
-            };
-            if better {
-                self.cache.insert(key, body).await;
-            }
+            self.keep_smaller(super::future::cache_key(coding, dict_tag.clone(), body_tag.clone()), body).await;
         }
         super::stats::Counters::add(&self.stats.0.prepared, 1);
         sizes
     }
+
+    /// Compresses `content` without a dictionary, with `br`, `zstd` and `gzip` at the
+    /// prepared settings (brotli [`prepared_dcb_quality`](Self::prepared_dcb_quality), zstd
+    /// [`prepared_dcz_level`](Self::prepared_dcz_level), gzip 9), for
+    /// [`plain_compression`](Self::plain_compression): what a client's first load of a
+    /// popular resource gets. Like [`prepare`](Self::prepare), a prepared body replaces an
+    /// on-the-fly one when smaller, and runs on blocking threads within
+    /// [`max_concurrent_encodings`](Self::max_concurrent_encodings).
+    ///
+    /// ```
+    /// use bytes::Bytes;
+    /// use tower_delta::dictionary::DictionaryLayer;
+    ///
+    /// # tokio::runtime::Runtime::new().unwrap().block_on(async {
+    /// let layer = DictionaryLayer::new().plain_compression(true);
+    /// let sizes = layer.prepare_plain(Bytes::from("<Shape/>".repeat(1000))).await;
+    /// assert!(sizes.br.is_some_and(|n| n < 100) && sizes.gzip.is_some());
+    /// # });
+    /// ```
+    pub async fn prepare_plain(&self, content: Bytes) -> PreparedSizes {
+        let _permit = self.config.encoders.clone().acquire_owned().await.ok();
+        let settings = self.config.prepared();
+        let work = move || {
+            let tag = StrongTag::of(&content);
+            let bodies = PlainCoding::ALL.map(|c| (c, c.encode(&content, settings)));
+            (tag, bodies)
+        };
+        let (tag, bodies) = match tokio::runtime::Handle::try_current() {
+            Ok(handle) => match handle.spawn_blocking(work).await {
+                Ok(done) => done,
+                Err(_) => return PreparedSizes::default(),
+            },
+            Err(_) => work(),
+        };
+        let size = |i: usize| bodies[i].1.as_ref().map(Bytes::len);
+        let sizes = PreparedSizes { br: size(0), zstd: size(1), gzip: size(2), ..PreparedSizes::default() };
+        for (coding, body) in bodies {
+            self.keep_smaller(coding.cache_key(tag.clone()), body).await;
+        }
+        super::stats::Counters::add(&self.stats.0.prepared, 1);
+        sizes
+    }
+
+    /// Caches `body` under `key` unless a smaller body is cached there already. `None` (no
+    /// smaller than the content) is kept only where nothing is.
+    async fn keep_smaller(&self, key: crate::store::DeltaKey, body: Option<Bytes>) {
+        let better = match (self.cache.get(&key).await, &body) {
+            (Some(Some(cached)), Some(new)) => new.len() < cached.len(),
+            (Some(Some(_)), None) => false,
+            _ => true,
+        };
+        if better {
+            self.cache.insert(key, body).await;
+        }
+    }
 }
 
-/// What [`DictionaryLayer::prepare`] computed: each coding's body size, `None` where it was no
-/// smaller than the content (the response then goes out uncompressed, as on the fly).
+/// What [`DictionaryLayer::prepare`] or [`DictionaryLayer::prepare_plain`] computed: each
+/// coding's body size, `None` where it was no smaller than the content (the response then goes
+/// out uncompressed, as on the fly) or the preparation did not compute it.
 ///
 /// ```
 /// let sizes = tower_delta::dictionary::PreparedSizes::default();
@@ -346,6 +461,12 @@ pub struct PreparedSizes {
     pub dcz: Option<usize>,
     /// Bytes of the `dcb` body.
     pub dcb: Option<usize>,
+    /// Bytes of the `br` body (no dictionary).
+    pub br: Option<usize>,
+    /// Bytes of the `zstd` body (no dictionary).
+    pub zstd: Option<usize>,
+    /// Bytes of the `gzip` body.
+    pub gzip: Option<usize>,
 }
 
 impl<Inner, D: Clone, C: Clone, P: Clone> tower_layer::Layer<Inner> for DictionaryLayer<D, C, P> {
@@ -402,6 +523,54 @@ mod tests {
             assert_eq!(sizes.dcb, Some(prepared.len()));
             assert_eq!(fetch().await, prepared);
             assert_eq!(layer.stats().snapshot().prepared, 1);
+        });
+    }
+
+    #[test]
+    fn a_prepared_first_load_replaces_the_on_the_fly_one_and_the_smallest_cached_wins() {
+        tokio::runtime::Runtime::new().unwrap().block_on(async {
+            // Numbers from a pseudo-random walk: periodic text such as `text`'s is one where
+            // brotli's quality 11 does worse than 9 (Google's brotli agrees).
+            let mut x = 12345u64;
+            let v: Bytes = (0..20_000)
+                .map(|_| {
+                    x = x.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+                    format!("{} {} -1 ", (x >> 40) % 5000, (x >> 20) % 5000)
+                })
+                .collect::<String>()
+                .into();
+            let layer = DictionaryLayer::new().plain_compression(true).dcb_quality(2).dcz_level(1);
+            let body = v.clone();
+            let mut svc = ServiceBuilder::new().layer(layer.clone()).service_fn(move |_req: Request<()>| {
+                let body = body.clone();
+                async move { Ok::<_, std::convert::Infallible>(Response::new(Full::new(body))) }
+            });
+            let mut fetch = async |accept: &str| {
+                let req = Request::get("/v").header("accept-encoding", accept).body(()).unwrap();
+                let res = svc.ready().await.unwrap().call(req).await.unwrap();
+                let coding = res.headers()["content-encoding"].to_str().unwrap().to_owned();
+                (coding, res.into_body().collect().await.unwrap().to_bytes())
+            };
+            let decode_br = |b: &[u8]| {
+                let mut out = Vec::new();
+                brotli::BrotliDecompress(&mut &b[..], &mut out).unwrap();
+                out
+            };
+            let (coding, on_the_fly) = fetch("gzip, br").await;
+            assert_eq!(coding, "br", "br first among equals when nothing is cached");
+            assert_eq!(decode_br(&on_the_fly), v);
+            let sizes = layer.prepare_plain(v.clone()).await;
+            let (br, zstd) = (sizes.br.unwrap(), sizes.zstd.unwrap());
+            assert!(br < on_the_fly.len(), "quality 11 beats quality 2: {br} vs {}", on_the_fly.len());
+            let (coding, prepared) = fetch("gzip, br").await;
+            assert_eq!((coding.as_str(), prepared.len()), ("br", br));
+            assert_eq!(decode_br(&prepared), v);
+            // Among codings rated alike, the smallest prepared body; a better-rated one wins.
+            let (coding, got) = fetch("zstd, gzip").await;
+            assert_eq!((coding.as_str(), got.len()), ("zstd", zstd.min(sizes.gzip.unwrap())));
+            let (coding, got) = fetch("gzip, br;q=0.5").await;
+            assert_eq!((coding.as_str(), got.len()), ("gzip", sizes.gzip.unwrap()));
+            assert_eq!(layer.stats().snapshot().plain, 4);
         });
     }
 }

@@ -39,6 +39,7 @@
 mod cors;
 mod future;
 mod layer;
+mod plain;
 mod secure;
 mod service;
 mod stats;

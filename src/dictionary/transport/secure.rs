@@ -36,6 +36,10 @@ pub enum SecureContext {
     TlsOrLoopback,
     /// Every request: the server sits behind a TLS terminator that accepts nothing else.
     Always,
+    /// No request: dictionaries are neither used nor, with no
+    /// [`use_as_dictionary`](super::DictionaryLayer::use_as_dictionary) rule, announced. For a
+    /// layer kept only for [`plain_compression`](super::DictionaryLayer::plain_compression).
+    Never,
 }
 
 impl SecureContext {
@@ -44,6 +48,7 @@ impl SecureContext {
             || parts.uri.scheme() == Some(&http::uri::Scheme::HTTPS);
         match self {
             SecureContext::Always => true,
+            SecureContext::Never => false,
             SecureContext::Tls => tls,
             SecureContext::TlsOrLoopback => tls || host(parts).is_some_and(is_loopback),
         }

@@ -10,6 +10,7 @@ pub(crate) struct Counters {
     pub(crate) registered: AtomicU64,
     pub(crate) dcz: AtomicU64,
     pub(crate) dcb: AtomicU64,
+    pub(crate) plain: AtomicU64,
     pub(crate) dictionary_misses: AtomicU64,
     pub(crate) refused: AtomicU64,
     pub(crate) declined: AtomicU64,
@@ -49,6 +50,9 @@ pub struct DictionarySnapshot {
     pub dcz: u64,
     /// Responses sent `dcb`.
     pub dcb: u64,
+    /// Responses compressed without a dictionary (`br`, `zstd` or `gzip`), with
+    /// [`plain_compression`](super::DictionaryLayer::plain_compression) on.
+    pub plain: u64,
     /// Requests naming a dictionary the store does not hold.
     pub dictionary_misses: u64,
     /// Requests offering a dictionary that the secure-context or CORS rules refused.
@@ -74,6 +78,7 @@ impl DictionaryStats {
             registered: get(&c.registered),
             dcz: get(&c.dcz),
             dcb: get(&c.dcb),
+            plain: get(&c.plain),
             dictionary_misses: get(&c.dictionary_misses),
             refused: get(&c.refused),
             declined: get(&c.declined),
