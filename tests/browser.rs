@@ -179,13 +179,14 @@ fn chromium_gets_the_next_lod_dictionary_compressed_and_decodes_it() {
 }
 
 #[test]
-fn with_dictionary_transport_disabled_chromium_gets_identity_bytes() {
-    // The negative control: the same page, with the browser feature off.
+fn with_dictionary_transport_disabled_chromium_gets_plain_brotli() {
+    // The negative control: the same page, with the browser feature off. It gets what every
+    // browser gets without a dictionary (`--compress on`): brotli of the LOD alone.
     let server = start(&[]);
     let flags = ["--disable-features=CompressionDictionaryTransport".to_owned()];
     let report = run_chromium(&format!("{}/models", server.base), &script(FROM, TO), &flags);
     let result = &report["result"];
-    assert!(result["encoding"].is_null(), "{result}");
+    assert_eq!(result["encoding"].as_str(), Some("br"), "{result}");
     assert_eq!(result["tries"].as_u64(), Some(30));
     assert_eq!(result["sha256"].as_str().unwrap(), sha256_hex(&identity(&server.base, TO)));
     assert!(sent_headers(&report, TO).get("available-dictionary").is_none());

@@ -8,7 +8,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 
 mod common;
-use common::dictionary_peers::{google_brotli_decode_dcb, zstd_cli_decode_dcz};
+use common::dictionary_peers::{google_brotli_decode, google_brotli_decode_dcb, zstd_cli_decode_dcz};
 use common::sdch_peer::xdelta3_sdch;
 use common::{Scratch, Wire, xdelta3_apply};
 use tower_delta::dictionary::sdch::SdchDictionary;
@@ -203,15 +203,32 @@ fn prepared_pairs_are_sent_as_the_smaller_of_brotli_11_and_zstd_19() {
     let (tx, rx) = std::sync::mpsc::channel();
     std::thread::spawn(move || {
         for line in log.lines().map_while(Result::ok) {
-            if line.contains("dictionary pairs prepared") {
+            if line.contains("compressions prepared") {
                 let _ = tx.send(line);
             }
         }
     });
     let line = rx.recv_timeout(std::time::Duration::from_secs(120)).expect("preparation logged");
-    assert!(line.contains("pairs=15"), "{line}");
+    assert!(line.contains("pairs=15") && line.contains("first_loads=6"), "{line}");
 
     let dir = Scratch::new("serve-prepared");
+    // A first load, as a browser without the dictionary asks: brotli at quality 11, prepared,
+    // which Google's brotli decodes; smaller than its own quality 5 (what on the fly sends).
+    let identity = get(&server, "/models/suzanne/lod/lod030", &[]).body;
+    let first = get(&server, "/models/suzanne/lod/lod030", &["Accept-Encoding: gzip, deflate, br, zstd"]);
+    assert_eq!(first.header("content-encoding"), Some("br"));
+    assert!(first.header("etag").is_some_and(|t| t.starts_with("W/\"")), "{:?}", first.headers);
+    assert_eq!(google_brotli_decode(&dir, &first.body).unwrap(), identity);
+    let q5 = Command::new("python3")
+        .args(["-c", "import brotli, sys; print(len(brotli.compress(open(sys.argv[1], 'rb').read(), quality=5)))"])
+        .arg(dir.file("first-load", &identity))
+        .output()
+        .unwrap();
+    let q5: usize = String::from_utf8_lossy(&q5.stdout).trim().parse().expect("python brotli");
+    assert!(first.body.len() < q5, "{} vs {q5}", first.body.len());
+    let gz = get(&server, "/models/suzanne/lod/lod030", &["Accept-Encoding: gzip"]);
+    assert_eq!(gz.header("content-encoding"), Some("gzip"));
+    assert_eq!(gunzip(&gz.body), identity);
     // Two steps apart: `all` prepares more than the adjacent pairs.
     let low = get_from(&server, "localhost", "/models/suzanne/lod/lod040", &[]).body;
     let high = get_from(&server, "localhost", "/models/suzanne/lod/lod070", &[]).body;
@@ -255,7 +272,10 @@ fn with_an_sdch_domain_each_model_has_its_own_dictionary_and_a_trained_one() {
     // A client that accepts sdch but has no dictionary is told where the model's is.
     let first = get_from(&server, host, "/models/suzanne/lod/lod070", &[asks]);
     assert_eq!(first.header("get-dictionary"), Some("/models/suzanne/dictionary.sdch"));
-    assert_eq!(first.header("content-encoding"), None);
+    // Meanwhile it gets the gzip it also accepts (`--compress on`).
+    assert_eq!(first.header("content-encoding"), Some("gzip"));
+    let identity = get_from(&server, host, "/models/suzanne/lod/lod070", &[]).body;
+    assert_eq!(gunzip(&first.body), identity);
     let file = get_from(&server, host, "/models/suzanne/dictionary.sdch", &[]);
     assert_eq!(file.header("content-type"), Some("application/x-sdch-dictionary"));
     let own = SdchDictionary::parse(file.body.clone()).unwrap();
@@ -268,12 +288,12 @@ fn with_an_sdch_domain_each_model_has_its_own_dictionary_and_a_trained_one() {
         let avail = format!("Avail-Dictionary: {}", dict.client_id());
         let w = get_from(&server, host, "/models/suzanne/lod/lod070", &[asks, &avail]);
         assert_eq!(w.header("content-encoding"), Some("sdch, gzip"));
-        assert_eq!(xdelta3_sdch(dict, &gunzip(&w.body)), first.body);
+        assert_eq!(xdelta3_sdch(dict, &gunzip(&w.body)), identity);
     }
     // Out of the dictionary's scope (another model): declined, and said so.
     let avail = format!("Avail-Dictionary: {}", own.client_id());
     let w = get_from(&server, host, "/models/bunny/lod/lod030", &[asks, &avail]);
-    assert_eq!(w.header("content-encoding"), None);
+    assert_eq!(w.header("content-encoding"), Some("gzip"), "not sdch");
     assert_eq!(w.header("x-sdch-encode"), Some("0"));
 }
 

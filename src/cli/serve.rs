@@ -21,7 +21,7 @@ use clap::Args;
 use http::{HeaderValue, StatusCode, header};
 use tower_delta::delta::DeltaLayer;
 use tower_delta::dictionary::sdch::{SdchDictionary, SdchLayer};
-use tower_delta::dictionary::{DictionaryLayer, UseAsDictionary, train_dictionary};
+use tower_delta::dictionary::{DictionaryLayer, SecureContext, UseAsDictionary, train_dictionary};
 use tower_delta::lod::generate;
 use tower_delta::lod::model::{LoadOptions, Lod, Model, ModelKind};
 use tower_delta::store::{
@@ -43,7 +43,34 @@ pub(crate) enum Prepare {
     Off,
 }
 
+/// One compression done ahead of requests, by LOD index in quality order.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Job {
+    /// The LOD without a dictionary (`br`, `zstd`, `gzip`): a first load.
+    Plain(usize),
+    /// (dictionary, content): a step up with RFC 9842.
+    Pair(usize, usize),
+}
+
 impl Prepare {
+    /// What to compress ahead for `n` LODs: the lowest LOD's first load (what every client
+    /// fetches first), then the pairs, then the other LODs' first loads (a client starting
+    /// higher up). `pairs`: with dictionary transport; `plain`: with `--compress on`.
+    fn jobs(self, n: usize, pairs: bool, plain: bool) -> Vec<Job> {
+        if self == Prepare::Off {
+            return Vec::new();
+        }
+        let firsts = if plain { 0..n } else { 0..0 };
+        let steps = if pairs { self.pairs(n) } else { Vec::new() };
+        firsts
+            .clone()
+            .take(1)
+            .map(Job::Plain)
+            .chain(steps.into_iter().map(|(a, b)| Job::Pair(a, b)))
+            .chain(firsts.skip(1).map(Job::Plain))
+            .collect()
+    }
+
     /// The (dictionary, content) index pairs of `n` LODs ordered by quality, nearest steps
     /// first: those are the ones clients take most.
     fn pairs(self, n: usize) -> Vec<(usize, usize)> {
@@ -54,6 +81,15 @@ impl Prepare {
         };
         (1..=gaps).flat_map(|gap| (0..n - gap).map(move |i| (i, i + gap))).collect()
     }
+}
+
+/// `serve --compress`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub(crate) enum Compress {
+    /// `br`, `zstd` or `gzip` for what gets no delta and no dictionary.
+    On,
+    /// Only deltas and dictionary codings; everything else identity.
+    Off,
 }
 
 #[derive(Debug, Args)]
@@ -102,12 +138,22 @@ pub(crate) struct ServeArgs {
     dcb_quality: u32,
     /// Which pairs of listed LODs are compressed ahead of requests, in the background from
     /// start-up (and when a model is authored), at `--prepare-dcz-level` and
-    /// `--prepare-dcb-quality`, one pair at a time on one core: `adjacent` (each LOD against
+    /// `--prepare-dcb-quality`, one at a time on one core: `adjacent` (each LOD against
     /// the next lower one: a client walking up), `all` (against every lower one) or `off`.
-    /// Prepared pairs get bodies up to a third smaller than the on-the-fly settings give; a
-    /// request that comes first is compressed on the fly.
+    /// With `--compress on`, every listed LOD's first load (`br`, `zstd`, `gzip` without a
+    /// dictionary) is prepared too, the lowest LOD's before any pair. Prepared bodies are up
+    /// to a third smaller than the on-the-fly settings give; a request that comes first is
+    /// compressed on the fly.
     #[arg(long, env = "TOWER_DELTA_PREPARE", value_enum, default_value_t = Prepare::Adjacent)]
     prepare: Prepare,
+    /// Whether responses that get no delta and no dictionary coding (a first load, a client
+    /// without RFC 9842, /models, the MPDs) are compressed with `br`, `zstd` or `gzip`,
+    /// whichever the client accepts (highest q-value; equal ones: the smallest prepared body,
+    /// else `br`), at `--dcb-quality` / `--dcz-level` on the fly and the prepared settings
+    /// ahead: `on` or `off`. Deltas (`226`) are never content-coded: clients that want them
+    /// compressed ask for `A-IM: vcdiff, gzip`.
+    #[arg(long, env = "TOWER_DELTA_COMPRESS", value_enum, default_value_t = Compress::On)]
+    compress: Compress,
     /// zstd level of prepared `dcz` bodies (1–22).
     #[arg(long, default_value_t = tower_delta::dictionary::PREPARED_DCZ_LEVEL, value_parser = clap::value_parser!(i32).range(1..=22))]
     prepare_dcz_level: i32,
@@ -191,8 +237,12 @@ pub(crate) struct Catalog {
     store: MemoryStore,
     dictionaries: MemoryDictionaryStore,
     prepare: Prepare,
-    /// Where pairs to prepare go: (dictionary, content). `None` without dictionary transport.
-    preparer: Option<tokio::sync::mpsc::UnboundedSender<(Bytes, Bytes)>>,
+    /// Whether pairs (dictionary transport) and first loads (`--compress on`) are prepared.
+    prepare_pairs: bool,
+    prepare_plain: bool,
+    /// Where compressions to prepare go. `None` without the dictionary layer or with
+    /// `--prepare off`.
+    preparer: Option<tokio::sync::mpsc::UnboundedSender<Prepared>>,
 }
 
 impl Catalog {
@@ -233,8 +283,11 @@ impl Catalog {
             self.dictionaries.insert(tag, s.body.clone()).await;
         }
         if let Some(preparer) = &self.preparer {
-            for (from, to) in self.prepare.pairs(served.len()) {
-                let _ = preparer.send((served[from].body.clone(), served[to].body.clone()));
+            for job in self.prepare.jobs(served.len(), self.prepare_pairs, self.prepare_plain) {
+                let _ = preparer.send(match job {
+                    Job::Plain(i) => Prepared::Plain(served[i].body.clone()),
+                    Job::Pair(from, to) => Prepared::Pair(served[from].body.clone(), served[to].body.clone()),
+                });
             }
         }
         let scene = Bytes::from(scene_stub(&model));
@@ -257,23 +310,40 @@ fn model_scope(id: &str) -> String {
     format!("/models/{id}/lod")
 }
 
-/// Compresses queued pairs one at a time, so that preparation takes one core at most and
+/// A compression queued for the preparer: what [`Job`] names, with the bytes.
+enum Prepared {
+    Plain(Bytes),
+    Pair(Bytes, Bytes),
+}
+
+/// Compresses what is queued one at a time, so that preparation takes one core at most and
 /// requests keep the rest; logs when the queue runs dry.
-fn spawn_preparer(layer: DictionaryLayer) -> tokio::sync::mpsc::UnboundedSender<(Bytes, Bytes)> {
-    let (tx, mut rx) = tokio::sync::mpsc::unbounded_channel::<(Bytes, Bytes)>();
+fn spawn_preparer(layer: DictionaryLayer) -> tokio::sync::mpsc::UnboundedSender<Prepared> {
+    let (tx, mut rx) = tokio::sync::mpsc::unbounded_channel::<Prepared>();
     tokio::spawn(async move {
-        let (mut pairs, mut started) = (0u64, Instant::now());
-        while let Some((dictionary, content)) = rx.recv().await {
-            if pairs == 0 {
+        let (mut pairs, mut firsts, mut started) = (0u64, 0u64, Instant::now());
+        while let Some(job) = rx.recv().await {
+            if pairs + firsts == 0 {
                 started = Instant::now();
             }
-            let (from, to) = (dictionary.len(), content.len());
-            let sizes = layer.prepare(dictionary, content).await;
-            tracing::debug!(from, to, dcz = sizes.dcz, dcb = sizes.dcb, "dictionary pair prepared");
-            pairs += 1;
+            match job {
+                Prepared::Pair(dictionary, content) => {
+                    let (from, to) = (dictionary.len(), content.len());
+                    let sizes = layer.prepare(dictionary, content).await;
+                    tracing::debug!(from, to, dcz = sizes.dcz, dcb = sizes.dcb, "dictionary pair prepared");
+                    pairs += 1;
+                }
+                Prepared::Plain(content) => {
+                    let bytes = content.len();
+                    let sizes = layer.prepare_plain(content).await;
+                    tracing::debug!(bytes, br = sizes.br, zstd = sizes.zstd, gzip = sizes.gzip, "first load prepared");
+                    firsts += 1;
+                }
+            }
             if rx.is_empty() {
-                tracing::info!(pairs, elapsed_ms = started.elapsed().as_millis() as u64, "dictionary pairs prepared");
-                pairs = 0;
+                let elapsed_ms = started.elapsed().as_millis() as u64;
+                tracing::info!(pairs, first_loads = firsts, elapsed_ms, "compressions prepared");
+                (pairs, firsts) = (0, 0);
             }
         }
     });
@@ -305,21 +375,27 @@ async fn serve(args: ServeArgs) -> Result<(), String> {
     let store =
         MemoryStore::builder().max_bytes(args.store_bytes).max_instances_per_resource(64).no_time_to_live().build();
     let dictionaries = MemoryDictionaryStore::new(args.dictionary_bytes);
-    let dictionary_layer = args.dictionaries.secure_context().map(|secure| {
-        DictionaryLayer::new()
+    let compress = args.compress == Compress::On;
+    let secure = args.dictionaries.secure_context();
+    let dictionary_layer = (secure.is_some() || compress).then(|| {
+        let layer = DictionaryLayer::new()
             .with_dictionary_store(dictionaries.clone())
             .with_encoded_cache(MemoryDeltaCache::new(args.delta_cache_bytes))
-            .secure_context(secure)
             .max_body(args.max_body)
             .max_dictionary(args.max_body)
             .dcz_level(args.dcz_level)
             .dcb_quality(args.dcb_quality)
             .prepared_dcz_level(args.prepare_dcz_level)
             .prepared_dcb_quality(args.prepare_dcb_quality)
-            .use_as_dictionary(|parts: &http::request::Parts| {
+            .plain_compression(compress);
+        match secure {
+            Some(secure) => layer.secure_context(secure).use_as_dictionary(|parts: &http::request::Parts| {
                 // Any LOD of a model, listed or cut, is a dictionary for every other.
                 lod_model(parts.uri.path()).map(|id| UseAsDictionary::new(dictionary_pattern(id)))
-            })
+            }),
+            // Kept for compression without a dictionary only: nothing announced, nothing used.
+            None => layer.secure_context(SecureContext::Never),
+        }
     });
     let preparer = match (&dictionary_layer, args.prepare) {
         (Some(layer), prepare) if prepare != Prepare::Off => Some(spawn_preparer(layer.clone())),
@@ -330,6 +406,8 @@ async fn serve(args: ServeArgs) -> Result<(), String> {
         store: store.clone(),
         dictionaries: dictionaries.clone(),
         prepare: args.prepare,
+        prepare_pairs: secure.is_some(),
+        prepare_plain: compress,
         preparer,
     });
     for model in models {
@@ -362,13 +440,15 @@ async fn serve(args: ServeArgs) -> Result<(), String> {
         .route("/models/{id}/lod/{representation}", get(lod))
         .with_state(catalog)
         .layer(delta);
-    // Outside the delta layer: 226 answers pass through it, and it compresses the 200s.
-    let app = match dictionary_layer {
-        Some(layer) => app.layer(layer),
-        None => app,
-    };
+    // Content codings outside the delta layer: 226 answers pass through them, and they
+    // compress the 200s. SDCH inside RFC 9842's layer: that one falls back to br/zstd/gzip,
+    // which an SDCH client accepts too, so it must see what SDCH did first.
     let app = match &args.sdch_domain {
         Some(domain) => app.layer(sdch_layer(domain, &catalog_for_sdch, args.sdch_bytes, args.max_body).await?),
+        None => app,
+    };
+    let app = match dictionary_layer {
+        Some(layer) => app.layer(layer),
         None => app,
     };
     // The browser side in front; the rest (layers, their fallback included) untouched behind.
@@ -714,6 +794,16 @@ mod tests {
         assert_eq!(Prepare::Adjacent.pairs(4), [(0, 1), (1, 2), (2, 3)]);
         assert_eq!(Prepare::All.pairs(4), [(0, 1), (1, 2), (2, 3), (0, 2), (1, 3), (0, 3)]);
         assert_eq!(Prepare::Off.pairs(4), []);
+        use super::Job::{Pair, Plain};
+        assert_eq!(
+            Prepare::Adjacent.jobs(3, true, true),
+            [Plain(0), Pair(0, 1), Pair(1, 2), Plain(1), Plain(2)],
+            "the lowest LOD's first load leads"
+        );
+        assert_eq!(Prepare::Adjacent.jobs(3, false, true), [Plain(0), Plain(1), Plain(2)]);
+        assert_eq!(Prepare::Adjacent.jobs(3, true, false), [Pair(0, 1), Pair(1, 2)]);
+        assert_eq!(Prepare::Off.jobs(3, true, true), []);
+        assert_eq!(Prepare::All.jobs(0, true, true), []);
         for prepare in [Prepare::All, Prepare::Adjacent] {
             assert_eq!(prepare.pairs(1), []);
             assert_eq!(prepare.pairs(0), []);
