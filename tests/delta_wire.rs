@@ -696,4 +696,26 @@ mod client {
         let second = client.ready().await.unwrap().call(req()).await;
         assert!(matches!(second, Err(DeltaClientError::Integrity)), "{second:?}");
     }
+
+    #[tokio::test]
+    async fn only_a_get_s_200_is_kept_as_an_instance() {
+        // HEAD gets an empty body under the real tag; kept, it would answer the next 304 with
+        // nothing. Then a GET, a HEAD, and a GET again: the last must still carry the body.
+        let s = start(DeltaLayer::new()).await;
+        let layer = DeltaClientLayer::new();
+        let stats = layer.stats();
+        let mut client = ServiceBuilder::new().layer(layer).service(http_client());
+        let url = format!("http://{}/m", s.addr);
+        s.set("/m", &model(1));
+        assert_eq!(fetch(&mut client, &url).await, (200, model(1)));
+        let head = Request::head(&url).body(Full::new(Bytes::new())).unwrap();
+        let r = client.ready().await.unwrap().call(head).await.unwrap();
+        assert_eq!(r.status(), 200);
+        assert!(r.into_body().collect().await.unwrap().to_bytes().is_empty());
+        assert_eq!(fetch(&mut client, &url).await, (200, model(1)), "answered from the held instance");
+        s.set("/m", &model(2));
+        assert_eq!(fetch(&mut client, &url).await, (200, model(2)), "a delta against the held instance");
+        let c = stats.snapshot();
+        assert_eq!((c.full, c.not_modified, c.reconstructed), (1, 1, 1), "{c:?}");
+    }
 }

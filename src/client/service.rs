@@ -7,7 +7,7 @@ use crate::negotiate::EntityTag;
 use crate::store::{InstanceStore, ResourceKey, StrongTag};
 use crate::vcdiff::{DecoderConfig, decode_with_config};
 use bytes::Bytes;
-use http::header::{CACHE_CONTROL, CONTENT_LENGTH, ETAG, HeaderName, HeaderValue, IF_NONE_MATCH};
+use http::header::{CACHE_CONTROL, CONTENT_ENCODING, CONTENT_LENGTH, ETAG, HeaderName, HeaderValue, IF_NONE_MATCH};
 use http::{HeaderMap, Method, Request, Response, StatusCode};
 use http_body::Body;
 use http_body_util::{BodyExt, Limited};
@@ -92,9 +92,8 @@ where
         ResponseFuture {
             inner: Box::pin(async move {
                 let resource = ResourceKey::new(req.uri().to_string());
-                let offer = req.method() == Method::GET
-                    && !req.headers().contains_key(&A_IM)
-                    && !req.headers().contains_key(IF_NONE_MATCH);
+                let get = req.method() == Method::GET;
+                let offer = get && !req.headers().contains_key(&A_IM) && !req.headers().contains_key(IF_NONE_MATCH);
                 let mut bases: Vec<(StrongTag, Bytes)> = Vec::new();
                 if offer {
                     for tag in layer.store.recent_tags(&resource).await.into_iter().take(layer.max_offered) {
@@ -112,7 +111,7 @@ where
                     }
                 }
                 let response = inner.call(req).await.map_err(DeltaClientError::Inner)?;
-                handle(response, &layer, &resource, &bases).await
+                handle(response, &layer, &resource, &bases, get).await
             }),
         }
     }
@@ -123,6 +122,7 @@ async fn handle<B, S, E>(
     layer: &DeltaClientLayer<S>,
     resource: &ResourceKey,
     bases: &[(StrongTag, Bytes)],
+    get: bool,
 ) -> Result<Response<DeltaBody<B>>, DeltaClientError<E>>
 where
     B: Body<Data = Bytes> + Send + 'static,
@@ -206,7 +206,13 @@ where
             parts.headers.insert(CONTENT_LENGTH, HeaderValue::from(body.len()));
             Ok(Response::from_parts(parts, DeltaBody::full(body.clone(), None)))
         }
-        200 if etag.is_some() && body.size_hint().exact().is_some_and(|n| n <= layer.max_body) => {
+        // Only a GET's 200 is the instance: a HEAD's has no body, a PUT's or POST's describes
+        // something else; and content-coded bytes are not the instance either.
+        200 if get
+            && etag.is_some()
+            && !parts.headers.contains_key(CONTENT_ENCODING)
+            && body.size_hint().exact().is_some_and(|n| n <= layer.max_body) =>
+        {
             let full = collect(body, layer.max_body).await?;
             Counters::add(&stats.full, 1);
             Counters::add(&stats.bytes_received, full.len() as u64);
