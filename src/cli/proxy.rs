@@ -288,7 +288,11 @@ where
     tracing::info!("proxying http://{public_addr}/ to {}; admin on http://{admin_addr}/", args.upstream);
     println!("tower-delta proxy: http://{public_addr}/ admin http://{admin_addr}/");
 
-    let server = auto::Builder::new(TokioExecutor::new());
+    let mut server = auto::Builder::new(TokioExecutor::new());
+    // Without a timer hyper drops its 30 s limit on reading a request head, and a client that
+    // sends half a request line would hold its connection for ever.
+    server.http1().timer(hyper_util::rt::TokioTimer::new());
+    server.http2().timer(hyper_util::rt::TokioTimer::new());
     let graceful = GracefulShutdown::new();
     let mut signal = pin!(shutdown_signal());
     loop {
@@ -365,11 +369,12 @@ async fn accepted_or_pause(
 /// Bases are scoped by host as well as path and query: one upstream may serve several
 /// virtual hosts, whose same-named resources are different resources.
 fn host_scope(parts: &http::request::Parts) -> ResourceKey {
+    // The target's authority first, as the forwarding does (RFC 9112 §3.2.2).
     let host = parts
-        .headers
-        .get(HOST)
-        .and_then(|v| v.to_str().ok())
-        .or_else(|| parts.uri.authority().map(|a| a.as_str()))
+        .uri
+        .authority()
+        .map(|a| a.as_str())
+        .or_else(|| parts.headers.get(HOST).and_then(|v| v.to_str().ok()))
         .unwrap_or("");
     let target = parts.uri.path_and_query().map_or("/", |pq| pq.as_str());
     ResourceKey::new(format!("{host}{target}"))

@@ -189,7 +189,11 @@ pub(crate) async fn serve(listener: TcpListener, tls: Tls, app: Router, grace: D
 /// [`serve`] until `signal` resolves.
 async fn serve_until(listener: TcpListener, tls: Tls, app: Router, grace: Duration, signal: impl Future<Output = ()>) {
     let acceptor = TlsAcceptor::from(tls.config);
-    let server = auto::Builder::new(TokioExecutor::new());
+    let mut server = auto::Builder::new(TokioExecutor::new());
+    // Without a timer hyper drops its 30 s limit on reading a request head, and a client that
+    // sends half a request line would hold its connection for ever.
+    server.http1().timer(hyper_util::rt::TokioTimer::new());
+    server.http2().timer(hyper_util::rt::TokioTimer::new());
     let graceful = GracefulShutdown::new();
     // Handshakes still under way when shutdown starts are dropped at once rather than waited
     // for: they have no request in flight yet.

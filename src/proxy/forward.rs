@@ -24,14 +24,14 @@ where
     let (mut parts, body) = request.into_parts();
     let client = parts.extensions.get::<ClientAddr>().map(|c| c.0);
     let received = parts.version;
-    // The host the client asked for: `Host` in HTTP/1.1, `:authority` (kept in the URI) in
-    // HTTP/2.
+    // The host the client asked for: the request target's authority when it has one
+    // (`:authority` in HTTP/2, an absolute-form target in HTTP/1.1), which RFC 9112 §3.2.2
+    // and RFC 9113 §8.3.1 put before `Host`; else `Host`.
     let host = parts
-        .headers
-        .get(HOST)
-        .and_then(|v| v.to_str().ok())
-        .map(str::to_owned)
-        .or_else(|| parts.uri.authority().map(|a| a.as_str().to_owned()));
+        .uri
+        .authority()
+        .map(|a| a.as_str().to_owned())
+        .or_else(|| parts.headers.get(HOST).and_then(|v| v.to_str().ok()).map(str::to_owned));
     let Some(uri) = upstream_uri(shared, parts.uri.path_and_query()) else {
         return local(StatusCode::BAD_REQUEST, "request target cannot be forwarded\n", None);
     };

@@ -169,6 +169,10 @@ where
     let len = known_length(&parts, &body);
     if let Some(reason) = ineligible(ctx.get, &parts, len, config.max_body, &layer.predicate) {
         tracing::debug!(path = ctx.path, status = parts.status.as_u16(), reason, "sdch: pass through");
+        // A 304 stands for the 200 it validates, and must carry the Vary that one would.
+        if ctx.get && parts.status == http::StatusCode::NOT_MODIFIED {
+            add_vary(&mut parts.headers, &VARY_FIELDS);
+        }
         not_encoded(&ctx, &mut parts);
         return crate::delta::body::untouched(ctx.head, parts, body);
     }
