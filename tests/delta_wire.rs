@@ -64,6 +64,12 @@ async fn origin(content: Content, req: Request<Incoming>) -> Result<Response<Ful
         "/varied" => {
             response.headers_mut().insert("vary", "Accept-Encoding".parse().unwrap());
         }
+        "/private" => {
+            response.headers_mut().insert("cache-control", "private, max-age=60".parse().unwrap());
+        }
+        "/public-auth" => {
+            response.headers_mut().insert("cache-control", "public, max-age=60".parse().unwrap());
+        }
         _ => {}
     }
     if body.is_none() {
@@ -286,7 +292,7 @@ async fn a_cached_delta_answers_after_its_base_left_the_store() {
 async fn other_preconditions_leave_the_answer_to_the_inner_service() {
     // RFC 9110 §13.2.2 evaluates If-Match and If-Unmodified-Since before If-None-Match, and
     // Range/If-Range after it; rather than second-guess them the layer sends what the inner
-    // service sent (here a 200), never a 304 or 226 of its own.
+    // service sent (here a 200) when If-None-Match does not match, never a 226 of its own.
     let s = start(DeltaLayer::new()).await;
     s.set("/m", &model(1));
     let tag = raw(&s, &get("/m", &[])).await.header("etag").unwrap().to_owned();
@@ -299,6 +305,11 @@ async fn other_preconditions_leave_the_answer_to_the_inner_service() {
     s.set("/m", &model(1));
     let r = raw(&s, &get("/m", &[&format!("If-None-Match: {tag}"), "If-Match: *"])).await;
     assert_eq!(r.status, 200, "no 304 from the layer when If-Match is present");
+    // If-None-Match comes before Range and If-Range: a match is a 304 with them too.
+    for extra in ["Range: bytes=0-10", "If-Range: \"other\""] {
+        let r = raw(&s, &get("/m", &[&format!("If-None-Match: {tag}"), "Range: bytes=0-10", extra])).await;
+        assert_eq!(r.status, 304, "{extra}");
+    }
 }
 
 #[tokio::test]
@@ -565,6 +576,37 @@ async fn in_process_tower_use_with_collect() {
     });
     let r = svc.ready().await.unwrap().call(Request::get("/").body(()).unwrap()).await.unwrap();
     assert_eq!(r.into_body().collect().await.unwrap().to_bytes(), "static body");
+}
+
+#[tokio::test]
+async fn only_what_a_shared_cache_may_store_becomes_a_base() {
+    // Another user's version must not be confirmable by offering its tag.
+    for (layer, path, auth, deltas) in [
+        (DeltaLayer::new(), "/private", "", false),
+        (DeltaLayer::new(), "/m", "Authorization: Bearer alice", false),
+        (DeltaLayer::new(), "/public-auth", "Authorization: Bearer alice", true),
+        (DeltaLayer::new(), "/m", "", true),
+        (DeltaLayer::new().private_bases(true), "/private", "", true),
+    ] {
+        let s = start(layer).await;
+        let extra: Vec<&str> = if auth.is_empty() { Vec::new() } else { vec![auth] };
+        s.set(path, &model(1));
+        let v1 = raw(&s, &get(path, &extra)).await;
+        let t1 = v1.header("etag").unwrap().to_owned();
+        s.set(path, &model(2));
+        let inm = format!("If-None-Match: {t1}");
+        let mut headers = vec!["A-IM: vcdiff", inm.as_str()];
+        headers.extend(&extra);
+        let r = raw(&s, &get(path, &headers)).await;
+        assert_eq!(r.status == 226, deltas, "{path} {auth:?}: {}", r.status);
+        let body = if deltas { xdelta3_apply(&model(1), &r.body) } else { r.body.clone() };
+        assert_eq!(body, model(2), "{path} {auth:?}");
+        // The current instance still revalidates.
+        let now = format!("If-None-Match: {}", r.header("etag").unwrap());
+        let mut headers = vec![now.as_str()];
+        headers.extend(&extra);
+        assert_eq!(raw(&s, &get(path, &headers)).await.status, 304, "{path}");
+    }
 }
 
 #[tokio::test]

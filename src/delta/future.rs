@@ -75,6 +75,8 @@ pub(crate) struct RequestContext {
     strict_conditions: bool,
     range: Option<HeaderValue>,
     if_range: Option<HeaderValue>,
+    /// The request carried `Authorization` (RFC 9111 §3.5).
+    authorized: bool,
 }
 
 impl RequestContext {
@@ -91,6 +93,7 @@ impl RequestContext {
             strict_conditions: parts.headers.contains_key(IF_MATCH) || parts.headers.contains_key(IF_UNMODIFIED_SINCE),
             range: parts.headers.get(RANGE).cloned(),
             if_range: parts.headers.get(IF_RANGE).cloned(),
+            authorized: parts.headers.contains_key(http::header::AUTHORIZATION),
         }
     }
 }
@@ -167,7 +170,13 @@ where
     {
         append_cache_directive(&mut parts.headers, &format!("retain={secs}"));
     }
-    if !already_held {
+    // The store serves every client of the resource key, as a shared cache does: it keeps only
+    // what one may (RFC 9111 §3), unless told the scope keeps users apart.
+    let cc = |directive: &str| has_token(&parts.headers, &CACHE_CONTROL, directive);
+    let shareable =
+        !no_store && !cc("private") && (!ctx.authorized || cc("public") || cc("s-maxage") || cc("must-revalidate"));
+    let keep = shareable || layer.config.private_bases;
+    if keep && !already_held {
         layer.store.insert(&ctx.resource, &tag, body.clone()).await;
     }
 
@@ -181,13 +190,20 @@ where
     let range_im = a_im.position("range").zip(a_im.position("vcdiff")).is_some_and(|(r, v)| r > v);
     let has_range = ctx.range.is_some() || ctx.if_range.is_some();
     let deferred = ctx.strict_conditions || (has_range && !range_im);
-    if !deferred && inm.matches(&current) {
+    // RFC 9110 §13.2.2: If-None-Match is evaluated before Range and If-Range, so a match is a
+    // 304 with them too; only If-Match and If-Unmodified-Since come first.
+    if !ctx.strict_conditions && inm.matches(&current) {
         tracing::debug!(resource = ctx.resource.as_str(), etag = %tag, "delta: 304, client holds the current instance");
         Counters::add(&stats.not_modified, 1);
         return not_modified(parts);
     }
-    let wants_delta =
-        !ctx.head && !deferred && !no_store && ctx.delta_capable_version && a_im.accepts("vcdiff") && !inm.is_empty();
+    let wants_delta = keep
+        && !ctx.head
+        && !deferred
+        && !no_store
+        && ctx.delta_capable_version
+        && a_im.accepts("vcdiff")
+        && !inm.is_empty();
     // §5.7: If-Range naming the current instance means the client's partial delta is of it;
     // any other If-Range (an older tag, a date) asks for the whole delta.
     let resume = ctx.range.as_ref().map(HeaderValue::as_bytes).filter(|_| {
@@ -286,13 +302,16 @@ where
             let computed = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
             let flag = computed.clone();
             let cache = layer.cache.clone();
-            let permits = layer.config.encoders.clone();
+            // Bounded concurrency: each encode holds a core for up to max_body of work. The
+            // permit is taken here, before the work is detached, so that what waits for one is
+            // a request (dropped with its connection), never a queue of detached tasks holding
+            // bodies that a client can grow by connecting and leaving.
+            let permit = layer.config.encoders.clone().acquire_owned().await.ok();
             let fill = async move {
+                let _permit = permit;
                 cache
                     .get_or_compute(key, async move {
                         flag.store(true, std::sync::atomic::Ordering::Relaxed);
-                        // Bounded concurrency: each encode holds a core for up to max_body of work.
-                        let _permit = permits.acquire_owned().await.ok();
                         compute_delta(base, target, level, coding).await
                     })
                     .await
@@ -394,21 +413,27 @@ enum Coding {
     Deflate,
 }
 
-/// The compression to stack on the delta: the first acceptable `gzip` or `deflate` listed
-/// after `vcdiff`. One listed before `vcdiff` would mean compressing the instance and then
-/// diffing, which the client could only apply after re-compressing its base (§10.5.3's
-/// independence rule), so it is not used.
+/// The compression to stack on the delta: of the acceptable `gzip` and `deflate` listed
+/// after `vcdiff`, the one with the higher q-value (the first listed on a tie). One listed
+/// before `vcdiff` would mean compressing the instance and then diffing, which the client
+/// could only apply after re-compressing its base (§10.5.3's independence rule), so it is not
+/// used.
 fn stacked(a_im: &AcceptIm<'_>) -> Option<Coding> {
     let vcdiff = a_im.position("vcdiff")?;
-    a_im.acceptable().skip(vcdiff + 1).find_map(|m| {
-        if m.is("gzip") {
-            Some(Coding::Gzip)
+    let mut best: Option<(u16, Coding)> = None;
+    for m in a_im.acceptable().skip(vcdiff + 1) {
+        let coding = if m.is("gzip") {
+            Coding::Gzip
         } else if m.is("deflate") {
-            Some(Coding::Deflate)
+            Coding::Deflate
         } else {
-            None
+            continue;
+        };
+        if best.is_none_or(|(q, _)| m.quality() > q) {
+            best = Some((m.quality(), coding));
         }
-    })
+    }
+    best.map(|(_, coding)| coding)
 }
 
 /// VCDIFF of `target` against `base`, compressed if asked, or `None` when the result would
@@ -497,4 +522,25 @@ async fn newest_if_same<S: InstanceStore>(store: &S, resource: &ResourceKey, bod
 
 fn append_cache_directive(headers: &mut HeaderMap, directive: &str) {
     set_append(headers, CACHE_CONTROL, directive);
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::negotiate::ListLimits;
+
+    fn stacked_for(field: &str) -> Option<Coding> {
+        stacked(&AcceptIm::parse([field.as_bytes()], ListLimits::default()))
+    }
+
+    #[test]
+    fn the_stacked_compression_is_the_best_rated_after_vcdiff() {
+        assert_eq!(stacked_for("vcdiff, gzip"), Some(Coding::Gzip));
+        assert_eq!(stacked_for("vcdiff, gzip, deflate"), Some(Coding::Gzip), "first on a tie");
+        assert_eq!(stacked_for("vcdiff, gzip;q=0.1, deflate;q=0.9"), Some(Coding::Deflate));
+        assert_eq!(stacked_for("vcdiff, gzip;q=0, deflate;q=0.2"), Some(Coding::Deflate));
+        assert_eq!(stacked_for("gzip, vcdiff"), None, "never compress-then-diff");
+        assert_eq!(stacked_for("vcdiff"), None);
+        assert_eq!(stacked_for("gzip"), None);
+    }
 }

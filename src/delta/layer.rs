@@ -17,6 +17,8 @@ pub(crate) struct Config {
     pub(crate) level: u8,
     pub(crate) limits: ListLimits,
     pub(crate) retain: Option<u64>,
+    /// Keep (and delta against) responses a shared cache may not store.
+    pub(crate) private_bases: bool,
     pub(crate) scope: Scope,
     /// Permits for concurrent delta computations.
     pub(crate) encoders: Arc<tokio::sync::Semaphore>,
@@ -86,6 +88,7 @@ impl Default for DeltaLayer {
                 level: 3,
                 limits: ListLimits::default(),
                 retain: None,
+                private_bases: false,
                 scope: Arc::new(uri_scope),
                 encoders: Arc::new(tokio::sync::Semaphore::new(
                     std::thread::available_parallelism().map_or(2, std::num::NonZeroUsize::get),
@@ -161,6 +164,30 @@ impl<S, C, P> DeltaLayer<S, C, P> {
     /// Caps on how much of `If-None-Match` and `A-IM` is examined.
     pub fn list_limits(mut self, limits: ListLimits) -> Self {
         self.config_mut().limits = limits;
+        self
+    }
+
+    /// Keep as bases, and answer with deltas, responses a shared cache may not store (default
+    /// false): `Cache-Control: private` or `no-store`, and answers to requests with
+    /// `Authorization` that do not say `public`, `s-maxage` or `must-revalidate` (RFC 9111
+    /// §3, §3.5). The store is shared by every client of a resource key, so by default it keeps
+    /// only what a shared cache could: otherwise anyone could test guesses at what another user
+    /// was served by offering their tags in `If-None-Match` and reading `Delta-Base`. Turn it
+    /// on only with a [`scope`](Self::scope) that keys each user's resources apart.
+    ///
+    /// ```
+    /// use tower_delta::delta::DeltaLayer;
+    /// use tower_delta::store::ResourceKey;
+    ///
+    /// // Per-user pages: the user (here from a header a gateway set) is part of the key.
+    /// let layer = DeltaLayer::new().private_bases(true).scope(|parts: &http::request::Parts| {
+    ///     let user = parts.headers.get("x-user").and_then(|v| v.to_str().ok()).unwrap_or("");
+    ///     ResourceKey::new(format!("{user}:{}", parts.uri.path()))
+    /// });
+    /// # let _ = layer;
+    /// ```
+    pub fn private_bases(mut self, keep: bool) -> Self {
+        self.config_mut().private_bases = keep;
         self
     }
 

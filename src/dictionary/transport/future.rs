@@ -328,13 +328,15 @@ where
     if best.is_some() || declined {
         return best;
     }
-    let permits = layer.config.encoders.clone();
+    // The permit before the work is detached, as in the delta layer: a request waits for it,
+    // not a detached task holding a body.
+    let permit = layer.config.encoders.clone().acquire_owned().await.ok();
     let cache = layer.cache.clone();
     let computed = layer.stats.clone();
     let fill = async move {
+        let _permit = permit;
         cache
             .get_or_compute(first_key, async move {
-                let _permit = permits.acquire_owned().await.ok();
                 Counters::add(&computed.0.encodings_computed, 1);
                 let work = move || compute(first);
                 match tokio::runtime::Handle::try_current() {
