@@ -760,4 +760,63 @@ mod client {
         let c = stats.snapshot();
         assert_eq!((c.full, c.not_modified, c.reconstructed), (1, 1, 1), "{c:?}");
     }
+
+    #[tokio::test]
+    async fn rebuilt_responses_keep_the_headers_the_instance_arrived_with() {
+        // A terse server: its 304 and 226 carry only the validator and the delta's fields.
+        let v1 = Bytes::from(model(1));
+        let v2 = model(2);
+        let (t1, t2) = (tower_delta::store::StrongTag::of(&v1), tower_delta::store::StrongTag::of(&v2));
+        let delta = Bytes::from(tower_delta::vcdiff::Encoder::new().encode(&v1, &v2));
+        let calls = Arc::new(std::sync::atomic::AtomicU32::new(0));
+        let (b, c, want) = (v1.clone(), calls.clone(), t2.clone());
+        let inner = tower::service_fn(move |_req: Request<Full<Bytes>>| {
+            let n = c.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
+            let (b, delta, t1, t2) = (b.clone(), delta.clone(), t1.clone(), t2.clone());
+            async move {
+                let mut r = Response::new(Full::new(Bytes::new()));
+                match n {
+                    0 => {
+                        *r.body_mut() = Full::new(b);
+                        let h = r.headers_mut();
+                        h.insert("etag", t1.header_value().parse().unwrap());
+                        h.insert("content-type", "model/x3d+xml".parse().unwrap());
+                        h.insert("content-language", "en".parse().unwrap());
+                        h.insert("cache-control", "max-age=10".parse().unwrap());
+                    }
+                    1 => {
+                        *r.status_mut() = StatusCode::NOT_MODIFIED;
+                        let h = r.headers_mut();
+                        h.insert("etag", t1.header_value().parse().unwrap());
+                        h.insert("cache-control", "max-age=20".parse().unwrap());
+                    }
+                    _ => {
+                        *r.status_mut() = StatusCode::from_u16(226).unwrap();
+                        let h = r.headers_mut();
+                        h.insert("etag", t2.header_value().parse().unwrap());
+                        h.insert("im", "vcdiff".parse().unwrap());
+                        h.insert("delta-base", t1.header_value().parse().unwrap());
+                        *r.body_mut() = Full::new(delta);
+                    }
+                }
+                Ok::<_, Infallible>(r)
+            }
+        });
+        let mut client = ServiceBuilder::new().layer(DeltaClientLayer::new()).service(inner);
+        let req = || Request::get("http://x/m").body(Full::new(Bytes::new())).unwrap();
+        let first = client.ready().await.unwrap().call(req()).await.unwrap();
+        assert_eq!(first.headers()["content-type"], "model/x3d+xml");
+        let second = client.ready().await.unwrap().call(req()).await.unwrap();
+        assert_eq!(second.status(), 200);
+        assert_eq!(second.headers()["content-type"], "model/x3d+xml", "from the 200 it stands for");
+        assert_eq!(second.headers()["content-language"], "en");
+        assert_eq!(second.headers()["cache-control"], "max-age=20", "updated by the 304");
+        assert_eq!(second.into_body().collect().await.unwrap().to_bytes(), v1);
+        let third = client.ready().await.unwrap().call(req()).await.unwrap();
+        assert_eq!(third.status(), 200);
+        assert_eq!(third.headers()["content-type"], "model/x3d+xml", "from the base's 200");
+        assert_eq!(third.headers()["etag"], want.header_value().as_str());
+        assert!(third.headers().get("im").is_none() && third.headers().get("delta-base").is_none());
+        assert_eq!(third.into_body().collect().await.unwrap().to_bytes(), v2);
+    }
 }

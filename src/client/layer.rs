@@ -80,11 +80,28 @@ pub struct DeltaClientLayer<S = MemoryStore> {
     pub(crate) max_body: u64,
     pub(crate) max_offered: usize,
     pub(crate) stats: ClientStats,
+    /// The representation headers each held instance arrived with (by resource and tag): a
+    /// 304 carries only a few, and the 200 made from it needs the rest (RFC 9111 §4.3.4).
+    pub(crate) heads: Heads,
 }
+
+/// Headers kept per instance, bounded by count; an instance whose headers were evicted is
+/// still answered, with the headers the 304 or 226 carried.
+pub(crate) type Heads =
+    moka::future::Cache<(crate::store::ResourceKey, crate::store::StrongTag), std::sync::Arc<http::HeaderMap>>;
+
+/// How many instances' headers are kept.
+const MAX_HEADS: u64 = 4096;
 
 impl Default for DeltaClientLayer {
     fn default() -> Self {
-        DeltaClientLayer { store: MemoryStore::new(), max_body: 8 << 20, max_offered: 4, stats: ClientStats::default() }
+        DeltaClientLayer {
+            store: MemoryStore::new(),
+            max_body: 8 << 20,
+            max_offered: 4,
+            stats: ClientStats::default(),
+            heads: moka::future::Cache::new(MAX_HEADS),
+        }
     }
 }
 
@@ -98,7 +115,13 @@ impl DeltaClientLayer {
 impl<S> DeltaClientLayer<S> {
     /// Keep instances in `store`.
     pub fn with_store<S2: InstanceStore>(self, store: S2) -> DeltaClientLayer<S2> {
-        DeltaClientLayer { store, max_body: self.max_body, max_offered: self.max_offered, stats: self.stats }
+        DeltaClientLayer {
+            store,
+            max_body: self.max_body,
+            max_offered: self.max_offered,
+            stats: self.stats,
+            heads: self.heads,
+        }
     }
 
     /// Largest body kept, and largest reconstruction accepted (default 8 MiB).

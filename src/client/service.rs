@@ -7,7 +7,9 @@ use crate::negotiate::EntityTag;
 use crate::store::{InstanceStore, ResourceKey, StrongTag};
 use crate::vcdiff::{DecoderConfig, decode_with_config};
 use bytes::Bytes;
-use http::header::{CACHE_CONTROL, CONTENT_ENCODING, CONTENT_LENGTH, ETAG, HeaderName, HeaderValue, IF_NONE_MATCH};
+use http::header::{
+    CACHE_CONTROL, CONTENT_ENCODING, CONTENT_LENGTH, CONTENT_RANGE, ETAG, HeaderName, HeaderValue, IF_NONE_MATCH,
+};
 use http::{HeaderMap, Method, Request, Response, StatusCode};
 use http_body::Body;
 use http_body_util::{BodyExt, Limited};
@@ -163,7 +165,7 @@ where
                 None if bases.len() == 1 => bases.first(),
                 None => None,
             };
-            let Some((_, base)) = base else { return Err(DeltaClientError::UnexpectedDelta) };
+            let Some((base_tag, base)) = base else { return Err(DeltaClientError::UnexpectedDelta) };
             let received = collect(body, layer.max_body).await?;
             Counters::add(&stats.bytes_received, received.len() as u64);
             let delta = match coding {
@@ -178,16 +180,23 @@ where
             {
                 return Err(DeltaClientError::Integrity);
             }
-            if let Some(tag) = &etag {
-                layer.store.insert(resource, tag, out.clone()).await;
-            }
             Counters::add(&stats.reconstructed, 1);
             Counters::add(&stats.bytes_delivered, out.len() as u64);
             parts.status = StatusCode::OK;
             parts.headers.remove(&IM);
             parts.headers.remove(&DELTA_BASE);
+            parts.headers.remove(CONTENT_RANGE);
             restore_cache_control(&mut parts.headers);
+            // What the 226 does not say, the base's 200 did (a terse server sends only the
+            // delta's own headers).
+            if let Some(base_head) = layer.heads.get(&(resource.clone(), base_tag.clone())).await {
+                parts.headers = updated(&base_head, std::mem::take(&mut parts.headers));
+            }
             parts.headers.insert(CONTENT_LENGTH, HeaderValue::from(out.len()));
+            if let Some(tag) = &etag {
+                layer.store.insert(resource, tag, out.clone()).await;
+                layer.heads.insert((resource.clone(), tag.clone()), std::sync::Arc::new(kept(&parts.headers))).await;
+            }
             Ok(Response::from_parts(parts, DeltaBody::full(out, None)))
         }
         304 if !bases.is_empty() => {
@@ -196,13 +205,18 @@ where
                 None if bases.len() == 1 => bases.first(),
                 None => None,
             };
-            let Some((_, body)) = held else {
+            let Some((held_tag, body)) = held else {
                 // Nothing to answer with: hand the 304 on rather than guess.
                 return Ok(Response::from_parts(parts, DeltaBody::empty()));
             };
             Counters::add(&stats.not_modified, 1);
             Counters::add(&stats.bytes_delivered, body.len() as u64);
             parts.status = StatusCode::OK;
+            // A 304 carries the validator and freshness, not Content-Type and the rest: those
+            // come from the 200 the instance arrived with, updated by the 304's.
+            if let Some(head) = layer.heads.get(&(resource.clone(), held_tag.clone())).await {
+                parts.headers = updated(&head, std::mem::take(&mut parts.headers));
+            }
             parts.headers.insert(CONTENT_LENGTH, HeaderValue::from(body.len()));
             Ok(Response::from_parts(parts, DeltaBody::full(body.clone(), None)))
         }
@@ -219,6 +233,7 @@ where
             Counters::add(&stats.bytes_delivered, full.len() as u64);
             if let Some(tag) = &etag {
                 layer.store.insert(resource, tag, full.clone()).await;
+                layer.heads.insert((resource.clone(), tag.clone()), std::sync::Arc::new(kept(&parts.headers))).await;
             }
             Ok(Response::from_parts(parts, DeltaBody::full(full, None)))
         }
@@ -260,6 +275,29 @@ fn looks_like_sha256_tag(tag: &StrongTag) -> bool {
 
 /// RFC 3229 §10.8.2: a cache that understands IMs ignores `no-store` when `im` is present;
 /// the reconstructed 200 keeps the other directives.
+/// The headers of a 200 worth keeping for later 304s: all but the message's framing and
+/// connection handling.
+fn kept(headers: &HeaderMap) -> HeaderMap {
+    let mut out = headers.clone();
+    for name in ["connection", "keep-alive", "transfer-encoding", "content-length", "te", "trailer", "upgrade"] {
+        out.remove(name);
+    }
+    out
+}
+
+/// `stored` updated by `fresh` (RFC 9111 §4.3.4): each field the newer response has replaces
+/// the stored one of that name; the others are kept.
+fn updated(stored: &HeaderMap, fresh: HeaderMap) -> HeaderMap {
+    let mut out = stored.clone();
+    for name in fresh.keys() {
+        out.remove(name);
+    }
+    for (name, value) in &fresh {
+        out.append(name, value.clone());
+    }
+    out
+}
+
 fn restore_cache_control(headers: &mut HeaderMap) {
     let directives: Vec<String> = headers
         .get_all(CACHE_CONTROL)
