@@ -534,3 +534,22 @@ fn with_no_model_the_server_serves_its_generated_models() {
     let plain = get(&server, "/models/torus-knot/lod/lod040", &[]);
     assert_eq!(xdelta3_apply(&low.body, &delta.body), plain.body);
 }
+
+#[test]
+fn a_half_sent_request_head_is_cut_off_after_the_header_timeout() {
+    let mut args = model_args();
+    args.extend(["--header-timeout".into(), "1".into()]);
+    let server = start(&args);
+    let mut slow = TcpStream::connect(&server.addr).unwrap();
+    slow.set_read_timeout(Some(std::time::Duration::from_secs(20))).unwrap();
+    slow.write_all(b"GET /models HTTP/1.1\r\nHost: test\r\n").unwrap();
+    let started = std::time::Instant::now();
+    let mut bytes = Vec::new();
+    // The server closes the connection (with or without a 408 first); a read that timed out
+    // instead would be an error here.
+    slow.read_to_end(&mut bytes).expect("closed by the server, not left open");
+    assert!(bytes.is_empty() || bytes.starts_with(b"HTTP/1.1 408"), "{:?}", String::from_utf8_lossy(&bytes));
+    assert!(started.elapsed() < std::time::Duration::from_secs(15));
+    // Whole requests are still served.
+    assert_eq!(get(&server, "/models", &[]).status, 200);
+}

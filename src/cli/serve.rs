@@ -29,7 +29,6 @@ use tower_delta::store::{
 };
 
 use super::Dictionaries;
-use super::signal::shutdown_signal;
 use super::tls::{self, TlsArgs};
 
 /// Which pairs of LODs `serve` compresses ahead of requests.
@@ -176,6 +175,11 @@ pub(crate) struct ServeArgs {
     /// Seconds in-flight requests get to finish after SIGTERM or ctrl-c.
     #[arg(long, default_value_t = 10)]
     shutdown_grace: u64,
+    /// Seconds a client gets to send a request's head (request line and headers) once it
+    /// starts one; a connection that takes longer is closed, so half-sent requests cannot
+    /// hold connections open.
+    #[arg(long, default_value_t = 30, value_parser = clap::value_parser!(u64).range(1..))]
+    header_timeout: u64,
     /// Where models added at /author are stored (and loaded from at start-up). Default:
     /// $XDG_DATA_HOME/tower-delta, else ~/.local/share/tower-delta.
     #[arg(long, env = "TOWER_DELTA_DATA", value_name = "DIR")]
@@ -457,34 +461,22 @@ async fn serve(args: ServeArgs) -> Result<(), String> {
 
     let listener = tokio::net::TcpListener::bind(args.listen).await.map_err(|e| format!("{}: {e}", args.listen))?;
     let local = listener.local_addr().map_err(|e| e.to_string())?;
-    let grace = Duration::from_secs(args.shutdown_grace);
+    let limits = tls::Limits {
+        grace: Duration::from_secs(args.shutdown_grace),
+        header: Duration::from_secs(args.header_timeout),
+    };
     if let Some(tls) = tls {
         tracing::info!("listening on https://{local}/");
         tracing::info!("chromium: --ignore-certificate-errors-spki-list={}", tls.spki_sha256());
         println!("tower-delta serve: https://{local}/");
         println!("tower-delta serve: spki-sha256 {}", tls.spki_sha256());
-        tls::serve(listener, tls, app, grace).await;
+        tls::serve(listener, tls, app, limits).await;
         return Ok(());
     }
     tracing::info!("listening on http://{local}/");
     println!("tower-delta serve: http://{local}/");
-    let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
-    let server = axum::serve(listener, app).with_graceful_shutdown(async move {
-        shutdown_signal().await;
-        tracing::info!("shutting down: draining in-flight requests");
-        let _ = stop_tx.send(true);
-    });
-    let mut stop = stop_rx.clone();
-    tokio::select! {
-        result = server => result.map_err(|e| e.to_string()),
-        _ = async {
-            let _ = stop.wait_for(|s| *s).await;
-            tokio::time::sleep(grace).await;
-        } => {
-            tracing::warn!("in-flight requests still running after {}s; exiting", grace.as_secs());
-            Ok(())
-        }
-    }
+    tls::serve_plain(listener, app, limits).await;
+    Ok(())
 }
 
 /// SDCH for every model: a dictionary from its lowest LOD, scoped to the model, and one

@@ -182,17 +182,39 @@ fn server_config(
 
 /// Serves `app` over TLS on `listener` until SIGTERM or ctrl-c, then lets in-flight requests
 /// finish for up to `grace`.
-pub(crate) async fn serve(listener: TcpListener, tls: Tls, app: Router, grace: Duration) {
-    serve_until(listener, tls, app, grace, shutdown_signal()).await;
+pub(crate) async fn serve(listener: TcpListener, tls: Tls, app: Router, limits: Limits) {
+    serve_until(listener, Some(tls), app, limits, shutdown_signal()).await;
 }
 
-/// [`serve`] until `signal` resolves.
-async fn serve_until(listener: TcpListener, tls: Tls, app: Router, grace: Duration, signal: impl Future<Output = ()>) {
-    let acceptor = TlsAcceptor::from(tls.config);
+/// The time limits of a connection.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct Limits {
+    /// What in-flight requests get after the shutdown signal.
+    pub(crate) grace: Duration,
+    /// What a client gets to send a request's head (line and headers).
+    pub(crate) header: Duration,
+}
+
+/// As [`serve`], over plain TCP. Not `axum::serve`: that sets hyper no timer, and without one
+/// hyper drops its limit on reading a request head.
+pub(crate) async fn serve_plain(listener: TcpListener, app: Router, limits: Limits) {
+    serve_until(listener, None, app, limits, shutdown_signal()).await;
+}
+
+/// [`serve`] (or [`serve_plain`] without `tls`) until `signal` resolves.
+async fn serve_until(
+    listener: TcpListener,
+    tls: Option<Tls>,
+    app: Router,
+    limits: Limits,
+    signal: impl Future<Output = ()>,
+) {
+    let Limits { grace, header } = limits;
+    let tls = tls.map(|tls| (TlsAcceptor::from(tls.config), tls.handshake_timeout));
     let mut server = auto::Builder::new(TokioExecutor::new());
     // Without a timer hyper drops its 30 s limit on reading a request head, and a client that
     // sends half a request line would hold its connection for ever.
-    server.http1().timer(hyper_util::rt::TokioTimer::new());
+    server.http1().timer(hyper_util::rt::TokioTimer::new()).header_read_timeout(header);
     server.http2().timer(hyper_util::rt::TokioTimer::new());
     let graceful = GracefulShutdown::new();
     // Handshakes still under way when shutdown starts are dropped at once rather than waited
@@ -212,7 +234,7 @@ async fn serve_until(listener: TcpListener, tls: Tls, app: Router, grace: Durati
                     }
                 };
                 let _ = stream.set_nodelay(true);
-                let acceptor = acceptor.clone();
+                let tls = tls.clone();
                 let server = server.clone();
                 let app = app.clone();
                 // Taken before the handshake: a handshake that completes just as shutdown starts
@@ -220,7 +242,14 @@ async fn serve_until(listener: TcpListener, tls: Tls, app: Router, grace: Durati
                 let watcher = graceful.watcher();
                 let mut stop = stop.clone();
                 tokio::spawn(async move {
-                    let handshake = tokio::time::timeout(tls.handshake_timeout, acceptor.accept(stream));
+                    let Some((acceptor, handshake_timeout)) = tls else {
+                        let connection = server.serve_connection(TokioIo::new(stream), service(app, false));
+                        if let Err(error) = watcher.watch(connection).await {
+                            tracing::debug!(%peer, %error, "connection ended with an error");
+                        }
+                        return;
+                    };
+                    let handshake = tokio::time::timeout(handshake_timeout, acceptor.accept(stream));
                     let stream = tokio::select! {
                         result = handshake => match result {
                             Ok(Ok(stream)) => stream,
@@ -235,15 +264,7 @@ async fn serve_until(listener: TcpListener, tls: Tls, app: Router, grace: Durati
                         },
                         _ = stop.wait_for(|stopping| *stopping) => return,
                     };
-                    let service = hyper::service::service_fn(move |mut request: Request<Incoming>| {
-                        request.extensions_mut().insert(SecureTransport);
-                        let mut app = app.clone();
-                        async move {
-                            std::future::poll_fn(|cx| Service::<Request<Incoming>>::poll_ready(&mut app, cx)).await?;
-                            app.call(request).await
-                        }
-                    });
-                    let connection = server.serve_connection(TokioIo::new(stream), service);
+                    let connection = server.serve_connection(TokioIo::new(stream), service(app, true));
                     if let Err(error) = watcher.watch(connection).await {
                         tracing::debug!(%peer, %error, "connection ended with an error");
                     }
@@ -262,6 +283,28 @@ async fn serve_until(listener: TcpListener, tls: Tls, app: Router, grace: Durati
             tracing::warn!("in-flight requests still running after {}s; exiting", grace.as_secs());
         }
     }
+}
+
+/// `app` as a hyper service; over TLS, every request is marked [`SecureTransport`].
+fn service(
+    app: Router,
+    secure: bool,
+) -> impl hyper::service::Service<
+    Request<Incoming>,
+    Response = axum::response::Response,
+    Error = std::convert::Infallible,
+    Future = impl Future<Output = Result<axum::response::Response, std::convert::Infallible>> + Send,
+> + Clone {
+    hyper::service::service_fn(move |mut request: Request<Incoming>| {
+        if secure {
+            request.extensions_mut().insert(SecureTransport);
+        }
+        let mut app = app.clone();
+        async move {
+            std::future::poll_fn(|cx| Service::<Request<Incoming>>::poll_ready(&mut app, cx)).await?;
+            app.call(request).await
+        }
+    })
 }
 
 #[cfg(test)]
@@ -328,9 +371,15 @@ mod tests {
         let listener = TcpListener::bind("127.0.0.1:0").await.unwrap();
         let addr = listener.local_addr().unwrap();
         let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
-        let server = tokio::spawn(serve_until(listener, tls, app, Duration::from_secs(5), async move {
-            let _ = stopped.await;
-        }));
+        let server = tokio::spawn(serve_until(
+            listener,
+            Some(tls),
+            app,
+            Limits { grace: Duration::from_secs(5), header: Duration::from_secs(30) },
+            async move {
+                let _ = stopped.await;
+            },
+        ));
 
         let (alpn, version, body) = get_over_tls(addr, cert.der().clone(), b"http/1.1").await;
         assert_eq!((alpn.as_slice(), version, body.as_str()), (&b"http/1.1"[..], http::Version::HTTP_11, "secure"));
