@@ -554,6 +554,21 @@ fn an_upstream_reset_mid_body_aborts_the_client_connection() {
 }
 
 #[test]
+fn an_upstream_body_that_stalls_is_cut_off_after_the_read_timeout() {
+    let up = upstream();
+    let p = proxy(&url(&up), &["--upstream-read-timeout", "1s"]);
+    // /chunked sends its first chunk, then waits for a release that never comes.
+    let started = std::time::Instant::now();
+    let r = get(&p.addr, "/chunked", &[]);
+    assert!(started.elapsed() < Duration::from_secs(20), "cut off, not left hanging");
+    assert_eq!(r.status, 200);
+    assert!(String::from_utf8_lossy(&r.raw).contains("first chunk"), "what did arrive was streamed");
+    assert_eq!(dechunk(&r.raw), None, "no last chunk: the client can tell the body is incomplete");
+    let text = String::from_utf8(get(&p.admin, "/metrics", &[]).body()).unwrap();
+    assert!(text.contains("tower_delta_upstream_errors_total{kind=\"reset\"} 1\n"), "{text}");
+}
+
+#[test]
 fn an_upstream_500_passes_through() {
     let up = upstream();
     let p = proxy(&url(&up), &[]);

@@ -78,9 +78,13 @@ pub(crate) struct ProxyArgs {
     #[arg(long, env = "TOWER_DELTA_DELTA_CACHE_BYTES", value_name = "BYTES")]
     delta_cache_bytes: Option<u64>,
     /// How long the upstream may take to accept a connection and send a response head, e.g.
-    /// 30s, 1500ms, 2m; then the client gets 504. Bodies are not timed [default: 30s].
+    /// 30s, 1500ms, 2m; then the client gets 504. Bodies: --upstream-read-timeout [default: 30s].
     #[arg(long, env = "TOWER_DELTA_UPSTREAM_TIMEOUT", value_name = "DUR", value_parser = parse_duration)]
     upstream_timeout: Option<Duration>,
+    /// How long an upstream response body may send nothing before it is cut off (the client
+    /// sees the response end early), e.g. 60s, 5m; nginx's proxy_read_timeout [default: 60s].
+    #[arg(long, env = "TOWER_DELTA_UPSTREAM_READ_TIMEOUT", value_name = "DUR", value_parser = parse_duration)]
+    upstream_read_timeout: Option<Duration>,
     /// Send the upstream's host:port as Host instead of the client's [default: false].
     #[arg(long, env = "TOWER_DELTA_REWRITE_HOST", num_args = 0..=1, default_missing_value = "true",
           value_parser = clap::builder::BoolishValueParser::new())]
@@ -209,6 +213,7 @@ async fn serve(args: Settings) -> Result<(), String> {
     let mut builder = Proxy::builder(&args.upstream)
         .map_err(|e| format!("--upstream {}: {e}", args.upstream))?
         .timeout(args.upstream_timeout)
+        .read_timeout(args.upstream_read_timeout)
         .rewrite_host(args.rewrite_host);
     if let Some(path) = &args.upstream_ca {
         builder = builder.trust(read_ca_file(path)?);

@@ -10,6 +10,7 @@ use pin_project_lite::pin_project;
 use std::pin::Pin;
 use std::sync::Arc;
 use std::task::{Context, Poll};
+use std::time::Duration;
 
 pin_project! {
     /// Body of [`Proxy`](super::Proxy) responses.
@@ -26,7 +27,13 @@ pin_project! {
 pin_project! {
     #[project = KindProj]
     enum Kind {
-        Upstream { #[pin] body: Incoming, counters: Arc<ProxyCounters> },
+        Upstream {
+            #[pin] body: Incoming,
+            // Reset at every frame: fires when the upstream sends nothing for `limit`.
+            #[pin] idle: tokio::time::Sleep,
+            limit: Duration,
+            counters: Arc<ProxyCounters>,
+        },
         Local { data: Option<Bytes> },
     }
 }
@@ -42,8 +49,9 @@ impl std::fmt::Debug for ProxyBody {
 }
 
 impl ProxyBody {
-    pub(crate) fn upstream(body: Incoming, counters: Arc<ProxyCounters>) -> Self {
-        ProxyBody { kind: Kind::Upstream { body, counters } }
+    pub(crate) fn upstream(body: Incoming, limit: Duration, counters: Arc<ProxyCounters>) -> Self {
+        let idle = tokio::time::sleep(limit);
+        ProxyBody { kind: Kind::Upstream { body, idle, limit, counters } }
     }
 
     pub(crate) fn local(data: &'static str) -> Self {
@@ -57,13 +65,22 @@ impl Body for ProxyBody {
 
     fn poll_frame(self: Pin<&mut Self>, cx: &mut Context<'_>) -> Poll<Option<Result<Frame<Bytes>, UpstreamError>>> {
         match self.project().kind.project() {
-            KindProj::Upstream { body, counters } => match body.poll_frame(cx) {
+            KindProj::Upstream { body, mut idle, limit, counters } => match body.poll_frame(cx) {
                 Poll::Ready(Some(Ok(frame))) => {
                     if let Some(data) = frame.data_ref() {
                         ProxyCounters::add(&counters.bytes_from_upstream, data.len() as u64);
                     }
+                    idle.as_mut().reset(tokio::time::Instant::now() + *limit);
                     Poll::Ready(Some(Ok(frame)))
                 }
+                Poll::Pending => match idle.poll(cx) {
+                    Poll::Ready(()) => {
+                        tracing::debug!(limit_ms = limit.as_millis() as u64, "proxy: upstream body stalled; cut off");
+                        ProxyCounters::add(&counters.reset, 1);
+                        Poll::Ready(Some(Err(UpstreamError::Stalled)))
+                    }
+                    Poll::Pending => Poll::Pending,
+                },
                 Poll::Ready(Some(Err(error))) => {
                     tracing::debug!(%error, "proxy: upstream body broke off");
                     ProxyCounters::add(&counters.reset, 1);

@@ -119,7 +119,7 @@ where
             }
             let version = parts.version;
             append_via(&mut parts.headers, version);
-            Response::from_parts(parts, ProxyBody::upstream(body, shared.stats.0.clone()))
+            Response::from_parts(parts, ProxyBody::upstream(body, shared.read_timeout, shared.stats.0.clone()))
         }
     };
     response.extensions_mut().insert(latency);

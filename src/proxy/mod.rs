@@ -128,6 +128,9 @@ pub enum UpstreamError {
     /// The upstream's body broke off before its declared end.
     #[error("the upstream body broke off before its end")]
     Reset,
+    /// The upstream's body sent nothing for longer than the read timeout.
+    #[error("the upstream body stalled")]
+    Stalled,
     /// The upstream failed otherwise before its response head (closed, malformed).
     #[error("the upstream failed before its response head")]
     Other,
@@ -144,6 +147,7 @@ impl UpstreamError {
             UpstreamError::Connect => "connect",
             UpstreamError::Timeout => "timeout",
             UpstreamError::Reset => "reset",
+            UpstreamError::Stalled => "stalled",
             UpstreamError::Other => "other",
         }
     }
@@ -185,6 +189,7 @@ pub(crate) struct Shared {
     /// The URL's path without its trailing slash: prefixed to every request path.
     base_path: String,
     timeout: Duration,
+    read_timeout: Duration,
     rewrite_host: bool,
     stats: ProxyStats,
 }
@@ -211,6 +216,7 @@ impl std::fmt::Debug for Proxy {
             .field("upstream", &self.shared.upstream_host)
             .field("base_path", &self.shared.base_path)
             .field("timeout", &self.shared.timeout)
+            .field("read_timeout", &self.shared.read_timeout)
             .field("rewrite_host", &self.shared.rewrite_host)
             .finish_non_exhaustive()
     }
@@ -259,6 +265,7 @@ impl Proxy {
             upstream_host: authority.as_str().to_owned(),
             base_path: uri.path().trim_end_matches('/').to_owned(),
             timeout: Duration::from_secs(30),
+            read_timeout: Duration::from_secs(60),
             rewrite_host: false,
         })
     }
@@ -323,12 +330,13 @@ pub struct ProxyBuilder {
     upstream_host: String,
     base_path: String,
     timeout: Duration,
+    read_timeout: Duration,
     rewrite_host: bool,
 }
 
 impl ProxyBuilder {
     /// How long the upstream may take to accept the connection and send its response head
-    /// (default 30 s); then the client gets `504`. Bodies are not timed: a stream may run long.
+    /// (default 30 s); then the client gets `504`. Bodies have [`read_timeout`](Self::read_timeout).
     ///
     /// ```
     /// use std::time::Duration;
@@ -339,6 +347,24 @@ impl ProxyBuilder {
     /// ```
     pub fn timeout(mut self, timeout: Duration) -> Self {
         self.timeout = timeout;
+        self
+    }
+
+    /// How long the upstream's response body may send nothing (default 60 s, nginx's
+    /// `proxy_read_timeout`); then it is cut off, as a body that broke off is, and the client
+    /// sees the response end early. A stream that idles longer between events (a quiet SSE
+    /// feed without keep-alive comments) needs a longer one.
+    ///
+    /// ```
+    /// use std::time::Duration;
+    ///
+    /// let proxy =
+    ///     tower_delta::proxy::Proxy::builder("http://127.0.0.1:3000")?.read_timeout(Duration::from_secs(300)).build()?;
+    /// # let _ = proxy;
+    /// # Ok::<(), tower_delta::proxy::ProxyError>(())
+    /// ```
+    pub fn read_timeout(mut self, timeout: Duration) -> Self {
+        self.read_timeout = timeout;
         self
     }
 
@@ -430,6 +456,7 @@ impl ProxyBuilder {
                 upstream_host: self.upstream_host,
                 base_path: self.base_path,
                 timeout: self.timeout,
+                read_timeout: self.read_timeout,
                 rewrite_host: self.rewrite_host,
                 stats: ProxyStats::default(),
             }),

@@ -22,6 +22,7 @@ struct File {
     store_bytes: Option<u64>,
     delta_cache_bytes: Option<u64>,
     upstream_timeout: Option<String>,
+    upstream_read_timeout: Option<String>,
     rewrite_host: Option<bool>,
     shutdown_grace: Option<u64>,
     threads: Option<u16>,
@@ -41,6 +42,7 @@ pub(super) struct Settings {
     pub(super) store_bytes: u64,
     pub(super) delta_cache_bytes: u64,
     pub(super) upstream_timeout: Duration,
+    pub(super) upstream_read_timeout: Duration,
     pub(super) rewrite_host: bool,
     pub(super) shutdown_grace: u64,
     /// None: tokio's default, one per core.
@@ -67,6 +69,11 @@ pub(super) fn resolve(args: ProxyArgs) -> Result<Settings, String> {
         (Some(d), _) => d,
         (None, Some(text)) => parse_duration(&text).map_err(|e| in_file("upstream-timeout", e))?,
         (None, None) => Duration::from_secs(30),
+    };
+    let upstream_read_timeout = match (args.upstream_read_timeout, file.upstream_read_timeout) {
+        (Some(d), _) => d,
+        (None, Some(text)) => parse_duration(&text).map_err(|e| in_file("upstream-read-timeout", e))?,
+        (None, None) => Duration::from_secs(60),
     };
     let dictionaries = match (args.dictionaries, file.dictionaries) {
         (Some(d), _) => d,
@@ -98,6 +105,7 @@ pub(super) fn resolve(args: ProxyArgs) -> Result<Settings, String> {
         store_bytes: args.store_bytes.or(file.store_bytes).unwrap_or(256 << 20),
         delta_cache_bytes: args.delta_cache_bytes.or(file.delta_cache_bytes).unwrap_or(64 << 20),
         upstream_timeout,
+        upstream_read_timeout,
         rewrite_host: args.rewrite_host.or(file.rewrite_host).unwrap_or(false),
         shutdown_grace: args.shutdown_grace.or(file.shutdown_grace).unwrap_or(10),
         threads: match args.threads.or(file.threads) {
