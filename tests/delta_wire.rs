@@ -422,6 +422,13 @@ async fn vcdiff_range_falls_back_to_the_whole_delta() {
         assert!(r.header("content-range").is_none());
         assert_eq!(r.body, whole, "{extra:?}");
     }
+    // With two bases offered the layer might pick another than the cut delta's: whole delta.
+    let two = format!("If-None-Match: {t1}, \"unheld\"");
+    let t2 = raw(&s, &get("/m", &[])).await.header("etag").unwrap().to_owned();
+    let r = raw(&s, &get("/m", &["A-IM: vcdiff, range", &two, "Range: bytes=100-", &format!("If-Range: {t2}")])).await;
+    assert_eq!(r.status, 226);
+    assert!(r.header("content-range").is_none());
+    assert_eq!(r.body, whole);
     // `range` listed before `vcdiff` ranges the instance: that is the inner service's business.
     let r = raw(&s, &get("/m", &["A-IM: range, vcdiff", &inm, "Range: bytes=0-9"])).await;
     assert_eq!(r.status, 200);

@@ -206,8 +206,12 @@ where
         && !inm.is_empty();
     // §5.7: If-Range naming the current instance means the client's partial delta is of it;
     // any other If-Range (an older tag, a date) asks for the whole delta.
+    // And only with one strong tag offered: the range continues the delta against the base
+    // it was cut from, and with several tags a base evicted since would make the layer pick
+    // another, whose delta's bytes do not continue the first.
     let resume = ctx.range.as_ref().map(HeaderValue::as_bytes).filter(|_| {
         range_im
+            && inm.strong_tags().count() == 1
             && ctx
                 .if_range
                 .as_ref()
