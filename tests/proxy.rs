@@ -115,6 +115,10 @@ async fn route(request: Request<Incoming>, state: Arc<State>) -> Result<Response
         });
         return Ok(builder.header("trailer", "x-checksum").body(ChanBody(rx).boxed()).unwrap());
     }
+    if path == "/upload" {
+        let received = request.into_body().collect().await.map(|c| c.to_bytes().len()).unwrap_or(0);
+        return Ok(builder.body(full(format!("received {received}\n"))).unwrap());
+    }
     let body = match path.as_str() {
         "/feed" => full(feed(state.version.load(Ordering::SeqCst))),
         "/echo" => {
@@ -566,6 +570,36 @@ fn an_upstream_body_that_stalls_is_cut_off_after_the_read_timeout() {
     assert_eq!(dechunk(&r.raw), None, "no last chunk: the client can tell the body is incomplete");
     let text = String::from_utf8(get(&p.admin, "/metrics", &[]).body()).unwrap();
     assert!(text.contains("tower_delta_upstream_errors_total{kind=\"reset\"} 1\n"), "{text}");
+}
+
+#[test]
+fn a_long_upload_is_not_a_slow_upstream_and_a_stalled_one_is_cut_off() {
+    let up = upstream();
+    let p = proxy(&url(&up), &["--upstream-timeout", "1s", "--upstream-read-timeout", "1s"]);
+    let upload = |chunks: usize, then_stall: bool| {
+        let mut stream = std::net::TcpStream::connect(&p.addr).unwrap();
+        stream.set_read_timeout(Some(Duration::from_secs(20))).unwrap();
+        let head = "POST /upload HTTP/1.1\r\nHost: test\r\nConnection: close\r\nTransfer-Encoding: chunked\r\n\r\n";
+        stream.write_all(head.as_bytes()).unwrap();
+        for _ in 0..chunks {
+            stream.write_all(b"400\r\n").unwrap();
+            stream.write_all(&[b'u'; 0x400]).unwrap();
+            stream.write_all(b"\r\n").unwrap();
+            // Each gap under the read timeout, all of them together over the head timeout.
+            std::thread::sleep(Duration::from_millis(600));
+        }
+        if !then_stall {
+            stream.write_all(b"0\r\n\r\n").unwrap();
+        }
+        let mut bytes = Vec::new();
+        let _ = stream.read_to_end(&mut bytes);
+        parse(&bytes)
+    };
+    let r = upload(4, false);
+    assert_eq!(r.status, 200, "2.4 s of upload against a 1 s head timeout: {:?}", String::from_utf8_lossy(&r.raw));
+    assert_eq!(r.body(), b"received 4096\n");
+    let r = upload(1, true);
+    assert_eq!(r.status, 408, "{:?}", r.headers);
 }
 
 #[test]

@@ -77,12 +77,14 @@ pub(crate) struct ProxyArgs {
     /// 67108864, 64 MiB].
     #[arg(long, env = "TOWER_DELTA_DELTA_CACHE_BYTES", value_name = "BYTES")]
     delta_cache_bytes: Option<u64>,
-    /// How long the upstream may take to accept a connection and send a response head, e.g.
-    /// 30s, 1500ms, 2m; then the client gets 504. Bodies: --upstream-read-timeout [default: 30s].
+    /// How long the upstream may take to accept a connection, and to send a response head
+    /// once the request body has been sent whole, e.g. 30s, 1500ms, 2m; then the client gets
+    /// 504. Bodies: --upstream-read-timeout [default: 30s].
     #[arg(long, env = "TOWER_DELTA_UPSTREAM_TIMEOUT", value_name = "DUR", value_parser = parse_duration)]
     upstream_timeout: Option<Duration>,
     /// How long an upstream response body may send nothing before it is cut off (the client
-    /// sees the response end early), e.g. 60s, 5m; nginx's proxy_read_timeout [default: 60s].
+    /// sees the response end early), e.g. 60s, 5m; nginx's proxy_read_timeout. A client's
+    /// upload that sends nothing for as long gets 408 [default: 60s].
     #[arg(long, env = "TOWER_DELTA_UPSTREAM_READ_TIMEOUT", value_name = "DUR", value_parser = parse_duration)]
     upstream_read_timeout: Option<Duration>,
     /// Send the upstream's host:port as Host instead of the client's [default: false].

@@ -106,3 +106,80 @@ impl Body for ProxyBody {
         }
     }
 }
+
+pin_project! {
+    /// The request body on its way upstream: says when it has been sent whole (the response
+    /// head's timeout starts then, so a long upload is not a slow upstream), and cuts off a
+    /// client that sends nothing for longer than the read timeout.
+    pub(crate) struct Upload<B> {
+        #[pin]
+        body: B,
+        #[pin]
+        idle: tokio::time::Sleep,
+        limit: Duration,
+        sent: Option<tokio::sync::oneshot::Sender<()>>,
+    }
+}
+
+/// The client's request body stalled past the read timeout.
+#[derive(Debug, thiserror::Error)]
+#[error("the client's request body stalled")]
+pub(crate) struct UploadStalled;
+
+impl<B: Body> Upload<B> {
+    /// `body`, and what resolves once it has been sent (or dropped unsent).
+    pub(crate) fn new(body: B, limit: Duration) -> (Self, tokio::sync::oneshot::Receiver<()>) {
+        let (tx, rx) = tokio::sync::oneshot::channel();
+        // An empty body may never be polled: it counts as sent from the start.
+        let sent = if body.is_end_stream() {
+            let _ = tx.send(());
+            None
+        } else {
+            Some(tx)
+        };
+        (Upload { body, idle: tokio::time::sleep(limit), limit, sent }, rx)
+    }
+}
+
+impl<B> Body for Upload<B>
+where
+    B: Body,
+    B::Error: Into<crate::delta::BoxError>,
+{
+    type Data = B::Data;
+    type Error = crate::delta::BoxError;
+
+    fn poll_frame(self: Pin<&mut Self>, cx: &mut Context<'_>) -> Poll<Option<Result<Frame<B::Data>, Self::Error>>> {
+        let mut this = self.project();
+        match this.body.as_mut().poll_frame(cx) {
+            Poll::Ready(Some(Ok(frame))) => {
+                this.idle.as_mut().reset(tokio::time::Instant::now() + *this.limit);
+                if this.body.is_end_stream()
+                    && let Some(tx) = this.sent.take()
+                {
+                    let _ = tx.send(());
+                }
+                Poll::Ready(Some(Ok(frame)))
+            }
+            Poll::Ready(None) => {
+                if let Some(tx) = this.sent.take() {
+                    let _ = tx.send(());
+                }
+                Poll::Ready(None)
+            }
+            Poll::Ready(Some(Err(e))) => Poll::Ready(Some(Err(e.into()))),
+            Poll::Pending => match this.idle.poll(cx) {
+                Poll::Ready(()) => Poll::Ready(Some(Err(Box::new(UploadStalled)))),
+                Poll::Pending => Poll::Pending,
+            },
+        }
+    }
+
+    fn is_end_stream(&self) -> bool {
+        self.body.is_end_stream()
+    }
+
+    fn size_hint(&self) -> SizeHint {
+        self.body.size_hint()
+    }
+}

@@ -1,6 +1,6 @@
 //! One request's trip to the upstream and back.
 
-use super::body::ProxyBody;
+use super::body::{ProxyBody, Upload};
 use super::headers::{Origin, accepts_trailers, add_forwarded, append_via, strip_hop_by_hop, upgrade_protocol};
 use super::stats::ProxyCounters;
 use super::{ClientAddr, Shared, UpstreamError, UpstreamLatency};
@@ -78,13 +78,24 @@ where
     // The upstream connection is HTTP/1.1 whatever the client spoke; the pooled client refuses
     // an HTTP/2 request on an HTTP/1 connection.
     parts.version = Version::HTTP_11;
-    let request = Request::from_parts(parts, body.map_err(Into::into).boxed_unsync());
+    let (body, sent) = Upload::new(body, shared.read_timeout);
+    let request = Request::from_parts(parts, body.boxed_unsync());
 
     ProxyCounters::add(&counters.forwarded, 1);
     let started = Instant::now();
-    // The timeout covers the connection and the response head only: a body may legitimately
-    // take long (an SSE stream, a large file), and once the head is sent a 504 is impossible.
-    let result = tokio::time::timeout(shared.timeout, shared.client.request(request)).await;
+    // The timeout covers the response head, counted from when the request body has been sent
+    // whole (an upload may take long; the upload's own silences are bounded by the read
+    // timeout) and the connection (its own connect timeout). The response body may
+    // legitimately take long (an SSE stream, a large file), and once the head is sent a 504 is
+    // impossible.
+    let head_deadline = async {
+        let _ = sent.await;
+        tokio::time::sleep(shared.timeout).await;
+    };
+    let result = tokio::select! {
+        result = shared.client.request(request) => Ok(result),
+        () = head_deadline => Err(()),
+    };
     let latency = UpstreamLatency(started.elapsed());
     counters.observe_latency(latency.0);
     let mut response = match result {
@@ -96,6 +107,11 @@ where
             tracing::debug!(%error, "proxy: upstream connect failed");
             ProxyCounters::add(&counters.connect, 1);
             local(StatusCode::BAD_GATEWAY, "upstream unreachable\n", Some(UpstreamError::Connect))
+        }
+        Ok(Err(error)) if stalled_upload(&error) => {
+            // The client's fault, not the upstream's.
+            tracing::debug!(%error, "proxy: request body stalled");
+            local(StatusCode::REQUEST_TIMEOUT, "request body stalled\n", None)
         }
         Ok(Err(error)) => {
             tracing::debug!(%error, "proxy: upstream request failed");
@@ -153,6 +169,18 @@ fn tunnel(client: OnUpgrade, upstream: OnUpgrade, counters: std::sync::Arc<Proxy
             }
         }
     });
+}
+
+/// Whether `error` (or what caused it) is the request body's [`UploadStalled`].
+fn stalled_upload(error: &(dyn std::error::Error + 'static)) -> bool {
+    let mut cause = Some(error);
+    while let Some(e) = cause {
+        if e.is::<super::body::UploadStalled>() {
+            return true;
+        }
+        cause = e.source();
+    }
+    false
 }
 
 /// The upstream's scheme and authority, its base path, then the request's path and query.

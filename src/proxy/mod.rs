@@ -11,10 +11,11 @@
 //! asks for the upstream's.
 //!
 //! Upstream faults are HTTP responses, never service errors: no connection → `502`, no response
-//! head within the timeout → `504`, any other failure before the head → `502`. A body that
-//! breaks off later makes the [`ProxyBody`] fail, so the server aborts the client connection
-//! instead of presenting a truncated body as complete. The upstream's own statuses (5xx
-//! included) pass through.
+//! head within the timeout of the request body's end → `504`, any other failure before the
+//! head → `502`, a client upload silent past the read timeout → `408`. A body that breaks off
+//! later, or stays silent past the read timeout, makes the [`ProxyBody`] fail, so the server
+//! aborts the client connection instead of presenting a truncated body as complete. The
+//! upstream's own statuses (5xx included) pass through.
 //!
 //! Wrapped in the [`DeltaLayer`], eligible responses are buffered and may become `226` deltas;
 //! everything else (chunked, SSE, already-encoded, `no-transform`, large) streams through.
@@ -335,8 +336,9 @@ pub struct ProxyBuilder {
 }
 
 impl ProxyBuilder {
-    /// How long the upstream may take to accept the connection and send its response head
-    /// (default 30 s); then the client gets `504`. Bodies have [`read_timeout`](Self::read_timeout).
+    /// How long the upstream may take to accept the connection, and to send its response head
+    /// once the request body has been sent (default 30 s); then the client gets `504`. Bodies
+    /// have [`read_timeout`](Self::read_timeout).
     ///
     /// ```
     /// use std::time::Duration;
@@ -353,7 +355,10 @@ impl ProxyBuilder {
     /// How long the upstream's response body may send nothing (default 60 s, nginx's
     /// `proxy_read_timeout`); then it is cut off, as a body that broke off is, and the client
     /// sees the response end early. A stream that idles longer between events (a quiet SSE
-    /// feed without keep-alive comments) needs a longer one.
+    /// feed without keep-alive comments) needs a longer one. The client's request body gets
+    /// the same limit: one that stalls is answered `408`.
+    /// [`timeout`](Self::timeout) counts from the end of the request body, so a long upload
+    /// is not taken for a slow upstream.
     ///
     /// ```
     /// use std::time::Duration;
