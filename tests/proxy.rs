@@ -14,7 +14,7 @@ use std::time::{Duration, Instant};
 
 mod common;
 mod proxy_support;
-use common::dictionary_peers::zstd_cli_decode_dcz;
+use common::dictionary_peers::{google_brotli_decode, zstd_cli_decode_dcz};
 use common::{Scratch, lod, xdelta3_apply};
 use proxy_support::{ProxyProcess, proxy_with};
 
@@ -1001,6 +1001,27 @@ fn a_config_file_sets_every_flag_and_flags_and_environment_override_it() {
     let text = String::from_utf8(get(&p.admin, "/metrics", &[]).body()).unwrap();
     assert_eq!(metric(&text, "tower_delta_store_max_bytes"), 7000);
     assert!(!text.contains("tower_delta_dictionary_"), "dictionaries off from the environment");
+}
+
+#[test]
+fn with_compress_uncompressed_upstream_responses_go_out_brotli_and_still_get_deltas() {
+    let up = upstream();
+    let p = proxy(&url(&up), &["--compress", "--dictionaries", "off"]);
+    let direct = get(&up.addr.to_string(), "/feed", &[]).body();
+    let r = get(&p.addr, "/feed", &["Accept-Encoding: gzip, br"]);
+    assert_eq!(r.header("content-encoding"), Some("br"));
+    let dir = Scratch::new("proxy-compress");
+    assert_eq!(google_brotli_decode(&dir, &r.body()).unwrap(), direct);
+    let tag = r.header("etag").unwrap().trim_start_matches("W/").to_owned();
+    // The identity tag still names a delta base; the delta itself is never content-coded.
+    up.state.version.store(2, Ordering::SeqCst);
+    let d = get(&p.addr, "/feed", &["Accept-Encoding: gzip, br", "A-IM: vcdiff", &format!("If-None-Match: {tag}")]);
+    assert_eq!(d.status, 226, "{:?}", d.headers);
+    assert_eq!(d.header("content-encoding"), None);
+    assert_eq!(xdelta3_apply(&direct, &d.body()), get(&up.addr.to_string(), "/feed", &[]).body());
+    // Off by default.
+    let p = proxy(&url(&up), &[]);
+    assert_eq!(get(&p.addr, "/feed", &["Accept-Encoding: gzip, br"]).header("content-encoding"), None);
 }
 
 #[test]

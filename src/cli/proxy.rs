@@ -116,6 +116,14 @@ pub(crate) struct ProxyArgs {
     /// Bytes of responses kept as RFC 9842 dictionaries [default: 134217728, 128 MiB].
     #[arg(long, env = "TOWER_DELTA_DICTIONARY_BYTES", value_name = "BYTES")]
     dictionary_bytes: Option<u64>,
+    /// Compress upstream responses that get no delta and no dictionary coding with br, zstd or
+    /// gzip, whichever the client accepts, cached by their SHA-256 [default: false]. For an
+    /// upstream that does not compress: one that does gets no deltas either, since the layer
+    /// leaves content-coded responses alone, so turning its compression off and this on gives
+    /// both.
+    #[arg(long, env = "TOWER_DELTA_COMPRESS", num_args = 0..=1, default_missing_value = "true",
+          value_parser = clap::builder::BoolishValueParser::new())]
+    compress: Option<bool>,
 }
 
 /// A `--use-as-dictionary` pattern: a URL Pattern (RFC 9842 §2.1.1) restricted to a literal
@@ -236,18 +244,20 @@ async fn serve(args: Settings) -> Result<(), String> {
     let upstream = proxy.upstream_address();
     let probe_timeout = args.upstream_timeout.min(Duration::from_secs(2));
     let forward = layer.layer(proxy);
-    let (dictionary_layer, dictionary) = match args.dictionaries.secure_context() {
-        None => (None, None),
-        Some(secure) => {
+    let (dictionary_layer, dictionary) = match (args.dictionaries.secure_context(), args.compress) {
+        (None, false) => (None, None),
+        (secure, compress) => {
             let store = MemoryDictionaryStore::new(args.dictionary_bytes);
             let encoded = MemoryDeltaCache::new(args.delta_cache_bytes);
             let mut layer = DictionaryLayer::new()
                 .with_dictionary_store(store.clone())
                 .with_encoded_cache(encoded.clone())
-                .secure_context(secure)
+                // Without dictionaries the layer is there for plain compression only.
+                .secure_context(secure.unwrap_or(tower_delta::dictionary::SecureContext::Never))
+                .plain_compression(compress)
                 .max_body(args.max_body)
                 .max_dictionary(args.max_body);
-            if !args.use_as_dictionary.is_empty() {
+            if secure.is_some() && !args.use_as_dictionary.is_empty() {
                 let patterns = args.use_as_dictionary.clone();
                 layer = layer
                     .use_as_dictionary(move |parts: &http::request::Parts| dictionary_for(&patterns, parts.uri.path()));

@@ -29,6 +29,7 @@ struct File {
     dictionaries: Option<String>,
     use_as_dictionary: Option<Vec<String>>,
     dictionary_bytes: Option<u64>,
+    compress: Option<bool>,
 }
 
 /// What the proxy runs with.
@@ -50,6 +51,7 @@ pub(super) struct Settings {
     pub(super) dictionaries: Dictionaries,
     pub(super) use_as_dictionary: Vec<DictionaryPattern>,
     pub(super) dictionary_bytes: u64,
+    pub(super) compress: bool,
 }
 
 fn read(path: &Path) -> Result<File, String> {
@@ -115,6 +117,7 @@ pub(super) fn resolve(args: ProxyArgs) -> Result<Settings, String> {
         dictionaries,
         use_as_dictionary,
         dictionary_bytes: args.dictionary_bytes.or(file.dictionary_bytes).unwrap_or(128 << 20),
+        compress: args.compress.or(file.compress).unwrap_or(false),
     })
 }
 
@@ -133,15 +136,18 @@ mod tests {
             store-bytes = 2
             delta-cache-bytes = 3
             upstream-timeout = "2s"
+            upstream-read-timeout = "3s"
             rewrite-host = true
             shutdown-grace = 4
             threads = 1
             dictionaries = "always"
             use-as-dictionary = ["/a/*"]
             dictionary-bytes = 5
+            compress = true
         "#;
         let file: File = toml::from_str(all).unwrap();
         assert_eq!(file.dictionary_bytes, Some(5));
+        assert_eq!((file.upstream_read_timeout.as_deref(), file.compress), (Some("3s"), Some(true)));
         let error = toml::from_str::<File>("store-byte = 3\n").unwrap_err().to_string();
         assert!(error.contains("unknown field `store-byte`"), "{error}");
     }
