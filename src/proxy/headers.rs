@@ -120,10 +120,17 @@ pub(crate) fn add_forwarded(headers: &mut HeaderMap, origin: &Origin<'_>) {
     }
     if let Some(client) = origin.client {
         let ip = client.ip().to_string();
-        let joined = match headers.get(&X_FORWARDED_FOR).and_then(|v| v.to_str().ok()) {
-            Some(earlier) if !earlier.trim().is_empty() => format!("{earlier}, {ip}"),
-            _ => ip,
-        };
+        // Every earlier line, in order: two lines are one list (RFC 9110 §5.3), and dropping
+        // one would lose hops.
+        let mut hops: Vec<&str> = headers
+            .get_all(&X_FORWARDED_FOR)
+            .iter()
+            .filter_map(|v| v.to_str().ok())
+            .map(str::trim)
+            .filter(|v| !v.is_empty())
+            .collect();
+        hops.push(&ip);
+        let joined = hops.join(", ");
         if let Ok(value) = HeaderValue::from_str(&joined) {
             headers.insert(X_FORWARDED_FOR.clone(), value);
         }
@@ -222,6 +229,14 @@ mod tests {
         assert_eq!(h["x-forwarded-for"], "203.0.113.9, 2001:db8::1");
         assert_eq!(h["x-forwarded-proto"], "http");
         assert_eq!(h["x-forwarded-host"], "example.com:8080");
+    }
+
+    #[test]
+    fn every_x_forwarded_for_line_is_kept_in_order() {
+        let mut h = map(&[("x-forwarded-for", "198.51.100.1, 198.51.100.2"), ("x-forwarded-for", "203.0.113.9")]);
+        add_forwarded(&mut h, &Origin { client: "192.0.2.7:50000".parse().ok(), host: None, proto: "http" });
+        let all: Vec<_> = h.get_all("x-forwarded-for").iter().collect();
+        assert_eq!(all, ["198.51.100.1, 198.51.100.2, 203.0.113.9, 192.0.2.7"]);
     }
 
     #[test]
