@@ -826,4 +826,36 @@ mod client {
         assert!(third.headers().get("im").is_none() && third.headers().get("delta-base").is_none());
         assert_eq!(third.into_body().collect().await.unwrap().to_bytes(), v2);
     }
+
+    #[tokio::test]
+    async fn tags_of_another_256_bit_hash_are_not_mistaken_for_sha_256() {
+        // A server tagging by a hash of its own (here SHA-256 of a prefix and the bytes): its
+        // tags have SHA-256's base64url form, but a reconstruction cannot match them.
+        let other = |b: &[u8]| tower_delta::store::StrongTag::of(&[&b"salt"[..], b].concat());
+        let (v1, v2) = (Bytes::from(model(1)), model(2));
+        let (t1, t2) = (other(&v1), other(&v2));
+        let delta = Bytes::from(tower_delta::vcdiff::Encoder::new().encode(&v1, &v2));
+        let b = v1.clone();
+        let inner = tower::service_fn(move |req: Request<Full<Bytes>>| {
+            let (b, delta, t1, t2) = (b.clone(), delta.clone(), t1.clone(), t2.clone());
+            async move {
+                let mut r = Response::new(Full::new(b));
+                r.headers_mut().insert("etag", t1.header_value().parse().unwrap());
+                if req.headers().contains_key("if-none-match") {
+                    *r.status_mut() = StatusCode::from_u16(226).unwrap();
+                    *r.body_mut() = Full::new(delta);
+                    r.headers_mut().insert("im", "vcdiff".parse().unwrap());
+                    r.headers_mut().insert("delta-base", t1.header_value().parse().unwrap());
+                    r.headers_mut().insert("etag", t2.header_value().parse().unwrap());
+                }
+                Ok::<_, Infallible>(r)
+            }
+        });
+        let mut client = ServiceBuilder::new().layer(DeltaClientLayer::new()).service(inner);
+        let req = || Request::get("http://x/m").body(Full::new(Bytes::new())).unwrap();
+        let first = client.ready().await.unwrap().call(req()).await.unwrap();
+        assert_eq!(first.into_body().collect().await.unwrap().to_bytes(), v1);
+        let second = client.ready().await.unwrap().call(req()).await.expect("not an integrity error");
+        assert_eq!(second.into_body().collect().await.unwrap().to_bytes(), v2);
+    }
 }

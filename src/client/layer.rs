@@ -85,10 +85,19 @@ pub struct DeltaClientLayer<S = MemoryStore> {
     pub(crate) heads: Heads,
 }
 
-/// Headers kept per instance, bounded by count; an instance whose headers were evicted is
-/// still answered, with the headers the 304 or 226 carried.
-pub(crate) type Heads =
-    moka::future::Cache<(crate::store::ResourceKey, crate::store::StrongTag), std::sync::Arc<http::HeaderMap>>;
+/// What is kept per instance besides its bytes, bounded by count; an instance whose entry was
+/// evicted is still answered, with the headers the 304 or 226 carried.
+pub(crate) type Heads = moka::future::Cache<(crate::store::ResourceKey, crate::store::StrongTag), std::sync::Arc<Held>>;
+
+/// An instance's headers, and whether its tag is the SHA-256 of its bytes.
+#[derive(Debug)]
+pub(crate) struct Held {
+    pub(crate) headers: http::HeaderMap,
+    /// The server tags instances by content (as tower-delta does), so a reconstruction can be
+    /// checked against the tag it comes with. Other 256-bit hashes in base64url (BLAKE3,
+    /// SHA3-256) look the same and cannot be checked.
+    pub(crate) hashed: bool,
+}
 
 /// How many instances' headers are kept.
 const MAX_HEADS: u64 = 4096;

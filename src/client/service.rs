@@ -1,7 +1,7 @@
 //! The client service: offers bases, then reconstructs what comes back.
 
 use super::error::DeltaClientError;
-use super::layer::{Counters, DeltaClientLayer};
+use super::layer::{Counters, DeltaClientLayer, Held};
 use crate::delta::{BoxError, DeltaBody};
 use crate::negotiate::EntityTag;
 use crate::store::{InstanceStore, ResourceKey, StrongTag};
@@ -174,10 +174,14 @@ where
             };
             let config = DecoderConfig::default().max_output_size(layer.max_body).max_window_size(layer.max_body);
             let out = Bytes::from(decode_with_config(base, &delta, &config)?);
-            if let Some(tag) = &etag
-                && looks_like_sha256_tag(tag)
-                && StrongTag::of(&out) != *tag
-            {
+            let base_held = layer.heads.get(&(resource.clone(), base_tag.clone())).await;
+            let hashed = etag.as_ref().is_some_and(|tag| StrongTag::of(&out) == *tag);
+            // Checked when the base's own tag was its SHA-256 (the server tags by content);
+            // without that record, when the tag has SHA-256's form.
+            let checkable = etag
+                .as_ref()
+                .is_some_and(|tag| looks_like_sha256_tag(tag) && base_held.as_ref().is_none_or(|held| held.hashed));
+            if checkable && !hashed {
                 return Err(DeltaClientError::Integrity);
             }
             Counters::add(&stats.reconstructed, 1);
@@ -189,13 +193,14 @@ where
             restore_cache_control(&mut parts.headers);
             // What the 226 does not say, the base's 200 did (a terse server sends only the
             // delta's own headers).
-            if let Some(base_head) = layer.heads.get(&(resource.clone(), base_tag.clone())).await {
-                parts.headers = updated(&base_head, std::mem::take(&mut parts.headers));
+            if let Some(base_held) = &base_held {
+                parts.headers = updated(&base_held.headers, std::mem::take(&mut parts.headers));
             }
             parts.headers.insert(CONTENT_LENGTH, HeaderValue::from(out.len()));
             if let Some(tag) = &etag {
                 layer.store.insert(resource, tag, out.clone()).await;
-                layer.heads.insert((resource.clone(), tag.clone()), std::sync::Arc::new(kept(&parts.headers))).await;
+                let held = Held { headers: kept(&parts.headers), hashed };
+                layer.heads.insert((resource.clone(), tag.clone()), std::sync::Arc::new(held)).await;
             }
             Ok(Response::from_parts(parts, DeltaBody::full(out, None)))
         }
@@ -214,8 +219,8 @@ where
             parts.status = StatusCode::OK;
             // A 304 carries the validator and freshness, not Content-Type and the rest: those
             // come from the 200 the instance arrived with, updated by the 304's.
-            if let Some(head) = layer.heads.get(&(resource.clone(), held_tag.clone())).await {
-                parts.headers = updated(&head, std::mem::take(&mut parts.headers));
+            if let Some(held) = layer.heads.get(&(resource.clone(), held_tag.clone())).await {
+                parts.headers = updated(&held.headers, std::mem::take(&mut parts.headers));
             }
             parts.headers.insert(CONTENT_LENGTH, HeaderValue::from(body.len()));
             Ok(Response::from_parts(parts, DeltaBody::full(body.clone(), None)))
@@ -233,7 +238,8 @@ where
             Counters::add(&stats.bytes_delivered, full.len() as u64);
             if let Some(tag) = &etag {
                 layer.store.insert(resource, tag, full.clone()).await;
-                layer.heads.insert((resource.clone(), tag.clone()), std::sync::Arc::new(kept(&parts.headers))).await;
+                let held = Held { headers: kept(&parts.headers), hashed: StrongTag::of(&full) == *tag };
+                layer.heads.insert((resource.clone(), tag.clone()), std::sync::Arc::new(held)).await;
             }
             Ok(Response::from_parts(parts, DeltaBody::full(full, None)))
         }
@@ -273,8 +279,6 @@ fn looks_like_sha256_tag(tag: &StrongTag) -> bool {
     s.len() == 43 && s.bytes().all(|c| c.is_ascii_alphanumeric() || c == b'-' || c == b'_')
 }
 
-/// RFC 3229 §10.8.2: a cache that understands IMs ignores `no-store` when `im` is present;
-/// the reconstructed 200 keeps the other directives.
 /// The headers of a 200 worth keeping for later 304s: all but the message's framing and
 /// connection handling.
 fn kept(headers: &HeaderMap) -> HeaderMap {
@@ -298,6 +302,8 @@ fn updated(stored: &HeaderMap, fresh: HeaderMap) -> HeaderMap {
     out
 }
 
+/// RFC 3229 §10.8.2: a cache that understands IMs ignores `no-store` when `im` is present;
+/// the reconstructed 200 keeps the other directives.
 fn restore_cache_control(headers: &mut HeaderMap) {
     let directives: Vec<String> = headers
         .get_all(CACHE_CONTROL)
