@@ -31,6 +31,7 @@ async fn origin(req: Request<Incoming>) -> Result<Response<Full<Bytes>>, Infalli
         "/big" => Some(lod(40)),
         "/noise" => Some(lcg_bytes(7, 20_000)),
         "/own-dictionary" | "/public" | "/partial" | "/no-transform" | "/gzipped" => Some(lod(1)),
+        "/lying-etag" => Some(lod(3)),
         "/no-store" => Some([&lod(1)[..], b"<!-- not for keeping -->"].concat()),
         _ => None,
     };
@@ -60,6 +61,10 @@ async fn origin(req: Request<Incoming>) -> Result<Response<Full<Bytes>>, Infalli
             h.insert("cache-control", "no-store".parse().unwrap());
         }
         "/cors" => {}
+        // A tag naming other bytes (lod 1's SHA-256) than the body's.
+        "/lying-etag" => {
+            h.insert("etag", tower_delta::store::StrongTag::of(&lod(1)).header_value().parse().unwrap());
+        }
         _ => {}
     }
     if req.headers().get("origin").is_some_and(|o| o == "https://friend.example") {
@@ -520,4 +525,19 @@ async fn plain_codings_keep_deltas_and_revalidation_working_over_the_delta_layer
     assert_eq!(w.header("content-encoding"), None);
     let target = raw(addr, &get("/lod/2", &[])).await;
     assert_eq!(common::xdelta3_apply(&plain.body, &w.body), target.body);
+}
+
+#[tokio::test]
+async fn a_dictionary_is_kept_under_the_hash_of_its_bytes_whatever_its_etag_says() {
+    let addr = start(layer().use_as_dictionary(|_: &http::request::Parts| Some(UseAsDictionary::new("/*")))).await;
+    let one = raw(addr, &get("/lod/1", &[])).await;
+    let liar = raw(addr, &get("/lying-etag", &[])).await;
+    assert_eq!(liar.body, lod(3));
+    // Its bytes are a dictionary under their own hash, and lod 1 keeps its own.
+    let dir = Scratch::new("dict-wire-liar");
+    for (dictionary, name) in [(&liar.body, "lod 3"), (&one.body, "lod 1")] {
+        let w = raw(addr, &get("/lod/2", &[&available(dictionary), BROWSER])).await;
+        assert_eq!(w.header("content-encoding"), Some("dcz"), "{name}");
+        assert_eq!(zstd_cli_decode_dcz(&dir, dictionary, &w.body).unwrap(), lod(2), "{name}");
+    }
 }

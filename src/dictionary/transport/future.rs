@@ -238,6 +238,20 @@ async fn register<D: DictionaryStore, C, P>(
     if body.len() as u64 > layer.config.max_dictionary {
         return None;
     }
+    // Held already under the response's own tag (the delta layer's, or a trusted service's):
+    // the store keeps bytes under their SHA-256, so these bytes under that tag mean the tag is
+    // theirs, and a multi-megabyte LOD is not hashed again on every request.
+    let etag = headers
+        .get(http::header::ETAG)
+        .and_then(|v| crate::negotiate::EntityTag::parse(v.as_bytes()))
+        .and_then(|t| StrongTag::from_entity_tag(&t));
+    if let Some(tag) = etag
+        && let Some(held) = layer.store.get(&tag).await
+        && ((held.as_ptr() == body.as_ptr() && held.len() == body.len()) || held == *body)
+    {
+        Counters::add(&layer.stats.0.registered, 1);
+        return Some(tag);
+    }
     let tag = StrongTag::of_off_thread(body.clone()).await;
     layer.store.insert(tag.clone(), body.clone()).await;
     Counters::add(&layer.stats.0.registered, 1);
