@@ -714,26 +714,27 @@ mod client {
         }
     }
 
-    #[tokio::test]
-    async fn a_delta_that_does_not_hash_to_its_etag_is_an_error() {
-        // A broken server: answers every offer with a 226 whose ETag is not the result's.
-        let base = Bytes::from(model(1));
-        let target = model(2);
-        let good_tag = tower_delta::store::StrongTag::of(&base);
-        let delta = Bytes::from(tower_delta::vcdiff::Encoder::new().encode(&base, &target));
-        let wrong = tower_delta::store::StrongTag::of(b"something else");
+    /// A server that sends `base` tagged `base_tag` and answers every offer with a 226 of
+    /// `base` → `target` tagged `target_tag`; what a client holding `base` then gets.
+    async fn second_fetch_from(
+        base: Bytes,
+        base_tag: tower_delta::store::StrongTag,
+        target: &[u8],
+        target_tag: tower_delta::store::StrongTag,
+    ) -> Result<Bytes, DeltaClientError<Infallible>> {
+        let delta = Bytes::from(tower_delta::vcdiff::Encoder::new().encode(&base, target));
         let b = base.clone();
         let inner = tower::service_fn(move |req: Request<Full<Bytes>>| {
-            let (b, delta, good, wrong) = (b.clone(), delta.clone(), good_tag.clone(), wrong.clone());
+            let (b, delta, first, second) = (b.clone(), delta.clone(), base_tag.clone(), target_tag.clone());
             async move {
                 let mut r = Response::new(Full::new(b));
-                r.headers_mut().insert("etag", good.header_value().parse().unwrap());
+                r.headers_mut().insert("etag", first.header_value().parse().unwrap());
                 if req.headers().contains_key("if-none-match") {
                     *r.status_mut() = StatusCode::from_u16(226).unwrap();
                     *r.body_mut() = Full::new(delta);
                     r.headers_mut().insert("im", "vcdiff".parse().unwrap());
-                    r.headers_mut().insert("delta-base", good.header_value().parse().unwrap());
-                    r.headers_mut().insert("etag", wrong.header_value().parse().unwrap());
+                    r.headers_mut().insert("delta-base", first.header_value().parse().unwrap());
+                    r.headers_mut().insert("etag", second.header_value().parse().unwrap());
                 }
                 Ok::<_, Infallible>(r)
             }
@@ -742,7 +743,17 @@ mod client {
         let req = || Request::get("http://x/m").body(Full::new(Bytes::new())).unwrap();
         let first = client.ready().await.unwrap().call(req()).await.unwrap();
         assert_eq!(first.into_body().collect().await.unwrap().to_bytes(), base);
-        let second = client.ready().await.unwrap().call(req()).await;
+        let second = client.ready().await.unwrap().call(req()).await?;
+        Ok(second.into_body().collect().await.unwrap().to_bytes())
+    }
+
+    #[tokio::test]
+    async fn a_delta_that_does_not_hash_to_its_etag_is_an_error() {
+        // A broken server: answers every offer with a 226 whose ETag is not the result's.
+        let base = Bytes::from(model(1));
+        let good = tower_delta::store::StrongTag::of(&base);
+        let wrong = tower_delta::store::StrongTag::of(b"something else");
+        let second = second_fetch_from(base, good, &model(2), wrong).await;
         assert!(matches!(second, Err(DeltaClientError::Integrity)), "{second:?}");
     }
 
@@ -834,28 +845,7 @@ mod client {
         let other = |b: &[u8]| tower_delta::store::StrongTag::of(&[&b"salt"[..], b].concat());
         let (v1, v2) = (Bytes::from(model(1)), model(2));
         let (t1, t2) = (other(&v1), other(&v2));
-        let delta = Bytes::from(tower_delta::vcdiff::Encoder::new().encode(&v1, &v2));
-        let b = v1.clone();
-        let inner = tower::service_fn(move |req: Request<Full<Bytes>>| {
-            let (b, delta, t1, t2) = (b.clone(), delta.clone(), t1.clone(), t2.clone());
-            async move {
-                let mut r = Response::new(Full::new(b));
-                r.headers_mut().insert("etag", t1.header_value().parse().unwrap());
-                if req.headers().contains_key("if-none-match") {
-                    *r.status_mut() = StatusCode::from_u16(226).unwrap();
-                    *r.body_mut() = Full::new(delta);
-                    r.headers_mut().insert("im", "vcdiff".parse().unwrap());
-                    r.headers_mut().insert("delta-base", t1.header_value().parse().unwrap());
-                    r.headers_mut().insert("etag", t2.header_value().parse().unwrap());
-                }
-                Ok::<_, Infallible>(r)
-            }
-        });
-        let mut client = ServiceBuilder::new().layer(DeltaClientLayer::new()).service(inner);
-        let req = || Request::get("http://x/m").body(Full::new(Bytes::new())).unwrap();
-        let first = client.ready().await.unwrap().call(req()).await.unwrap();
-        assert_eq!(first.into_body().collect().await.unwrap().to_bytes(), v1);
-        let second = client.ready().await.unwrap().call(req()).await.expect("not an integrity error");
-        assert_eq!(second.into_body().collect().await.unwrap().to_bytes(), v2);
+        let second = second_fetch_from(v1, t1, &v2, t2).await.expect("not an integrity error");
+        assert_eq!(second, v2);
     }
 }
