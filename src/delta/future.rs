@@ -158,6 +158,10 @@ where
         (None, Some(tag)) => tag,
         (None, None) => StrongTag::of_off_thread(body.clone()).await,
     };
+    if !layer.config.trust_inner_etag {
+        // Untrusted, every tag this layer sets or holds is the SHA-256 of its instance.
+        parts.extensions.insert(crate::store::ContentHash(tag.clone()));
+    }
     if let Some(value) = tag.to_field() {
         parts.headers.insert(ETAG, value);
     }
@@ -535,6 +539,27 @@ mod tests {
 
     fn stacked_for(field: &str) -> Option<Coding> {
         stacked(&AcceptIm::parse([field.as_bytes()], ListLimits::default()))
+    }
+
+    #[test]
+    fn outer_layers_learn_the_hash_only_when_the_layer_computed_it() {
+        use tower::{ServiceBuilder, ServiceExt};
+        tokio::runtime::Runtime::new().unwrap().block_on(async {
+            let body = Bytes::from_static(b"<X3D><Scene/></X3D>");
+            for trust in [false, true] {
+                let b = body.clone();
+                let svc = ServiceBuilder::new()
+                    .layer(crate::delta::DeltaLayer::new().trust_inner_etag(trust))
+                    .service_fn(move |_req: http::Request<()>| {
+                        let mut r = Response::new(http_body_util::Full::new(b.clone()));
+                        r.headers_mut().insert(ETAG, HeaderValue::from_static("\"v1\""));
+                        async move { Ok::<_, std::convert::Infallible>(r) }
+                    });
+                let res = svc.oneshot(http::Request::get("/m").body(()).unwrap()).await.unwrap();
+                let hash = res.extensions().get::<crate::store::ContentHash>().map(|h| h.0.clone());
+                assert_eq!(hash, (!trust).then(|| StrongTag::of(&body)), "trust {trust}");
+            }
+        });
     }
 
     #[test]

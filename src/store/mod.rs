@@ -33,6 +33,7 @@ mod tag;
 pub use delta_cache::{DeltaCache, DeltaKey, MemoryDeltaCache};
 pub use dictionary::{DictionaryStore, MemoryDictionaryStore};
 pub use memory::{MemoryStore, MemoryStoreBuilder};
+pub(crate) use tag::ContentHash;
 pub use tag::{ResourceKey, StrongTag};
 
 use bytes::Bytes;

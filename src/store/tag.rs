@@ -93,6 +93,12 @@ impl std::fmt::Display for StrongTag {
     }
 }
 
+/// Response extension the delta layer sets when the `ETag` it sent is the SHA-256 of the body
+/// (it computed the tag, rather than trusting the inner service's): layers outside it key by
+/// it instead of hashing the same bytes again.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub(crate) struct ContentHash(pub(crate) StrongTag);
+
 /// The resource an instance belongs to. By default the request URI's path and query; a scope
 /// policy may map several URIs to one key so that they share a pool of bases.
 ///

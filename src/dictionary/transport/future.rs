@@ -12,7 +12,7 @@ use crate::headers::{
     add_vary, has_token, ineligible, known_length, make_private, set_append, set_length, weaken_etag,
 };
 use crate::negotiate::AcceptEncoding;
-use crate::store::{DeltaCache, DeltaKey, DictionaryStore, ResourceKey, StrongTag};
+use crate::store::{ContentHash, DeltaCache, DeltaKey, DictionaryStore, ResourceKey, StrongTag};
 use bytes::Bytes;
 use http::header::{ACCEPT_ENCODING, ACCEPT_RANGES, CACHE_CONTROL, CONTENT_ENCODING, EXPIRES, HeaderName, HeaderValue};
 use http::{HeaderMap, Method, Response, StatusCode};
@@ -136,10 +136,9 @@ where
     let body = collected.to_bytes();
     add_vary(&mut parts.headers, &VARY_FIELDS);
 
-    let mut body_tag = None;
-    if let Some(tag) = register(&ctx, &layer, &mut parts.headers, &body).await {
-        body_tag = Some(tag);
-    }
+    // The delta layer inside may have hashed these bytes already.
+    let known = parts.extensions.get::<ContentHash>().map(|h| h.0.clone());
+    let mut body_tag = register(&ctx, &layer, &mut parts.headers, &body, known.clone()).await.or(known);
 
     if let Some((hash, codings)) = &ctx.offer {
         if !ctx.secure {
@@ -208,6 +207,7 @@ async fn register<D: DictionaryStore, C, P>(
     layer: &DictionaryLayer<D, C, P>,
     headers: &mut HeaderMap,
     body: &Bytes,
+    known: Option<StrongTag>,
 ) -> Option<StrongTag> {
     if !headers.contains_key(&USE_AS_DICTIONARY) {
         let value = ctx.use_as.as_ref()?.to_header_value();
@@ -252,7 +252,10 @@ async fn register<D: DictionaryStore, C, P>(
         Counters::add(&layer.stats.0.registered, 1);
         return Some(tag);
     }
-    let tag = StrongTag::of_off_thread(body.clone()).await;
+    let tag = match known {
+        Some(tag) => tag,
+        None => StrongTag::of_off_thread(body.clone()).await,
+    };
     layer.store.insert(tag.clone(), body.clone()).await;
     Counters::add(&layer.stats.0.registered, 1);
     Some(tag)
