@@ -359,7 +359,7 @@ async fn if_modified_since_does_not_override_our_tags() {
 }
 
 #[tokio::test]
-async fn the_406_keeps_every_vary_line_and_head_never_gets_one() {
+async fn the_406_keeps_every_vary_line_and_head_gets_the_status_of_get() {
     let s = start(DeltaLayer::new()).await;
     s.set("/varied", &model(1));
     let refuse = ["A-IM: vcdiff, identity;q=0", "If-None-Match: \"unknown\""];
@@ -367,8 +367,57 @@ async fn the_406_keeps_every_vary_line_and_head_never_gets_one() {
     assert_eq!(r.status, 406);
     let vary = r.all("vary").join(", ");
     assert!(vary.contains("Accept-Encoding") && vary.contains("A-IM"), "{vary}");
+    // A HEAD gets the status its GET gets (RFC 9110 §9.3.2)...
     let h = raw(&s, &format!("HEAD /varied HTTP/1.1\r\n{}\r\n{}", refuse[0], refuse[1])).await;
+    assert_eq!(h.status, 406);
+    // ...and with a held base, where the GET is a 226, the 200's headers, with no delta
+    // computed for it.
+    let tag = raw(&s, &get("/varied", &[])).await.header("etag").unwrap().to_owned();
+    s.set("/varied", &model(2));
+    let h = raw(&s, &format!("HEAD /varied HTTP/1.1\r\n{}\r\nIf-None-Match: {tag}", refuse[0])).await;
     assert_eq!(h.status, 200);
+    assert!(h.body.is_empty());
+    assert_eq!(raw(&s, &get("/varied", &[refuse[0], &format!("If-None-Match: {tag}")])).await.status, 226);
+}
+
+/// Bytes that no delta can shrink: each version is unrelated to the last.
+fn incompressible(seed: u64, len: usize) -> Vec<u8> {
+    let mut x = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1;
+    (0..len)
+        .map(|_| {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            (x >> 24) as u8
+        })
+        .collect()
+}
+
+#[tokio::test]
+async fn a_client_refusing_identity_gets_a_delta_larger_than_the_instance_and_others_the_instance() {
+    let s = start(DeltaLayer::new()).await;
+    let v1 = incompressible(1, 3000);
+    s.set("/m", &v1);
+    let tag = raw(&s, &get("/m", &[])).await.header("etag").unwrap().to_owned();
+    let v2 = incompressible(2, 3000);
+    s.set("/m", &v2);
+    let inm = format!("If-None-Match: {tag}");
+    // Identity acceptable: the larger delta is declined, and the decline remembered.
+    for _ in 0..2 {
+        let r = raw(&s, &get("/m", &["A-IM: vcdiff", &inm])).await;
+        assert_eq!(r.status, 200);
+        assert_eq!(r.body, v2);
+    }
+    // Refused: RFC 3229 §10.5.3 leaves the delta as the only acceptable answer, whatever its
+    // size, and xdelta3 rebuilds the instance from it.
+    let r = raw(&s, &get("/m", &["A-IM: vcdiff, identity;q=0", &inm])).await;
+    assert_eq!(r.status, 226);
+    assert!(r.body.len() > v2.len(), "{} bytes", r.body.len());
+    assert_eq!(xdelta3_apply(&v1, &r.body), v2);
+    // The larger delta was not cached for everyone else.
+    let r = raw(&s, &get("/m", &["A-IM: vcdiff", &inm])).await;
+    assert_eq!(r.status, 200);
+    assert_eq!(r.body, v2);
 }
 
 #[tokio::test]

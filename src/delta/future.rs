@@ -223,12 +223,27 @@ where
                 .is_none_or(|v| EntityTag::parse(crate::negotiate::trim(v)).is_some_and(|t| t.strong_eq(&current)))
     });
     let coding = if range_im { None } else { stacked(&a_im) };
+    // RFC 3229 §10.5.3: a client that refuses identity gets a delta even when it is larger
+    // than the instance; everyone else gets the instance then.
+    let identity_refused = !ctx.a_im.is_empty() && !a_im.identity_acceptable();
     if wants_delta
-        && let Some(response) = delta_response(&ctx, &layer, &inm, coding, resume, &tag, &body, &mut parts).await
+        && let Some(response) =
+            delta_response(&ctx, &layer, &inm, coding, resume, &tag, &body, identity_refused, &mut parts).await
     {
         return response;
     }
-    if !ctx.head && !ctx.a_im.is_empty() && !a_im.identity_acceptable() {
+    // A HEAD gets the status its GET would: 406 unless a base is held, which would make the
+    // GET a 226 (whose headers a HEAD cannot have without computing the delta, so it gets the
+    // 200's).
+    let head_could_delta = ctx.head
+        && identity_refused
+        && keep
+        && !deferred
+        && !no_store
+        && ctx.delta_capable_version
+        && a_im.accepts("vcdiff")
+        && any_base_held(&ctx, &layer, &inm).await;
+    if identity_refused && !head_could_delta {
         tracing::debug!(resource = ctx.resource.as_str(), "delta: 406, identity refused and no delta possible");
         Counters::add(&stats.not_acceptable, 1);
         let mut r = Response::new(DeltaBody::empty());
@@ -262,6 +277,7 @@ async fn delta_response<B, S, C, P>(
     resume: Option<&[u8]>,
     tag: &StrongTag,
     body: &Bytes,
+    identity_refused: bool,
     parts: &mut http::response::Parts,
 ) -> Option<Response<DeltaBody<B>>>
 where
@@ -283,9 +299,18 @@ where
             continue;
         };
         let key = DeltaKey::new(ctx.resource.clone(), base_tag.clone(), tag.clone(), im);
-        if let Some(delta) = layer.cache.get(&key).await {
-            found = Some((base_tag, Base::Cached(delta)));
-            break;
+        match layer.cache.get(&key).await {
+            Some(Some(delta)) => {
+                found = Some((base_tag, Base::Cached(Some(delta))));
+                break;
+            }
+            // A remembered decline stands, except for a client that refuses the instance:
+            // it needs the base to get the larger delta.
+            Some(None) if !identity_refused => {
+                found = Some((base_tag, Base::Cached(None)));
+                break;
+            }
+            _ => {}
         }
         if let Some(base) = layer.store.get(&ctx.resource, &base_tag).await {
             found = Some((base_tag, Base::Held(key, base)));
@@ -317,12 +342,31 @@ where
             let permit = layer.config.encoders.clone().acquire_owned().await.ok();
             let fill = async move {
                 let _permit = permit;
-                cache
-                    .get_or_compute(key, async move {
+                let target_len = target.len();
+                // A delta no smaller than the instance is remembered as a decline; the client
+                // that refuses the instance gets it all the same, uncached (nobody else would).
+                let larger = std::sync::Mutex::new(None);
+                let kept = cache
+                    .get_or_compute(key, async {
                         flag.store(true, std::sync::atomic::Ordering::Relaxed);
-                        compute_delta(base, target, level, coding).await
+                        let delta = compute_delta(base.clone(), target.clone(), level, coding).await?;
+                        if delta.len() < target_len {
+                            return Some(delta);
+                        }
+                        if let Ok(mut slot) = larger.lock() {
+                            *slot = Some(delta);
+                        }
+                        None
                     })
-                    .await
+                    .await;
+                if kept.is_some() || !identity_refused {
+                    return kept;
+                }
+                match larger.into_inner().ok().flatten() {
+                    Some(delta) => Some(delta),
+                    // Declined earlier or by a concurrent request: computed again.
+                    None => compute_delta(base, target, level, coding).await,
+                }
             };
             // Detached from this request: a client that disconnects must not abort the
             // computation, or the next request would start it again (and an attacker could
@@ -383,6 +427,22 @@ where
     *r.headers_mut() = headers;
     *r.extensions_mut() = std::mem::take(&mut parts.extensions);
     Some(r)
+}
+
+/// Whether an offered strong tag names a base this layer could answer a delta against.
+async fn any_base_held<S, C, P>(ctx: &RequestContext, layer: &DeltaLayer<S, C, P>, inm: &IfNoneMatch<'_>) -> bool
+where
+    S: InstanceStore,
+    C: DeltaCache,
+{
+    for candidate in inm.strong_tags() {
+        if let Some(base_tag) = StrongTag::from_entity_tag(candidate)
+            && layer.store.get(&ctx.resource, &base_tag).await.is_some()
+        {
+            return true;
+        }
+    }
+    false
 }
 
 /// How an offered base is usable.
@@ -447,6 +507,7 @@ fn stacked(a_im: &AcceptIm<'_>) -> Option<Coding> {
 /// VCDIFF of `target` against `base`, compressed if asked, or `None` when the result would
 /// not be smaller than `target` (RFC 3229 §11). Runs on tokio's blocking pool when there is
 /// one.
+/// The delta from `base` to `target`, compressed by `coding`; `None` only when that failed.
 async fn compute_delta(base: Bytes, target: Bytes, level: u8, coding: Option<Coding>) -> Option<Bytes> {
     let work = move || {
         let delta = Encoder::new().level(level).encode(&base, &target);
@@ -454,7 +515,7 @@ async fn compute_delta(base: Bytes, target: Bytes, level: u8, coding: Option<Cod
             None => delta,
             Some(coding) => compress(&delta, coding)?,
         };
-        (out.len() < target.len()).then(|| Bytes::from(out))
+        Some(Bytes::from(out))
     };
     match tokio::runtime::Handle::try_current() {
         Ok(handle) => handle.spawn_blocking(work).await.ok().flatten(),
