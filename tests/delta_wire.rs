@@ -887,6 +887,44 @@ mod client {
         assert_eq!(third.into_body().collect().await.unwrap().to_bytes(), v2);
     }
 
+    /// A client that fetched `body` once from a server whose every conditional request gets
+    /// a 304 carrying `etag_of_304`; what its second fetch returns.
+    async fn after_a_304_naming(etag_of_304: String) -> Result<(u16, Bytes), DeltaClientError<Infallible>> {
+        let body = Bytes::from(model(1));
+        let tag = tower_delta::store::StrongTag::of(&body);
+        let b = body.clone();
+        let inner = tower::service_fn(move |req: Request<Full<Bytes>>| {
+            let (b, tag, etag_of_304) = (b.clone(), tag.clone(), etag_of_304.clone());
+            async move {
+                let mut r = Response::new(Full::new(b));
+                r.headers_mut().insert("etag", tag.header_value().parse().unwrap());
+                if req.headers().contains_key("if-none-match") {
+                    *r.status_mut() = StatusCode::NOT_MODIFIED;
+                    *r.body_mut() = Full::new(Bytes::new());
+                    r.headers_mut().insert("etag", etag_of_304.parse().unwrap());
+                }
+                Ok::<_, Infallible>(r)
+            }
+        });
+        let mut client = ServiceBuilder::new().layer(DeltaClientLayer::new()).service(inner);
+        let req = || Request::get("http://x/m").body(Full::new(Bytes::new())).unwrap();
+        let first = client.ready().await.unwrap().call(req()).await.unwrap();
+        assert_eq!(first.into_body().collect().await.unwrap().to_bytes(), body);
+        let second = client.ready().await.unwrap().call(req()).await?;
+        Ok((second.status().as_u16(), second.into_body().collect().await.unwrap().to_bytes()))
+    }
+
+    #[tokio::test]
+    async fn a_304_with_the_offered_tag_made_weak_is_answered_and_one_naming_nothing_offered_is_an_error() {
+        // If-None-Match compares weakly: nginx, compressing, answers with W/ before our tag.
+        let tag = tower_delta::store::StrongTag::of(&model(1)).header_value();
+        assert_eq!(after_a_304_naming(format!("W/{tag}")).await.expect("answered"), (200, Bytes::from(model(1))));
+        // A 304 for a tag never offered answers a condition the caller did not make: it must
+        // not reach the caller as if it were the response to its plain GET.
+        let other = after_a_304_naming("\"something-else\"".to_owned()).await;
+        assert!(matches!(other, Err(DeltaClientError::UnexpectedNotModified)), "{other:?}");
+    }
+
     #[tokio::test]
     async fn tags_of_another_256_bit_hash_are_not_mistaken_for_sha_256() {
         // A server tagging by a hash of its own (here SHA-256 of a prefix and the bytes): its

@@ -15,6 +15,10 @@ pub enum DeltaClientError<E> {
     /// A 226 named a base this client did not offer, or used a manipulation it did not ask for.
     #[error("226 response does not match what was asked for")]
     UnexpectedDelta,
+    /// A 304 named none of the instances this client offered (and the caller's request had
+    /// no condition of its own, so there is no body to answer it with).
+    #[error("304 response names none of the offered instances")]
+    UnexpectedNotModified,
     /// The delta did not decode against its base.
     #[error("delta does not decode: {0}")]
     Decode(#[from] DecodeError),

@@ -205,15 +205,18 @@ where
             Ok(Response::from_parts(parts, DeltaBody::full(out, None)))
         }
         304 if !bases.is_empty() => {
-            let held = match &etag {
-                Some(tag) => bases.iter().find(|(t, _)| t == tag),
+            // If-None-Match compares weakly (RFC 9110 §13.1.2), so a server may answer with
+            // our tag made weak (as nginx does when it compresses): the opaque part decides.
+            let named =
+                parts.headers.get(ETAG).and_then(|v| EntityTag::parse(v.as_bytes())).map(|t| t.opaque().to_vec());
+            let held = match &named {
+                Some(opaque) => bases.iter().find(|(t, _)| t.as_str().as_bytes() == opaque.as_slice()),
                 None if bases.len() == 1 => bases.first(),
                 None => None,
             };
-            let Some((held_tag, body)) = held else {
-                // Nothing to answer with: hand the 304 on rather than guess.
-                return Ok(Response::from_parts(parts, DeltaBody::empty()));
-            };
+            // The caller sent no condition: a 304 naming none of our offers leaves it
+            // without the body it asked for, which no response it could use would do.
+            let Some((held_tag, body)) = held else { return Err(DeltaClientError::UnexpectedNotModified) };
             Counters::add(&stats.not_modified, 1);
             Counters::add(&stats.bytes_delivered, body.len() as u64);
             parts.status = StatusCode::OK;
