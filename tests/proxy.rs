@@ -331,6 +331,7 @@ fn hop_by_hop_fields_stay_on_their_hop_and_forwarding_fields_arrive() {
             "TE: deflate",
             "Trailer: x-checksum",
             "Upgrade: websocket",
+            "Proxy-Authorization: Basic dXNlcjpwYXNz",
             "X-Forwarded-For: 203.0.113.9",
             "X-End-To-End: kept",
         ],
@@ -339,7 +340,9 @@ fn hop_by_hop_fields_stay_on_their_hop_and_forwarding_fields_arrive() {
     let seen = String::from_utf8(r.body()).unwrap();
     let seen: Vec<(&str, &str)> = seen.lines().filter_map(|l| l.split_once(": ")).collect();
     let value = |name: &str| seen.iter().find(|(n, _)| *n == name).map(|(_, v)| *v);
-    for hop in ["x-hop-req", "keep-alive", "proxy-connection", "te", "upgrade", "transfer-encoding"] {
+    for hop in
+        ["x-hop-req", "keep-alive", "proxy-connection", "te", "upgrade", "transfer-encoding", "proxy-authorization"]
+    {
         assert_eq!(value(hop), None, "{hop} must not reach the upstream: {seen:?}");
     }
     // hyper's client sends its own `connection` only to close; ours must not be forwarded.

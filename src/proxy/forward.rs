@@ -6,7 +6,9 @@ use super::stats::ProxyCounters;
 use super::{ClientAddr, Shared, UpstreamError, UpstreamLatency};
 use crate::delta::BoxError;
 use bytes::Bytes;
-use http::header::{CACHE_CONTROL, CONNECTION, CONTENT_TYPE, EXPECT, HOST, HeaderValue, TE, UPGRADE};
+use http::header::{
+    CACHE_CONTROL, CONNECTION, CONTENT_TYPE, EXPECT, HOST, HeaderValue, PROXY_AUTHORIZATION, TE, UPGRADE,
+};
 use http::uri::{PathAndQuery, Uri};
 use http::{Request, Response, StatusCode, Version};
 use http_body::Body;
@@ -44,6 +46,9 @@ where
     // HTTP/2 clients always take trailers (RFC 9113 §8.1); HTTP/1.1 ones say so in `TE`.
     let trailers = received == Version::HTTP_2 || accepts_trailers(&parts.headers);
     strip_hop_by_hop(&mut parts.headers);
+    // Credentials for a proxy (RFC 9110 §11.7.2) are this hop's: the sidecar asks for none, and
+    // relaying them would hand a client's proxy password to the origin.
+    parts.headers.remove(PROXY_AUTHORIZATION);
     if trailers {
         parts.headers.insert(TE, HeaderValue::from_static("trailers"));
     }
