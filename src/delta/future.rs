@@ -518,7 +518,12 @@ async fn compute_delta(base: Bytes, target: Bytes, level: u8, coding: Option<Cod
         Some(Bytes::from(out))
     };
     match tokio::runtime::Handle::try_current() {
-        Ok(handle) => handle.spawn_blocking(work).await.ok().flatten(),
+        // A panic is a bug of ours: said loudly, and remembered as a decline like any other
+        // failure, so that the same pair does not panic on every request.
+        Ok(handle) => handle.spawn_blocking(work).await.unwrap_or_else(|e| {
+            tracing::error!(error = %e, "delta: encoder task failed; the pair is declined");
+            None
+        }),
         Err(_) => work(),
     }
 }
