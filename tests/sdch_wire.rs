@@ -500,3 +500,43 @@ async fn hostile_headers_get_ordinary_answers() {
         assert_eq!(w.body, page());
     }
 }
+
+#[tokio::test]
+async fn over_a_delta_layer_each_version_of_a_changing_page_is_encoded_from_its_own_bytes() {
+    // The delta layer inside hashes each body and hands the hash out; the SDCH layer keys its
+    // encoded cache on it instead of hashing again. A key left over from the last version
+    // would serve that version's encoding.
+    let version = std::sync::Arc::new(std::sync::atomic::AtomicU32::new(1));
+    let v = version.clone();
+    let body_of = |n: u32| {
+        let mut b = page();
+        b.extend_from_slice(format!("<p>version {n}</p>\n").as_bytes());
+        b
+    };
+    let listener = TcpListener::bind("127.0.0.1:0").await.unwrap();
+    let addr = listener.local_addr().unwrap();
+    let svc = ServiceBuilder::new().layer(layer()).layer(tower_delta::delta::DeltaLayer::new()).service(
+        tower::service_fn(move |_req: Request<Incoming>| {
+            let body = body_of(v.load(std::sync::atomic::Ordering::SeqCst));
+            async move { Ok::<_, Infallible>(Response::new(Full::new(Bytes::from(body)))) }
+        }),
+    );
+    tokio::spawn(async move {
+        loop {
+            let Ok((stream, _)) = listener.accept().await else { continue };
+            let svc = TowerToHyperService::new(svc.clone());
+            tokio::spawn(async move {
+                let _ = hyper::server::conn::http1::Builder::new().serve_connection(TokioIo::new(stream), svc).await;
+            });
+        }
+    });
+    for n in [1, 2, 1, 3] {
+        version.store(n, std::sync::atomic::Ordering::SeqCst);
+        for _ in 0..2 {
+            let w =
+                raw(addr, &req("GET", "/m/page", "example.com", &["Accept-Encoding: sdch", &avail(&dict_a())])).await;
+            assert_eq!(w.header("content-encoding"), Some("sdch"));
+            assert_eq!(xdelta3_sdch(&dict_a(), &w.body), body_of(n), "version {n}");
+        }
+    }
+}

@@ -7,7 +7,7 @@ use super::layer::{Config, SdchLayer, Served};
 use crate::delta::{BoxError, DeltaBody, Predicate};
 use crate::headers::{add_vary, ineligible, known_length, make_private, set_length, weaken_etag};
 use crate::negotiate::{AcceptEncoding, EntityTag, IfNoneMatch};
-use crate::store::{DeltaCache, DeltaKey, ResourceKey, StrongTag};
+use crate::store::{ContentHash, DeltaCache, DeltaKey, ResourceKey, StrongTag};
 use bytes::Bytes;
 use http::header::{
     ACCEPT_ENCODING, ACCEPT_RANGES, ALLOW, CACHE_CONTROL, CONTENT_ENCODING, CONTENT_LENGTH, CONTENT_TYPE, ETAG, HOST,
@@ -207,7 +207,10 @@ where
     let trailers = collected.trailers().cloned();
     let identity = collected.to_bytes();
     let gzip = config.gzip && ctx.accepts_gzip;
-    let Some((encoded, coding)) = cached_encode(&layer.cache, served, identity.clone(), gzip, config.clone()).await
+    // The delta layer inside may have hashed these bytes already.
+    let known = parts.extensions.get::<ContentHash>().map(|h| h.0.clone());
+    let Some((encoded, coding)) =
+        cached_encode(&layer.cache, served, identity.clone(), known, gzip, config.clone()).await
     else {
         tracing::debug!(path = ctx.path, bytes = identity.len(), "sdch: declined, no smaller than the body");
         not_encoded(&ctx, &mut parts);
@@ -247,17 +250,22 @@ fn not_encoded(ctx: &RequestContext, parts: &mut http::response::Parts) {
 }
 
 /// [`encode`] through the cache: keyed by the dictionary (its client and server ids, which
-/// are its SHA-256), the SHA-256 of the content, and whether gzip may follow.
+/// are its SHA-256), the SHA-256 of the content (`known` when a layer inside computed it),
+/// and whether gzip may follow.
 async fn cached_encode<C: DeltaCache>(
     cache: &C,
     served: &Served,
     identity: Bytes,
+    known: Option<StrongTag>,
     gzip: bool,
     config: Arc<Config>,
 ) -> Option<(Bytes, &'static str)> {
     let dictionary = format!("{}{}", served.dictionary.client_id(), served.dictionary.server_id());
     let dictionary = StrongTag::from_opaque(&dictionary)?;
-    let content = StrongTag::of_off_thread(identity.clone()).await;
+    let content = match known {
+        Some(tag) => tag,
+        None => StrongTag::of_off_thread(identity.clone()).await,
+    };
     // The coding is decided by the encode (gzip only when smaller), so it travels in the
     // cached bytes' first byte: 0 for `sdch`, 1 for `sdch, gzip`.
     let key = DeltaKey::new(
