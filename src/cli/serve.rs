@@ -111,9 +111,14 @@ pub(crate) struct ServeArgs {
     /// Bytes of earlier LOD instances kept as delta bases.
     #[arg(long, env = "TOWER_DELTA_STORE_BYTES", default_value_t = 512 << 20)]
     store_bytes: u64,
-    /// Bytes of computed deltas kept for reuse.
+    /// Bytes of computed deltas kept for reuse (and as much again for compressed bodies
+    /// computed while a client waited).
     #[arg(long, env = "TOWER_DELTA_DELTA_CACHE_BYTES", default_value_t = 128 << 20)]
     delta_cache_bytes: u64,
+    /// Bytes of bodies compressed by --prepare, kept apart from those computed on request so
+    /// that traffic never evicts them (the default models take about 96 MB).
+    #[arg(long, env = "TOWER_DELTA_PREPARED_CACHE_BYTES", default_value_t = 512 << 20)]
+    prepared_cache_bytes: u64,
     /// Largest response the delta layer buffers and deltas; bigger ones stream through as 200.
     #[arg(long, env = "TOWER_DELTA_MAX_BODY", default_value_t = 64 << 20)]
     max_body: u64,
@@ -385,6 +390,7 @@ async fn serve(args: ServeArgs) -> Result<(), String> {
         let layer = DictionaryLayer::new()
             .with_dictionary_store(dictionaries.clone())
             .with_encoded_cache(MemoryDeltaCache::new(args.delta_cache_bytes))
+            .with_prepared_cache(MemoryDeltaCache::new(args.prepared_cache_bytes))
             .max_body(args.max_body)
             .max_dictionary(args.max_body)
             .dcz_level(args.dcz_level)

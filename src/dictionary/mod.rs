@@ -61,8 +61,9 @@ pub use hash::{DictionaryHash, parse_available_dictionary};
 pub use train::train_dictionary;
 #[cfg(feature = "layer")]
 pub use transport::{
-    DictionaryCoding, DictionaryCompression, DictionaryLayer, DictionarySnapshot, DictionaryStats,
-    PREPARED_DCB_QUALITY, PREPARED_DCZ_LEVEL, PreparedSizes, ResponseFuture, SecureContext, SecureTransport,
+    DEFAULT_PREPARED_CACHE_BYTES, DictionaryCoding, DictionaryCompression, DictionaryLayer, DictionarySnapshot,
+    DictionaryStats, PREPARED_DCB_QUALITY, PREPARED_DCZ_LEVEL, PreparedSizes, ResponseFuture, SecureContext,
+    SecureTransport,
 };
 pub use use_as_dictionary::{
     DictionaryType, MAX_ID_LEN, UseAsDictionary, dictionary_id_header_value, parse_dictionary_id,

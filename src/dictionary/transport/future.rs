@@ -334,7 +334,11 @@ where
     let mut best: Option<(K, Bytes)> = None;
     let mut declined = false;
     for (coding, key) in keys {
-        match layer.cache.get(&key).await {
+        let cached = match layer.prepared.get(&key).await {
+            Some(Some(prepared)) => Some(Some(prepared)),
+            _ => layer.cache.get(&key).await,
+        };
+        match cached {
             Some(Some(cached)) if best.as_ref().is_none_or(|(_, b)| cached.len() < b.len()) => {
                 best = Some((coding, cached));
             }

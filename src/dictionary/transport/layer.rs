@@ -18,6 +18,9 @@ pub const PREPARED_DCZ_LEVEL: i32 = 19;
 /// Brotli quality of [`DictionaryLayer::prepare`] by default: the best brotli has.
 pub const PREPARED_DCB_QUALITY: u32 = 11;
 
+/// Bytes of prepared bodies the default in-memory prepared cache keeps (256 MiB).
+pub const DEFAULT_PREPARED_CACHE_BYTES: u64 = 256 << 20;
+
 /// Which responses become dictionaries: the `Use-As-Dictionary` value for a request, or `None`.
 pub(crate) type Rule = Arc<dyn Fn(&http::request::Parts) -> Option<UseAsDictionary> + Send + Sync>;
 
@@ -111,6 +114,10 @@ pub struct DictionaryLayer<D = MemoryDictionaryStore, C = MemoryDeltaCache, P = 
     pub(crate) config: Arc<Config>,
     pub(crate) store: D,
     pub(crate) cache: C,
+    /// What [`DictionaryLayer::prepare`] and [`DictionaryLayer::prepare_plain`] computed,
+    /// apart from what requests computed, so that on-the-fly traffic never evicts work done
+    /// at the operator's request (minutes of CPU for a large model).
+    pub(crate) prepared: C,
     pub(crate) predicate: P,
     pub(crate) stats: DictionaryStats,
 }
@@ -147,6 +154,7 @@ impl Default for DictionaryLayer {
             }),
             store: MemoryDictionaryStore::default(),
             cache: MemoryDeltaCache::new(64 << 20),
+            prepared: MemoryDeltaCache::new(DEFAULT_PREPARED_CACHE_BYTES),
             predicate: DefaultPredicate,
             stats: DictionaryStats::default(),
         }
@@ -170,19 +178,60 @@ impl<D, C, P> DictionaryLayer<D, C, P> {
     /// store makes dictionaries usable before the layer has served them (after a restart, or
     /// on another replica).
     pub fn with_dictionary_store<D2: DictionaryStore>(self, store: D2) -> DictionaryLayer<D2, C, P> {
-        DictionaryLayer { config: self.config, store, cache: self.cache, predicate: self.predicate, stats: self.stats }
+        DictionaryLayer {
+            config: self.config,
+            store,
+            cache: self.cache,
+            prepared: self.prepared,
+            predicate: self.predicate,
+            stats: self.stats,
+        }
     }
 
     /// Keep compressed bodies in `cache` instead of the default in-memory one (64 MiB), keyed
-    /// by the dictionary's hash, the content's hash and the coding.
+    /// by the dictionary's hash, the content's hash and the coding. Prepared bodies go there
+    /// too, unless [`with_prepared_cache`](Self::with_prepared_cache) gives them their own.
+    ///
+    /// ```
+    /// use tower_delta::dictionary::DictionaryLayer;
+    /// use tower_delta::store::MemoryDeltaCache;
+    ///
+    /// let layer = DictionaryLayer::new()
+    ///     .with_encoded_cache(MemoryDeltaCache::new(128 << 20))
+    ///     .with_prepared_cache(MemoryDeltaCache::new(512 << 20));
+    /// # let _ = layer;
+    /// ```
     pub fn with_encoded_cache<C2: DeltaCache>(self, cache: C2) -> DictionaryLayer<D, C2, P> {
-        DictionaryLayer { config: self.config, store: self.store, cache, predicate: self.predicate, stats: self.stats }
+        DictionaryLayer {
+            config: self.config,
+            store: self.store,
+            prepared: cache.clone(),
+            cache,
+            predicate: self.predicate,
+            stats: self.stats,
+        }
+    }
+
+    /// Keep what [`prepare`](Self::prepare) and [`prepare_plain`](Self::prepare_plain)
+    /// compute in `cache`, apart from the bodies computed for requests (by default an
+    /// in-memory cache of [`DEFAULT_PREPARED_CACHE_BYTES`]), so that on-the-fly traffic
+    /// never evicts them. Requests look here first.
+    pub fn with_prepared_cache(mut self, cache: C) -> Self {
+        self.prepared = cache;
+        self
     }
 
     /// Replace the content policy (default [`DefaultPredicate`]: no event streams, gRPC or
     /// already-compressed media).
     pub fn predicate<P2: Predicate>(self, predicate: P2) -> DictionaryLayer<D, C, P2> {
-        DictionaryLayer { config: self.config, store: self.store, cache: self.cache, predicate, stats: self.stats }
+        DictionaryLayer {
+            config: self.config,
+            store: self.store,
+            cache: self.cache,
+            prepared: self.prepared,
+            predicate,
+            stats: self.stats,
+        }
     }
 
     /// Which responses are dictionaries for later requests: the rule returns the
@@ -435,13 +484,17 @@ impl<D: DictionaryStore, C: DeltaCache, P> DictionaryLayer<D, C, P> {
     /// Caches `body` under `key` unless a smaller body is cached there already. `None` (no
     /// smaller than the content) is kept only where nothing is.
     async fn keep_smaller(&self, key: crate::store::DeltaKey, body: Option<Bytes>) {
-        let better = match (self.cache.get(&key).await, &body) {
+        let cached = match self.prepared.get(&key).await {
+            Some(Some(prepared)) => Some(Some(prepared)),
+            _ => self.cache.get(&key).await,
+        };
+        let better = match (cached, &body) {
             (Some(Some(cached)), Some(new)) => new.len() < cached.len(),
             (Some(Some(_)), None) => false,
             _ => true,
         };
         if better {
-            self.cache.insert(key, body).await;
+            self.prepared.insert(key, body).await;
         }
     }
 }
@@ -523,6 +576,39 @@ mod tests {
             assert_eq!(sizes.dcb, Some(prepared.len()));
             assert_eq!(fetch().await, prepared);
             assert_eq!(layer.stats().snapshot().prepared, 1);
+        });
+    }
+
+    #[test]
+    fn on_the_fly_traffic_never_evicts_a_prepared_body() {
+        tokio::runtime::Runtime::new().unwrap().block_on(async {
+            // An encoded cache that holds a few bodies, and requests for many other pages.
+            let layer = DictionaryLayer::new()
+                .plain_compression(true)
+                .dcb_quality(2)
+                .with_encoded_cache(MemoryDeltaCache::new(64 << 10))
+                .with_prepared_cache(MemoryDeltaCache::new(8 << 20));
+            let page = |i: usize| Bytes::from(format!("page {i}\n{}", String::from_utf8_lossy(&text(2000 + i))));
+            let popular = page(0);
+            let mut svc = ServiceBuilder::new().layer(layer.clone()).service_fn(move |req: Request<()>| {
+                let i: usize = req.uri().path().trim_start_matches('/').parse().unwrap_or(0);
+                async move { Ok::<_, std::convert::Infallible>(Response::new(Full::new(page(i)))) }
+            });
+            let mut fetch = async |i: usize| {
+                let req = Request::get(format!("/{i}")).header("accept-encoding", "br").body(()).unwrap();
+                let res = svc.ready().await.unwrap().call(req).await.unwrap();
+                assert_eq!(res.headers()["content-encoding"], "br");
+                res.into_body().collect().await.unwrap().to_bytes()
+            };
+            let prepared = layer.prepare_plain(popular.clone()).await.br.unwrap();
+            for i in 1..200 {
+                fetch(i).await;
+            }
+            layer.cache.run_pending_tasks().await;
+            layer.prepared.run_pending_tasks().await;
+            let computed = layer.stats().snapshot().encodings_computed;
+            assert_eq!(fetch(0).await.len(), prepared, "still the prepared body");
+            assert_eq!(layer.stats().snapshot().encodings_computed, computed, "not computed again");
         });
     }
 

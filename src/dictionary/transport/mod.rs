@@ -45,7 +45,9 @@ mod service;
 mod stats;
 
 pub use future::ResponseFuture;
-pub use layer::{DictionaryLayer, PREPARED_DCB_QUALITY, PREPARED_DCZ_LEVEL, PreparedSizes};
+pub use layer::{
+    DEFAULT_PREPARED_CACHE_BYTES, DictionaryLayer, PREPARED_DCB_QUALITY, PREPARED_DCZ_LEVEL, PreparedSizes,
+};
 pub use secure::{SecureContext, SecureTransport};
 pub use service::DictionaryCompression;
 pub use stats::{DictionarySnapshot, DictionaryStats};
