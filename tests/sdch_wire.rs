@@ -1,8 +1,9 @@
 //! SDCH on the wire: a hyper server with `SdchLayer` on a loopback port, requests written as
 //! raw bytes, responses parsed from the socket.
 //!
-//! Every SDCH body is decoded by xdelta3, which nobody here wrote, and compared byte for byte
-//! with the body a plain GET returns. xdelta3 reads RFC 3284 only and refuses open-vcdiff's
+//! Every SDCH body is decoded by Google's open-vcdiff as sent and by xdelta3, neither of which
+//! anybody here wrote, and compared byte for byte with the body a plain GET returns. xdelta3
+//! reads RFC 3284 only and refuses open-vcdiff's
 //! `S` version byte ("VCDIFF input version > 0 is not supported"), so a checksummed body is
 //! first rewritten into RFC 3284 by `common::sdch_peer`, which moves no
 //! instruction and no data byte: it clears the version byte and each window's checksum bit,

@@ -1,7 +1,8 @@
 //! VCDIFF interoperability with implementations we did not write: xdelta3 (the Debian
-//! package) and the npm `@ably/vcdiff-decoder` (run by Node from `tests/peers`, installed by
-//! `npm ci --prefix tests/peers`). Every check compares bytes; exit codes alone are never
-//! trusted.
+//! package), Google's open-vcdiff 0.8.4 (its `vcdiff` command line, built from source by
+//! `tests/peers/open-vcdiff.sh`) and the npm `@ably/vcdiff-decoder` (run by Node from
+//! `tests/peers`, installed by `npm ci --prefix tests/peers`). Every check compares bytes;
+//! exit codes alone are never trusted.
 //!
 //! The `vcdiff-decoder` crate (1.0.0) is not used: its default code table orders the ADD+COPY
 //! opcodes 163–234 by ADD size before COPY mode, against RFC 3284 §5.6, so it misdecodes
@@ -99,7 +100,59 @@ fn xdelta3_encode(dir: &Scratch, source: &[u8], target: &[u8], flags: &[&str]) -
     std::fs::read(&out).unwrap()
 }
 
-/// Decodes with the npm `@ably/vcdiff-decoder`.
+fn open_vcdiff() -> PathBuf {
+    let exe = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/peers/open-vcdiff/bin/vcdiff");
+    assert!(
+        exe.exists(),
+        "open-vcdiff is required for the interop tests: bash tests/peers/open-vcdiff.sh (.ci/run does)"
+    );
+    exe
+}
+
+/// Decodes with `vcdiff decode -dictionary SOURCE` (open-vcdiff reads every form it writes:
+/// RFC 3284, and its own interleaved and checksummed `S` form).
+fn open_vcdiff_decode(dir: &Scratch, source: &[u8], delta: &[u8]) -> Result<Vec<u8>, String> {
+    let s = dir.file("ov-source", source);
+    let d = dir.file("ov-delta", delta);
+    let out = dir.0.join("ov-decoded");
+    let _ = std::fs::remove_file(&out);
+    let run = Command::new(open_vcdiff())
+        .args(["decode", "-dictionary"])
+        .arg(&s)
+        .arg("-delta")
+        .arg(&d)
+        .arg("-target")
+        .arg(&out)
+        .output()
+        .map_err(|e| e.to_string())?;
+    if !run.status.success() {
+        return Err(String::from_utf8_lossy(&run.stderr).into_owned());
+    }
+    std::fs::read(&out).map_err(|e| e.to_string())
+}
+
+/// Encodes with `vcdiff encode -dictionary SOURCE` and `flags`. (Not for an empty target:
+/// open-vcdiff 0.8.4 then never returns.)
+fn open_vcdiff_encode(dir: &Scratch, source: &[u8], target: &[u8], flags: &[&str]) -> Vec<u8> {
+    assert!(!target.is_empty());
+    let s = dir.file("ov-source", source);
+    let t = dir.file("ov-target", target);
+    let out = dir.0.join("ov-delta-out");
+    let run = Command::new(open_vcdiff())
+        .args(["encode", "-dictionary"])
+        .arg(&s)
+        .arg("-target")
+        .arg(&t)
+        .arg("-delta")
+        .arg(&out)
+        .args(flags)
+        .output()
+        .unwrap();
+    assert!(run.status.success(), "open-vcdiff encode failed: {}", String::from_utf8_lossy(&run.stderr));
+    std::fs::read(&out).unwrap()
+}
+
+/// Decodes with the npm `@ably/vcdiff-decoder`./// Decodes with the npm `@ably/vcdiff-decoder`.
 fn ably_decode(dir: &Scratch, source: &[u8], delta: &[u8]) -> Result<Vec<u8>, String> {
     let peers = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/peers");
     assert!(
@@ -283,4 +336,56 @@ fn our_open_vcdiff_format_round_trips_through_every_split() {
     }
     assert_eq!(&decoder.finish().unwrap(), target);
     assert_eq!(&streamed, target);
+}
+
+#[test]
+fn open_vcdiff_decodes_every_delta_we_encode_in_each_of_our_formats() {
+    let dir = Scratch::new("ours-to-open-vcdiff");
+    let formats = [
+        Format::Rfc3284,
+        Format::OpenVcdiff { interleaved: true, checksum: true },
+        Format::OpenVcdiff { interleaved: true, checksum: false },
+        Format::OpenVcdiff { interleaved: false, checksum: true },
+    ];
+    for (name, source, target) in lod_pairs().into_iter().chain(edge_pairs()) {
+        for format in formats {
+            let delta = Encoder::new().format(format).encode(&source, &target);
+            let decoded =
+                open_vcdiff_decode(&dir, &source, &delta).unwrap_or_else(|e| panic!("{name} {format:?}: {e}"));
+            assert!(decoded == target, "{name} {format:?}: open-vcdiff decodes other bytes");
+        }
+    }
+}
+
+#[test]
+fn we_decode_open_vcdiff_in_all_its_forms() {
+    let dir = Scratch::new("open-vcdiff-to-ours");
+    let forms: [&[&str]; 5] =
+        [&[], &["-interleaved"], &["-checksum"], &["-interleaved", "-checksum"], &["-target_matches=false"]];
+    for (name, source, target) in lod_pairs().into_iter().chain(edge_pairs()).filter(|(_, _, t)| !t.is_empty()) {
+        for flags in forms {
+            let delta = open_vcdiff_encode(&dir, &source, &target, flags);
+            let interleaved = flags.contains(&"-interleaved") || flags.contains(&"-checksum");
+            assert_eq!(delta[3], if interleaved { b'S' } else { 0 }, "{name} {flags:?}: version byte");
+            let decoded = decode(&source, &delta).unwrap_or_else(|e| panic!("{name} {flags:?}: {e}"));
+            assert!(decoded == target, "{name} {flags:?}: we decode other bytes");
+        }
+    }
+}
+
+#[test]
+fn an_open_vcdiff_checksum_that_does_not_match_is_an_error() {
+    let dir = Scratch::new("open-vcdiff-checksum");
+    let pairs = lod_pairs();
+    let (_, source, target) = &pairs[0];
+    let delta = open_vcdiff_encode(&dir, source, target, &["-checksum"]);
+    // The same delta against a source with every 997th byte changed, so that the copies give
+    // other bytes: open-vcdiff's own decoder and ours both refuse the result.
+    let mut other = source.clone();
+    for i in (0..other.len()).step_by(997) {
+        other[i] ^= 0x20;
+    }
+    let ours = decode(&other, &delta);
+    assert!(matches!(ours, Err(DecodeError::ChecksumMismatch { .. })), "{ours:?}");
+    assert!(open_vcdiff_decode(&dir, &other, &delta).is_err(), "open-vcdiff also checks it");
 }

@@ -77,6 +77,27 @@ pub fn xdelta3_apply(base: &[u8], delta: &[u8]) -> Vec<u8> {
     xdelta3(&["-d"], base, delta)
 }
 
+/// Applies a VCDIFF delta to `base` with Google's open-vcdiff (`vcdiff decode`, built by
+/// `tests/peers/open-vcdiff.sh`), which also reads its own interleaved and checksummed `S`
+/// form: SDCH's, which Chromium decoded with this library.
+pub fn open_vcdiff_apply(base: &[u8], delta: &[u8]) -> Vec<u8> {
+    let exe = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/peers/open-vcdiff/bin/vcdiff");
+    assert!(exe.exists(), "open-vcdiff is required: bash tests/peers/open-vcdiff.sh (.ci/run does)");
+    let dir = Scratch::new("open-vcdiff");
+    let (s, d, o) = (dir.file("source", base), dir.file("delta", delta), dir.0.join("output"));
+    let run = std::process::Command::new(exe)
+        .args(["decode", "-dictionary"])
+        .arg(&s)
+        .arg("-delta")
+        .arg(&d)
+        .arg("-target")
+        .arg(&o)
+        .output()
+        .unwrap();
+    assert!(run.status.success(), "open-vcdiff decode failed: {}", String::from_utf8_lossy(&run.stderr));
+    std::fs::read(&o).unwrap()
+}
+
 /// The delta `xdelta3 -9` makes from `base` to `target`, in the strict RFC 3284 form we write
 /// (`-S none -A -n`): the peer our deltas' sizes are held to.
 pub fn xdelta3_encode(base: &[u8], target: &[u8]) -> Vec<u8> {

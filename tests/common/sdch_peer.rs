@@ -1,7 +1,7 @@
-//! An independent decoder for SDCH bodies: xdelta3, which reads RFC 3284 only. Our SDCH
-//! bodies are open-vcdiff's `S` form with its checksum, so the checksums are taken out (the
-//! instructions and data stay as they are), xdelta3 decodes the rest, and each checksum is
-//! recomputed independently over xdelta3's output and compared.
+//! Two independent decoders for SDCH bodies. Google's open-vcdiff, whose `S` form with its
+//! checksum our SDCH bodies are, decodes them as sent. xdelta3 reads RFC 3284 only, so for it
+//! the checksums are taken out (the instructions and data stay as they are), xdelta3 decodes
+//! the rest, and each checksum is recomputed independently over its output and compared.
 
 use super::xdelta3_apply;
 use tower_delta::dictionary::sdch::SdchDictionary;
@@ -97,11 +97,14 @@ pub fn adler32_seeded_zero(data: &[u8]) -> u32 {
 }
 
 /// Decodes an SDCH body made with `dict` by xdelta3 (see the module comment), checking the
-/// 9-byte header and every open-vcdiff checksum on the way.
+/// 9-byte header and every open-vcdiff checksum on the way, and by open-vcdiff, which must
+/// agree.
 pub fn xdelta3_sdch(dict: &SdchDictionary, body: &[u8]) -> Vec<u8> {
     assert_eq!(&body[..8], dict.server_id().as_bytes(), "the body names the dictionary by server id");
     assert_eq!(body[8], 0, "NUL after the server id");
     let vcdiff = &body[9..];
+    // open-vcdiff, the library SDCH was specified around, reads the body as sent.
+    let by_open_vcdiff = super::open_vcdiff_apply(dict.payload(), vcdiff);
     let (plain, windows) = strip_open_vcdiff_checksums(vcdiff);
     if vcdiff[3] == 0 {
         assert_eq!(plain, vcdiff, "an RFC 3284 body is decoded as sent");
@@ -116,5 +119,6 @@ pub fn xdelta3_sdch(dict: &SdchDictionary, body: &[u8]) -> Vec<u8> {
         at += w.target_len;
     }
     assert_eq!(at, out.len());
+    assert!(by_open_vcdiff == out, "open-vcdiff and xdelta3 decode the SDCH body alike");
     out
 }
