@@ -1,4 +1,5 @@
-//! Side-by-side comparison of our VCDIFF encoder with xdelta3 (a separate process) and
+//! Side-by-side comparison of our VCDIFF encoder with xdelta3 and Google's open-vcdiff (separate
+//! processes; open-vcdiff built by `bash tests/peers/open-vcdiff.sh`, skipped when absent) and
 //! oxidelta (in process), on consecutive LODs of the models in `../shared/models`: whole X3D
 //! files and just their `coordIndex` and `point` attribute texts.
 //!
@@ -87,6 +88,35 @@ fn xdelta3(dir: &Path, pair: &Pair, args: &[&str]) -> (usize, Duration) {
     (delta.len(), took)
 }
 
+/// open-vcdiff's command line, when `tests/peers/open-vcdiff.sh` has built it.
+fn open_vcdiff_exe() -> Option<PathBuf> {
+    let exe = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/peers/open-vcdiff/bin/vcdiff");
+    exe.exists().then_some(exe)
+}
+
+/// open-vcdiff's delta (its default: RFC 3284, target matches on) and its best-of-3 time as a
+/// process, like xdelta3's.
+fn open_vcdiff(exe: &Path, dir: &Path, pair: &Pair) -> (usize, Duration) {
+    let (s, t, d) = (dir.join("s"), dir.join("t"), dir.join("ov"));
+    std::fs::write(&s, &pair.source).expect("write");
+    std::fs::write(&t, &pair.target).expect("write");
+    let (status, took) = time(3, || {
+        Command::new(exe)
+            .args(["encode", "-dictionary"])
+            .arg(&s)
+            .arg("-target")
+            .arg(&t)
+            .arg("-delta")
+            .arg(&d)
+            .status()
+            .expect("open-vcdiff runs")
+    });
+    assert!(status.success());
+    let delta = std::fs::read(&d).expect("read");
+    assert_eq!(decode(&pair.source, &delta).expect("we decode open-vcdiff"), pair.target);
+    (delta.len(), took)
+}
+
 fn xdelta3_decodes(dir: &Path, pair: &Pair, delta: &[u8]) -> bool {
     let (s, d, o) = (dir.join("s"), dir.join("ours"), dir.join("o"));
     std::fs::write(&s, &pair.source).expect("write");
@@ -137,6 +167,8 @@ struct Totals {
     x9: usize,
     ours: Vec<usize>,
     ox: usize,
+    ov: usize,
+    t_ov: Duration,
     t_x9: Duration,
     t_ours: Vec<Duration>,
     t_cli: Duration,
@@ -168,8 +200,14 @@ fn main() {
     println!("Delta sizes in bytes; ratios are against xdelta3 -9 -S none -A -n in this run.");
     println!();
     let heads: String = levels.iter().map(|l| format!(" ours -{l} |")).collect();
-    println!("| pair | target | xdelta3 -9 |{heads} oxidelta -9 |");
-    println!("|---|---|---|{}---|", "---|".repeat(levels.len()));
+    let ov_exe = open_vcdiff_exe();
+    if ov_exe.is_none() {
+        println!("(open-vcdiff not built: bash tests/peers/open-vcdiff.sh; its column is left out)");
+        println!();
+    }
+    let ov_head = if ov_exe.is_some() { " open-vcdiff |" } else { "" };
+    println!("| pair | target | xdelta3 -9 |{heads} oxidelta -9 |{ov_head}");
+    println!("|---|---|---|{}---|{}", "---|".repeat(levels.len()), if ov_exe.is_some() { "---|" } else { "" });
     let mut t = Totals { ours: vec![0; levels.len()], t_ours: vec![Duration::ZERO; levels.len()], ..Totals::default() };
     let mut worst = vec![0f64; levels.len()];
     for pair in pairs(&models, quick) {
@@ -201,8 +239,17 @@ fn main() {
         t.x9 += x9;
         t.ox += ox.len();
         t.t_x9 += x9_time;
+        let ov_cell = match &ov_exe {
+            Some(exe) => {
+                let (ov, took) = open_vcdiff(exe, &dir, &pair);
+                t.ov += ov;
+                t.t_ov += took;
+                format!(" {ov} ({:.3}) |", ov as f64 / x9 as f64)
+            }
+            None => String::new(),
+        };
         println!(
-            "| {} | {} | {} | {} | {} ({:.3}) |",
+            "| {} | {} | {} | {} | {} ({:.3}) |{ov_cell}",
             pair.name,
             pair.target.len(),
             x9,
@@ -213,25 +260,33 @@ fn main() {
     }
     let r = |n: usize| n as f64 / t.x9 as f64;
     let all: Vec<String> = t.ours.iter().map(|&n| format!("{n} ({:.3})", r(n))).collect();
-    println!("| **all** | {} | {} | {} | {} ({:.3}) |", t.target, t.x9, all.join(" | "), t.ox, r(t.ox));
+    let ov_all = if ov_exe.is_some() { format!(" {} ({:.3}) |", t.ov, r(t.ov)) } else { String::new() };
+    println!("| **all** | {} | {} | {} | {} ({:.3}) |{ov_all}", t.target, t.x9, all.join(" | "), t.ox, r(t.ox));
     println!();
     let worst: Vec<String> = levels.iter().zip(&worst).map(|(l, w)| format!("level {l} {w:.3}")).collect();
     println!("Worst pair against xdelta3 -9: {}.", worst.join(", "));
     println!();
     println!("Throughput over all pairs, MB of target per second (best of 3 runs each):");
     println!();
-    println!("| what | MB/s | × xdelta3 -9 |");
-    println!("|---|---|---|");
+    let ov_rate = ov_exe.is_some().then(|| mbps(t.target, t.t_ov));
+    let vs_ov = |rate: f64| ov_rate.map_or(String::new(), |ov| format!(" {:.2} |", rate / ov));
+    let ov_col = if ov_rate.is_some() { " × open-vcdiff |" } else { "" };
+    println!("| what | MB/s | × xdelta3 -9 |{ov_col}");
+    println!("|---|---|---|{}", if ov_rate.is_some() { "---|" } else { "" });
     let x9_rate = mbps(t.target, t.t_x9);
-    println!("| xdelta3 -9 encode (process) | {x9_rate:.1} | 1.0 |");
+    println!("| xdelta3 -9 encode (process) | {x9_rate:.1} | 1.0 |{}", vs_ov(x9_rate));
+    if let Some(ov) = ov_rate {
+        println!("| open-vcdiff encode (process) | {ov:.1} | {:.1} | 1.00 |", ov / x9_rate);
+    }
     for (i, &level) in levels.iter().enumerate() {
         let rate = mbps(t.target, t.t_ours[i]);
-        println!("| ours level {level} encode (in process) | {rate:.1} | {:.1} |", rate / x9_rate);
+        println!("| ours level {level} encode (in process) | {rate:.1} | {:.1} |{}", rate / x9_rate, vs_ov(rate));
     }
     let cli = mbps(t.target, t.t_cli);
     println!(
-        "| ours level {main_level} encode (`tower-delta vcdiff encode`, process) | {cli:.1} | {:.1} |",
-        cli / x9_rate
+        "| ours level {main_level} encode (`tower-delta vcdiff encode`, process) | {cli:.1} | {:.1} |{}",
+        cli / x9_rate,
+        vs_ov(cli)
     );
     let xdec = mbps(t.target, t.t_xdec);
     let dec = mbps(t.target, t.t_dec);
