@@ -325,9 +325,14 @@ fn continuous_models_cut_any_ratio_and_delta_it_against_a_listed_lod() {
 
 #[cfg(unix)]
 fn post(server: &Server, path: &str, body: &[u8]) -> Wire {
+    post_with(server, path, &["Content-Type: application/json"], body)
+}
+
+fn post_with(server: &Server, path: &str, headers: &[&str], body: &[u8]) -> Wire {
     let mut stream = TcpStream::connect(&server.addr).unwrap();
+    let extra: String = headers.iter().map(|h| format!("{h}\r\n")).collect();
     let head = format!(
-        "POST {path} HTTP/1.1\r\nHost: test\r\nConnection: close\r\nContent-Type: application/json\r\nContent-Length: {}\r\n\r\n",
+        "POST {path} HTTP/1.1\r\nHost: test\r\nConnection: close\r\n{extra}Content-Length: {}\r\n\r\n",
         body.len()
     );
     stream.write_all(head.as_bytes()).unwrap();
@@ -335,6 +340,62 @@ fn post(server: &Server, path: &str, body: &[u8]) -> Wire {
     let mut bytes = Vec::new();
     stream.read_to_end(&mut bytes).unwrap();
     Wire::parse(&bytes)
+}
+
+/// A stored model that does not load at start-up is still its author's files: a continuous
+/// upload under its id is refused instead of replacing them.
+#[test]
+fn a_stored_model_that_failed_to_load_is_not_replaced_by_an_upload() {
+    use base64::Engine;
+    let data = Scratch::new("serve-broken-stored");
+    let broken = data.0.join("models/broken");
+    std::fs::create_dir_all(&broken).unwrap();
+    std::fs::write(broken.join("lods.toml"), "title = \"Broken\"\n\n[[lod]]\nfile = \"gone.x3d\"\n").unwrap();
+    std::fs::write(broken.join("notes.txt"), b"the author's").unwrap();
+    let server = start(&[
+        "--data".into(),
+        data.0.display().to_string(),
+        "--model".into(),
+        format!("suzanne={}", models().join("suzanne/dlod").display()),
+    ]);
+    let mesh = std::fs::read(models().join("suzanne/dlod/lod030.x3d")).unwrap();
+    let upload = serde_json::json!({ "id": "broken", "name": "m.x3d", "ratios": [0.5, 1],
+        "data": base64::engine::general_purpose::STANDARD.encode(mesh) });
+    let r = post(&server, "/author/continuous", upload.to_string().as_bytes());
+    assert_eq!(r.status, 409, "{}", String::from_utf8_lossy(&r.body));
+    assert_eq!(std::fs::read(broken.join("notes.txt")).unwrap(), b"the author's");
+    assert!(broken.join("lods.toml").exists());
+}
+
+/// Names become LOD ids, URL segments and MPD BaseURLs, titles go into HTML, X3D and TOML:
+/// what would break one of them is refused, and ratio lists are bounded.
+#[test]
+fn uploads_that_would_break_urls_documents_or_bounds_are_refused() {
+    use base64::Engine;
+    let data = Scratch::new("serve-refused-uploads");
+    let server = start(&["--data".into(), data.0.display().to_string()]);
+    let mesh = base64::engine::general_purpose::STANDARD
+        .encode(std::fs::read(models().join("suzanne/dlod/lod030.x3d")).unwrap());
+    let discrete = |name: &str, title: &str| {
+        serde_json::json!({ "id": "m", "title": title, "lods": [{ "name": name, "data": mesh }] }).to_string()
+    };
+    for (body, says) in [
+        (discrete("my lod.x3d", "t"), "file names may hold"),
+        (discrete("a#b.x3d", "t"), "file names may hold"),
+        (discrete("a\"b.x3d", "t"), "file names may hold"),
+        (discrete("a.x3d", "bell\u{7}"), "control characters"),
+        (discrete("a.x3d", &"x".repeat(201)), "at most 200"),
+    ] {
+        let r = post(&server, "/author/models", body.as_bytes());
+        assert_eq!(r.status, 400, "{body:.80}");
+        assert!(String::from_utf8_lossy(&r.body).contains(says), "{}", String::from_utf8_lossy(&r.body));
+    }
+    let many: Vec<f64> = (1..=1000).map(|i| f64::from(i) / 1000.0).collect();
+    let clod = serde_json::json!({ "id": "c", "name": "m.x3d", "data": mesh, "ratios": many });
+    let r = post(&server, "/author/continuous", clod.to_string().as_bytes());
+    assert_eq!(r.status, 400);
+    assert!(String::from_utf8_lossy(&r.body).contains("at most 32"), "{}", String::from_utf8_lossy(&r.body));
+    assert!(!data.0.join("models").exists(), "nothing stored");
 }
 
 /// A model added at /author joins serve's catalog: `/models` lists it, and its LODs go through
@@ -357,7 +418,21 @@ fn an_authored_model_is_listed_and_served_under_serve_s_own_flags() {
             vec!["--model".into(), suzanne.clone(), "--data".into(), data.0.display().to_string()];
         args.extend(flags.iter().map(|f| f.to_string()));
         let server = start(&args);
-        assert_eq!(post(&server, "/author/models", upload.as_bytes()).status, 201);
+        // What a page of another site can send without a CORS preflight, and a browser's
+        // request from another origin, are refused before anything is stored.
+        let json = "Content-Type: application/json";
+        let refused = [
+            (vec!["Content-Type: text/plain"], 415),
+            (vec![], 415),
+            (vec![json, "Origin: http://evil.example"], 403),
+            (vec![json, "Origin: null"], 403),
+        ];
+        for (headers, status) in refused {
+            let r = post_with(&server, "/author/models", &headers, upload.as_bytes());
+            assert_eq!(r.status, status, "{headers:?}");
+        }
+        assert!(!data.0.join("models/monkey").exists());
+        assert_eq!(post_with(&server, "/author/models", &[json, "Origin: http://test"], upload.as_bytes()).status, 201);
         let list: serde_json::Value = serde_json::from_slice(&get(&server, "/models", &[]).body).unwrap();
         let monkey = list.as_array().unwrap().iter().find(|m| m["id"] == "monkey").expect("the authored model listed");
         assert_eq!(monkey["kind"], "discrete");

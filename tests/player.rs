@@ -1024,9 +1024,14 @@ fn an_author_previews_ranges_of_a_continuous_model_with_the_slider_and_sends_the
     let data64 = base64::engine::general_purpose::STANDARD.encode(&obj);
     let mesh = |ratios: serde_json::Value| serde_json::json!({ "id": "mesh", "name": "m.obj", "data": data64, "ratios": ratios });
     for (ratios, says) in [
-        (serde_json::json!([0.5, 0.5]), "given twice"),
+        (serde_json::json!([0.5, 0.5]), "same to the thousandth"),
+        // Both would be `lod030`: one LOD name, two LODs.
+        (serde_json::json!([0.3, 0.3004]), "same to the thousandth"),
         (serde_json::json!([]), "no ranges"),
         (serde_json::json!([1.5]), "not a ratio"),
+        (serde_json::json!([0.0001]), "not a ratio"),
+        // Each range is a LOD kept and prepared: the count is bounded.
+        (serde_json::json!((1..=33).map(|i| f64::from(i) / 33.0).collect::<Vec<_>>()), "at most 32"),
     ] {
         let (status, answer) = post_json(&server.base, "/author/continuous", &mesh(ratios));
         assert_eq!(status, 400, "{answer}");

@@ -47,23 +47,30 @@ pub(crate) struct Library {
     /// Ids `serve` had before the library opened (`--model`, or its generated models): an
     /// author may not replace those.
     taken: Vec<String>,
+    /// `serve`'s caps on mesh files and its alignment flag, for uploads as for `--model`.
+    options: LoadOptions,
+    /// One upload is built at a time: building aligns meshes or simplifies one (seconds of a
+    /// core each), and two uploads of one id must not swap directories under each other.
+    building: tokio::sync::Mutex<()>,
 }
 
 impl Library {
     /// Loads every model stored under `dir` into `catalog`, skipping ids it has already.
-    pub(crate) async fn open(dir: PathBuf, catalog: Arc<Catalog>) -> Result<Library, String> {
+    pub(crate) async fn open(dir: PathBuf, catalog: Arc<Catalog>, options: LoadOptions) -> Result<Library, String> {
         let taken = catalog.ids();
         let models_dir = dir.join("models");
         let skip = taken.clone();
+        let load = options.clone();
         // Reading and aligning meshes, or building a progressive one, is blocking work.
-        let loaded =
-            tokio::task::spawn_blocking(move || load_stored(&models_dir, &skip)).await.map_err(|e| e.to_string())??;
+        let loaded = tokio::task::spawn_blocking(move || load_stored(&models_dir, &skip, &load))
+            .await
+            .map_err(|e| e.to_string())??;
         let count = loaded.len();
         for model in loaded {
             catalog.add(model).await;
         }
         tracing::info!(models = count, dir = %dir.display(), "authored models loaded");
-        Ok(Library { dir, catalog, taken })
+        Ok(Library { dir, catalog, taken, options, building: tokio::sync::Mutex::new(()) })
     }
 
     /// Serves `model` from now on, as every other model is.
@@ -74,7 +81,7 @@ impl Library {
 
 /// The models stored in `models_dir` (none if it does not exist yet: it is created by the first
 /// upload, so a server nobody authors on writes nothing). Ids in `skip` are left out.
-fn load_stored(models_dir: &FsPath, skip: &[String]) -> Result<Vec<Model>, String> {
+fn load_stored(models_dir: &FsPath, skip: &[String], options: &LoadOptions) -> Result<Vec<Model>, String> {
     let entries = match std::fs::read_dir(models_dir) {
         Ok(entries) => entries.collect::<Vec<_>>(),
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => Vec::new(),
@@ -93,8 +100,8 @@ fn load_stored(models_dir: &FsPath, skip: &[String]) -> Result<Vec<Model>, Strin
             continue;
         }
         let loaded = match path.join(CLOD).is_file() {
-            true => load_continuous(&id, &path),
-            false => Model::discrete_dir(&id, &path, &LoadOptions::default()).map_err(|e| e.to_string()),
+            true => load_continuous(&id, &path, options),
+            false => Model::discrete_dir(&id, &path, options).map_err(|e| e.to_string()),
         };
         match loaded {
             Ok(model) => models.push(model),
@@ -170,6 +177,15 @@ fn request_and_id(body: &[u8]) -> Result<(serde_json::Value, String), Refusal> {
     Ok((request, id))
 }
 
+/// A title goes into HTML, X3D, the MPD and `lods.toml`: control characters (which XML forbids
+/// and TOML must escape) are refused, and so is a title longer than 200 characters.
+fn check_title(title: &str) -> Result<(), Refusal> {
+    if title.chars().any(char::is_control) || title.chars().count() > 200 {
+        return Err(bad("the title must be at most 200 characters, none of them control characters"));
+    }
+    Ok(())
+}
+
 /// An uploaded file's name without any directory part, and its extension (lower-case), if it
 /// names a mesh format the server reads.
 fn mesh_name(given: &str) -> Result<(String, String), Refusal> {
@@ -177,6 +193,11 @@ fn mesh_name(given: &str) -> Result<(String, String), Refusal> {
     let ext = name.rsplit_once('.').map(|(_, e)| e.to_ascii_lowercase()).unwrap_or_default();
     if !["x3d", "obj", "ply"].contains(&ext.as_str()) || name.starts_with('.') || name.len() > 128 {
         return Err(bad(format!("{name:?}: expected an .x3d, .obj or .ply file")));
+    }
+    // The name becomes a LOD id, a URL path segment and a BaseURL in the MPD: letters, digits
+    // and `._-` need no escaping in any of them.
+    if !name.bytes().all(|b| b.is_ascii_alphanumeric() || b"._-".contains(&b)) {
+        return Err(bad(format!("{name:?}: file names may hold letters, digits, '.', '_' and '-' only")));
     }
     Ok((name, ext))
 }
@@ -187,17 +208,59 @@ fn base64_data(name: &str, data: &str) -> Result<Vec<u8>, Refusal> {
     base64::engine::general_purpose::STANDARD.decode(data).map_err(|e| bad(format!("{name}: data is not base64: {e}")))
 }
 
+/// Refuses what a page of another site could send. A cross-origin `fetch` or form may POST
+/// `text/plain` or form data without asking (no CORS preflight), and the server answers no
+/// preflight, so requiring `application/json` keeps other sites' pages out; a browser's
+/// `Origin`, when it names another host than the request's, is refused as well. (Tools such
+/// as curl send no `Origin`.)
+fn same_site_json(uri: &http::Uri, headers: &http::HeaderMap) -> Result<(), Refusal> {
+    let json = headers
+        .get(header::CONTENT_TYPE)
+        .and_then(|v| v.to_str().ok())
+        .and_then(|v| v.split(';').next())
+        .is_some_and(|media| media.trim().eq_ignore_ascii_case("application/json"));
+    if !json {
+        return Err(Refusal(
+            StatusCode::UNSUPPORTED_MEDIA_TYPE,
+            "send the upload as Content-Type: application/json".into(),
+        ));
+    }
+    if let Some(origin) = headers.get(header::ORIGIN) {
+        // HTTP/2 names the host in the URI's authority, HTTP/1.1 in Host.
+        let host = uri
+            .authority()
+            .map(|a| a.as_str())
+            .or_else(|| headers.get(header::HOST).and_then(|h| h.to_str().ok()))
+            .unwrap_or_default();
+        let from = origin.to_str().ok().and_then(|o| o.split_once("://")).map(|(_, authority)| authority);
+        if !from.is_some_and(|authority| !host.is_empty() && authority.eq_ignore_ascii_case(host)) {
+            return Err(Refusal(StatusCode::FORBIDDEN, "uploads are taken from this server's own pages only".into()));
+        }
+    }
+    Ok(())
+}
+
 /// `POST /author/models` with `{"id", "title"?, "lods": [{"name", "bandwidth"?, "data": base64}]}`.
-async fn upload(State(library): State<Arc<Library>>, body: Bytes) -> Response {
-    created(store(&library, &body).await)
+async fn upload(
+    State(library): State<Arc<Library>>,
+    uri: http::Uri,
+    headers: http::HeaderMap,
+    body: Bytes,
+) -> Response {
+    match same_site_json(&uri, &headers) {
+        Ok(()) => created(store(&library, &body).await),
+        Err(refusal) => refusal.into_response(),
+    }
 }
 
 async fn store(library: &Arc<Library>, body: &[u8]) -> Result<String, Refusal> {
     let (request, id) = request_and_id(body)?;
+    let _building = library.building.lock().await;
     if library.catalog.contains(&id) {
         return Err(Refusal(StatusCode::CONFLICT, format!("a model {id:?} exists already")));
     }
     let title = request["title"].as_str().filter(|t| !t.trim().is_empty()).unwrap_or(&id).trim().to_owned();
+    check_title(&title)?;
     let lods = request["lods"].as_array().ok_or_else(|| bad("no LOD files"))?;
     if lods.is_empty() {
         return Err(bad("no LOD files"));
@@ -232,7 +295,8 @@ async fn store(library: &Arc<Library>, body: &[u8]) -> Result<String, Refusal> {
         return Err(bad("two LODs have the same bandwidth"));
     }
     let dir = library.dir.clone();
-    let model = tokio::task::spawn_blocking(move || build(&dir, &id, &title, &uploads))
+    let options = library.options.clone();
+    let model = tokio::task::spawn_blocking(move || build(&dir, &id, &title, &uploads, &options))
         .await
         .map_err(|e| Refusal(StatusCode::INTERNAL_SERVER_ERROR, e.to_string()))??;
     let id = model.id().to_owned();
@@ -243,10 +307,10 @@ async fn store(library: &Arc<Library>, body: &[u8]) -> Result<String, Refusal> {
 
 /// Writes the upload to a fresh directory, loads it as a model (which checks and aligns it),
 /// writes the MPD, and renames the directory into place; on any failure it is removed.
-fn build(dir: &FsPath, id: &str, title: &str, uploads: &[Upload]) -> Result<Model, Refusal> {
+fn build(dir: &FsPath, id: &str, title: &str, uploads: &[Upload], options: &LoadOptions) -> Result<Model, Refusal> {
     let nonce = SystemTime::now().duration_since(UNIX_EPOCH).map_or(0, |d| d.as_nanos());
     let incoming = dir.join(format!(".incoming-{id}-{nonce}"));
-    let result = build_in(&incoming, id, title, uploads).and_then(|model| {
+    let result = build_in(&incoming, id, title, uploads, options).and_then(|model| {
         let models = dir.join("models");
         std::fs::create_dir_all(&models).map_err(|e| Refusal(StatusCode::INTERNAL_SERVER_ERROR, e.to_string()))?;
         let target = models.join(id);
@@ -267,7 +331,7 @@ fn discard_on_failure(result: Result<Model, Refusal>, incoming: &FsPath) -> Resu
     result
 }
 
-fn build_in(dir: &FsPath, id: &str, title: &str, uploads: &[Upload]) -> Result<Model, Refusal> {
+fn build_in(dir: &FsPath, id: &str, title: &str, uploads: &[Upload], options: &LoadOptions) -> Result<Model, Refusal> {
     let internal = |e: std::io::Error| Refusal(StatusCode::INTERNAL_SERVER_ERROR, e.to_string());
     std::fs::create_dir_all(dir).map_err(internal)?;
     let mut toml = format!("title = {}\n", toml_string(title));
@@ -280,7 +344,7 @@ fn build_in(dir: &FsPath, id: &str, title: &str, uploads: &[Upload]) -> Result<M
     }
     std::fs::write(dir.join("lods.toml"), toml).map_err(internal)?;
     // The author knows the files by name, not where the server keeps them.
-    let model = Model::discrete_dir(id, dir, &LoadOptions::default())
+    let model = Model::discrete_dir(id, dir, options)
         .map_err(|e| bad(e.to_string().replace(&format!("{}{}", dir.display(), std::path::MAIN_SEPARATOR), "")))?;
     let mpd = model.manifest(|lod| format!("lod/{}", lod.id)).to_xml();
     std::fs::write(dir.join("manifest.mpd"), mpd).map_err(internal)?;
@@ -302,46 +366,66 @@ async fn author_page() -> Response {
 /// A continuous model's file: its title, mesh file and ratios.
 const CLOD: &str = "clod.json";
 
-fn load_continuous(id: &str, dir: &FsPath) -> Result<Model, String> {
+fn load_continuous(id: &str, dir: &FsPath, options: &LoadOptions) -> Result<Model, String> {
     let text = std::fs::read_to_string(dir.join(CLOD)).map_err(|e| format!("{CLOD}: {e}"))?;
     let spec: serde_json::Value = serde_json::from_str(&text).map_err(|e| format!("{CLOD}: {e}"))?;
     let file = spec["file"].as_str().ok_or(format!("{CLOD}: no file"))?;
     let title = spec["title"].as_str().unwrap_or(id);
     let ratios: Vec<f64> =
         spec["ratios"].as_array().map(|r| r.iter().filter_map(|v| v.as_f64()).collect()).unwrap_or_default();
-    continuous_model(id, title, &dir.join(file), &ratios).map_err(|e| e.to_string())
+    continuous_model(id, title, &dir.join(file), &ratios, options).map_err(|e| e.to_string())
 }
 
-fn continuous_model(id: &str, title: &str, path: &FsPath, ratios: &[f64]) -> Result<Model, tower_delta::lod::LodError> {
-    let file = tower_delta::lod::import::read_mesh_file(path, &Default::default())?;
+fn continuous_model(
+    id: &str,
+    title: &str,
+    path: &FsPath,
+    ratios: &[f64],
+    options: &LoadOptions,
+) -> Result<Model, tower_delta::lod::LodError> {
+    let file = tower_delta::lod::import::read_mesh_file(path, &options.limits)?;
     let (meshes, document) = match file.document {
         Some(document) => (document.meshes()?, Some(document)),
         None => (vec![file.mesh], None),
     };
-    Model::continuous(id, title, meshes, document, &LoadOptions { ratios: ratios.to_vec(), ..LoadOptions::default() })
+    Model::continuous(id, title, meshes, document, &LoadOptions { ratios: ratios.to_vec(), ..options.clone() })
 }
 
 /// `POST /author/continuous` with `{"id", "title"?, "name", "data": base64, "ratios": [R...]}`:
 /// a continuous model cut at the ratios. An `id` that is an authored continuous model already
 /// gets the new ratios (and, if given, the new mesh).
-async fn upload_continuous(State(library): State<Arc<Library>>, body: Bytes) -> Response {
-    created(store_continuous(&library, &body).await)
+async fn upload_continuous(
+    State(library): State<Arc<Library>>,
+    uri: http::Uri,
+    headers: http::HeaderMap,
+    body: Bytes,
+) -> Response {
+    match same_site_json(&uri, &headers) {
+        Ok(()) => created(store_continuous(&library, &body).await),
+        Err(refusal) => refusal.into_response(),
+    }
 }
 
-/// Checks the author's ratios: each in (0, 1], none twice, at least one. Sorted.
+/// Checks the author's ratios: each in (0, 1], at most [`MAX_FILES`], at least one, none twice
+/// to the thousandth (the precision LODs are named with: 0.3 is `lod030`, 0.3005 would be too).
+/// Sorted. Each ratio is a LOD kept, announced and prepared, so the count is bounded.
 fn check_ratios(value: &serde_json::Value) -> Result<Vec<f64>, Refusal> {
     let list = value.as_array().ok_or_else(|| bad("no ranges: add at least one ratio"))?;
+    if list.len() > MAX_FILES {
+        return Err(bad(format!("{} ranges: at most {MAX_FILES}", list.len())));
+    }
     let mut ratios = Vec::with_capacity(list.len());
     for v in list {
-        let r = v.as_f64().filter(|r| r.is_finite() && *r > 0.0 && *r <= 1.0);
-        ratios.push(r.ok_or_else(|| bad(format!("{v} is not a ratio of faces in (0, 1]")))?);
+        let r = v.as_f64().filter(|r| r.is_finite() && *r >= 0.0005 && *r <= 1.0);
+        ratios.push(r.ok_or_else(|| bad(format!("{v} is not a ratio of faces in [0.001, 1]")))?);
     }
     if ratios.is_empty() {
         return Err(bad("no ranges: add at least one ratio"));
     }
     ratios.sort_by(f64::total_cmp);
-    if let Some(w) = ratios.windows(2).find(|w| (w[1] - w[0]).abs() < 1e-6) {
-        return Err(bad(format!("the range {} is given twice", w[0])));
+    let permille = |r: f64| (r * 1000.0).round() as u32;
+    if let Some(w) = ratios.windows(2).find(|w| permille(w[0]) == permille(w[1])) {
+        return Err(bad(format!("the ranges {} and {} are the same to the thousandth", w[0], w[1])));
     }
     Ok(ratios)
 }
@@ -351,14 +435,19 @@ async fn store_continuous(library: &Arc<Library>, body: &[u8]) -> Result<String,
     if library.taken.contains(&id) {
         return Err(Refusal(StatusCode::CONFLICT, format!("a model {id:?} exists already")));
     }
-    let existing = library.catalog.contains(&id);
+    let _building = library.building.lock().await;
+    // What is on disk decides, not only the catalog: a stored model that failed to load at
+    // start-up is still the author's files, and only a continuous model's are replaced.
     let dir = library.dir.join("models").join(&id);
-    let updating = existing && dir.join(CLOD).is_file();
-    if existing && !updating {
-        return Err(Refusal(StatusCode::CONFLICT, format!("a model {id:?} exists already and is discrete")));
+    let updating = dir.join(CLOD).is_file();
+    if (library.catalog.contains(&id) || dir.exists()) && !updating {
+        return Err(Refusal(StatusCode::CONFLICT, format!("a model {id:?} exists already and is not continuous")));
     }
     let ratios = check_ratios(&request["ratios"])?;
     let title = request["title"].as_str().filter(|t| !t.trim().is_empty()).map(|t| t.trim().to_owned());
+    if let Some(title) = &title {
+        check_title(title)?;
+    }
     let mesh = match request["data"].as_str() {
         Some(data) => {
             let (name, ext) = mesh_name(request["name"].as_str().unwrap_or_default())?;
@@ -369,7 +458,8 @@ async fn store_continuous(library: &Arc<Library>, body: &[u8]) -> Result<String,
     };
     let dir = library.dir.clone();
     let count = ratios.len();
-    let model = tokio::task::spawn_blocking(move || build_continuous(&dir, &id, title, mesh, &ratios))
+    let options = library.options.clone();
+    let model = tokio::task::spawn_blocking(move || build_continuous(&dir, &id, title, mesh, &ratios, &options))
         .await
         .map_err(|e| Refusal(StatusCode::INTERNAL_SERVER_ERROR, e.to_string()))??;
     let id = model.id().to_owned();
@@ -386,6 +476,7 @@ fn build_continuous(
     title: Option<String>,
     mesh: Option<(String, Vec<u8>)>,
     ratios: &[f64],
+    options: &LoadOptions,
 ) -> Result<Model, Refusal> {
     let internal = |e: std::io::Error| Refusal(StatusCode::INTERNAL_SERVER_ERROR, e.to_string());
     let nonce = SystemTime::now().duration_since(UNIX_EPOCH).map_or(0, |d| d.as_nanos());
@@ -407,7 +498,7 @@ fn build_continuous(
             .or_else(|| old.as_ref().and_then(|o| o["title"].as_str().map(str::to_owned)))
             .unwrap_or(id.to_owned());
         std::fs::write(incoming.join(&file), &bytes).map_err(internal)?;
-        let model = continuous_model(id, &title, &incoming.join(&file), ratios).map_err(|e| {
+        let model = continuous_model(id, &title, &incoming.join(&file), ratios, options).map_err(|e| {
             bad(e.to_string().replace(&format!("{}{}", incoming.display(), std::path::MAIN_SEPARATOR), ""))
         })?;
         let spec = serde_json::json!({ "title": title, "file": file, "ratios": ratios });

@@ -376,6 +376,7 @@ async fn serve(args: ServeArgs) -> Result<(), String> {
         ratios: args.ratios.clone(),
         ..LoadOptions::default()
     };
+    let authoring_options = options.clone();
     let started = Instant::now();
     let models =
         tokio::task::spawn_blocking(move || load_models(&args.models, &options)).await.map_err(|e| e.to_string())??;
@@ -425,7 +426,7 @@ async fn serve(args: ServeArgs) -> Result<(), String> {
     }
     // Models stored by /author earlier: the same catalog, so the same layers and flags.
     let data = super::authoring::data_dir(args.data.clone());
-    let library = Arc::new(super::authoring::Library::open(data, catalog.clone()).await?);
+    let library = Arc::new(super::authoring::Library::open(data, catalog.clone(), authoring_options).await?);
     let catalog_for_sdch = catalog.clone();
 
     let delta = DeltaLayer::new()
@@ -709,8 +710,23 @@ fn scene_stub(model: &Model) -> String {
     )
 }
 
+/// Text for XML and HTML, attributes included; characters XML 1.0 forbids (most controls)
+/// become U+FFFD, so the document stays well-formed whatever a title holds.
 fn escape(text: &str) -> String {
-    text.replace('&', "&amp;").replace('<', "&lt;").replace('>', "&gt;").replace('"', "&quot;").replace('\'', "&apos;")
+    let mut out = String::with_capacity(text.len());
+    for c in text.chars() {
+        match c {
+            '&' => out.push_str("&amp;"),
+            '<' => out.push_str("&lt;"),
+            '>' => out.push_str("&gt;"),
+            '"' => out.push_str("&quot;"),
+            '\'' => out.push_str("&apos;"),
+            '\t' | '\n' | '\r' => out.push(c),
+            c if c < ' ' || c == '\u{FFFE}' || c == '\u{FFFF}' => out.push('\u{FFFD}'),
+            c => out.push(c),
+        }
+    }
+    out
 }
 
 async fn list(State(catalog): State<Arc<Catalog>>) -> Response {

@@ -201,7 +201,15 @@ impl Model {
         format: NumberFormat,
         options: &LoadOptions,
     ) -> Result<Model, LodError> {
-        let mut ratios: Vec<f64> = options.ratios.iter().copied().filter(|r| *r > 0.0 && *r <= 1.0).collect();
+        // Listed LODs are named to the thousandth (`ratio_id`): ratios that share a name are
+        // one LOD, and one too small to name is none.
+        let mut ratios: Vec<f64> = options
+            .ratios
+            .iter()
+            .filter(|r| r.is_finite() && **r > 0.0 && **r <= 1.0)
+            .map(|r| (r * 1000.0).round() / 1000.0)
+            .filter(|r| *r > 0.0)
+            .collect();
         ratios.sort_by(f64::total_cmp);
         ratios.dedup();
         let nodes = meshes
