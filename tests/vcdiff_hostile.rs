@@ -154,7 +154,7 @@ fn allocation_bombs_are_refused_before_allocating() {
     let huge_delta = [0xD6, 0xC3, 0xC4, 0, 0, 0, 0x81, 0x80, 0x80, 0x80, 0x80, 0x80, 0x80, 0x80, 0x00, 0x05];
     assert!(matches!(
         decode_with_config(b"", &huge_delta, &DecoderConfig::default()),
-        Err(DecodeError::WindowTooLarge { .. })
+        Err(DecodeError::DeltaTooLarge { size: 0x0100_0000_0000_0000, .. })
     ));
     let bad_segment = [0xD6, 0xC3, 0xC4, 0, 0, 0x01, 0x05, 0x00, 0x05, 0x00, 0, 0, 0, 0];
     assert_eq!(

@@ -128,7 +128,11 @@ fn write_output(path: Option<&Path>, bytes: &[u8]) -> Result<(), String> {
     let dir = path.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(Path::new("."));
     let name = path.file_name().ok_or_else(|| format!("{}: not a file name", path.display()))?;
     let tmp = dir.join(format!(".{}.tower-delta-{}", name.to_string_lossy(), std::process::id()));
-    let result = std::fs::write(&tmp, bytes).and_then(|()| std::fs::rename(&tmp, path));
+    // `create_new`: a file (or a symlink planted in a shared directory) already under the
+    // temporary name is neither followed nor truncated, and is left alone.
+    let created = std::fs::OpenOptions::new().write(true).create_new(true).open(&tmp);
+    let mut file = created.map_err(|e| format!("{}: {e}", tmp.display()))?;
+    let result = file.write_all(bytes).and_then(|()| file.sync_data()).and_then(|()| std::fs::rename(&tmp, path));
     if let Err(e) = result {
         let _ = std::fs::remove_file(&tmp);
         return Err(format!("{}: {e}", path.display()));

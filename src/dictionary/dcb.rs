@@ -425,6 +425,7 @@ pub fn decode_dcb(dictionary: &[u8], data: &[u8], max_output: usize) -> Result<V
         if out.len() + out_offset > max_output {
             return Err(DictionaryError::OutputTooLarge { limit: max_output });
         }
+        crate::dictionary::dcz::reserve_within(&mut out, out_offset, max_output);
         out.extend_from_slice(&chunk[..out_offset]);
         match result {
             BrotliResult::ResultSuccess if available_in == 0 => return Ok(out),
@@ -573,7 +574,9 @@ mod tests {
         let data = vec![b'x'; 1_000_000];
         let body = encode_dcb(b"d", &hash, &data, 5).unwrap();
         assert!(body.len() < 1000);
-        assert_eq!(decode_dcb(b"d", &body, data.len()).map(|v| v.len()), Ok(data.len()));
+        let out = decode_dcb(b"d", &body, data.len()).unwrap();
+        assert_eq!(out.len(), data.len());
+        assert!(out.capacity() <= data.len(), "holds {} bytes for a limit of {}", out.capacity(), data.len());
         assert_eq!(decode_dcb(b"d", &body, data.len() - 1), Err(DictionaryError::OutputTooLarge { limit: 999_999 }));
     }
 

@@ -458,6 +458,7 @@ pub fn decode_dcz(dictionary: &[u8], data: &[u8], max_output: usize) -> Result<V
             if out.len() + written > max_output {
                 return Err(DictionaryError::OutputTooLarge { limit: max_output });
             }
+            reserve_within(&mut out, written, max_output);
             out.extend_from_slice(&chunk[..written]);
             if remaining == 0 {
                 break;
@@ -490,6 +491,16 @@ fn check_frame_window(frame: &[u8], limit: u64) -> Result<(), DictionaryError> {
 
 fn zstd_error(code: zstd_safe::ErrorCode) -> DictionaryError {
     DictionaryError::Zstd(zstd_safe::get_error_name(code))
+}
+
+/// Makes room for `more` bytes as `Vec` does (doubling), but never past `max`: decoding up to
+/// the limit must not hold twice the limit. (Callers check `out.len() + more <= max` first.)
+pub(crate) fn reserve_within(out: &mut Vec<u8>, more: usize, max: usize) {
+    let needed = out.len() + more;
+    if out.capacity() < needed {
+        let grown = out.capacity().saturating_mul(2).min(max).max(needed);
+        out.reserve_exact(grown - out.len());
+    }
 }
 
 #[cfg(test)]
@@ -654,7 +665,9 @@ mod tests {
         let data = vec![b'x'; 1_000_000];
         let body = encode_dcz(b"d", &hash, &data, 1).unwrap();
         assert!(body.len() < 1000);
-        assert_eq!(decode_dcz(b"d", &body, data.len()).map(|v| v.len()), Ok(data.len()));
+        let out = decode_dcz(b"d", &body, data.len()).unwrap();
+        assert_eq!(out.len(), data.len());
+        assert!(out.capacity() <= data.len(), "holds {} bytes for a limit of {}", out.capacity(), data.len());
         assert_eq!(decode_dcz(b"d", &body, data.len() - 1), Err(DictionaryError::OutputTooLarge { limit: 999_999 }));
         assert_eq!(decode_dcz(b"d", &body, 0), Err(DictionaryError::OutputTooLarge { limit: 0 }));
     }

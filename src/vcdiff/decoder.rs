@@ -142,6 +142,11 @@ impl<S: AsRef<[u8]>> Decoder<S> {
     /// Feeds more delta bytes and returns the output of every window they completed (possibly
     /// empty). After an error the decoder keeps returning that error.
     pub fn push(&mut self, input: &[u8]) -> Result<&[u8], DecodeError> {
+        if let State::Failed(e) = &self.state {
+            // Nothing more is decoded: what a caller keeps pushing is not kept either.
+            self.pending = Vec::new();
+            return Err(e.clone());
+        }
         let start = self.output.len();
         let mut input = input;
         // Finish an incomplete unit first, feeding it in bounded pieces so that `pending`
@@ -214,7 +219,16 @@ impl<S: AsRef<[u8]>> Decoder<S> {
                     } else {
                         ChecksumForm::FourBytes
                     };
-                    let window = match WindowHeader::parse(&input[used..], form, self.config.max_window_size)? {
+                    // What is left of the output limit bounds this window too, so that a window
+                    // that would pass it is refused on its header, not after it is buffered.
+                    let left = self.config.max_output_size.saturating_sub(self.output.len() as u64);
+                    let max_window = self.config.max_window_size.min(left);
+                    let window = match WindowHeader::parse(&input[used..], form, max_window).map_err(|e| match e {
+                        DecodeError::WindowTooLarge { size, .. } if size <= self.config.max_window_size => {
+                            DecodeError::OutputTooLarge { limit: self.config.max_output_size }
+                        }
+                        e => e,
+                    })? {
                         Status::Partial => return Ok(used),
                         Status::Complete(w, _) => w,
                     };
@@ -331,8 +345,16 @@ fn decode_window(
     };
     let target_len = usize::try_from(window.target_len)
         .map_err(|_| DecodeError::WindowTooLarge { size: window.target_len, limit: config.max_window_size })?;
-    // Reserve exactly: `resize` alone may double the buffer past the configured limit.
-    output.try_reserve_exact(target_len).map_err(|_| DecodeError::OutputTooLarge { limit: config.max_output_size })?;
+    // Grow by doubling, as `Vec` would, so that many small windows cost linear time, but never
+    // past the configured limit (which `resize` alone could double the buffer beyond).
+    let needed = start + target_len;
+    if output.capacity() < needed {
+        let limit = usize::try_from(config.max_output_size).unwrap_or(usize::MAX);
+        let grown = output.capacity().saturating_mul(2).min(limit).max(needed);
+        output
+            .try_reserve_exact(grown - output.len())
+            .map_err(|_| DecodeError::OutputTooLarge { limit: config.max_output_size })?;
+    }
     output.resize(start + target_len, 0);
     let (history, target) = output.split_at_mut(start);
     let segment: &[u8] = match segment_kind {

@@ -48,6 +48,15 @@ pub enum DecodeError {
         /// Configured limit.
         limit: u64,
     },
+    /// A window's delta is far larger than any encoder writes for its target (more than four
+    /// bytes per target byte, plus 64 KiB): refused before it is buffered.
+    #[error("window delta of {size} bytes exceeds the {limit} bytes its target size allows")]
+    DeltaTooLarge {
+        /// Declared delta length.
+        size: u64,
+        /// Largest delta accepted for the window's target size.
+        limit: u64,
+    },
     /// The decoded output would exceed the configured total limit.
     #[error("decoded output would exceed the limit of {limit} bytes")]
     OutputTooLarge {

@@ -299,6 +299,53 @@ mod review {
         assert_eq!(decode(b"", &delta), Err(DecodeError::InvalidCodeTable));
     }
 
+    /// A window of `len` bytes of `byte`: one RUN.
+    fn run_window(byte: u8, len: u64, out: &mut Vec<u8>) {
+        let mut inst = vec![0x00];
+        varint::write(&mut inst, len);
+        window::WindowParts {
+            segment: window::Segment::None,
+            target_len: len,
+            checksum: None,
+            data: &[byte],
+            inst: &inst,
+            addr: &[],
+        }
+        .write(out);
+    }
+
+    #[test]
+    fn many_small_windows_grow_the_output_by_doubling_yet_within_the_limit() {
+        // 3000 windows of 1 KiB: the buffer doubles (reserving each window exactly would move
+        // the whole output every time), but never past the configured total.
+        let mut delta = vec![0xD6, 0xC3, 0xC4, 0, 0];
+        for i in 0..3000u32 {
+            run_window(b'a' + (i % 26) as u8, 1024, &mut delta);
+        }
+        let limit = 3000 * 1024;
+        let out = decode_with_config(b"", &delta, &DecoderConfig::default().max_output_size(limit)).unwrap();
+        assert_eq!(out.len() as u64, limit);
+        assert!(out.capacity() as u64 <= limit, "capacity {} over the limit", out.capacity());
+        assert!(out.chunks(1024).enumerate().all(|(i, w)| w.iter().all(|&b| b == b'a' + (i % 26) as u8)));
+        let tight = DecoderConfig::default().max_output_size(limit - 1);
+        assert_eq!(decode_with_config(b"", &delta, &tight), Err(DecodeError::OutputTooLarge { limit: limit - 1 }));
+    }
+
+    #[test]
+    fn a_window_past_the_output_limit_is_refused_on_its_header() {
+        let mut d = Decoder::with_config(&b""[..], DecoderConfig::default().max_output_size(100));
+        let mut first = vec![0xD6, 0xC3, 0xC4, 0, 0];
+        run_window(b'x', 60, &mut first);
+        assert_eq!(d.push(&first).unwrap(), &[b'x'; 60][..]);
+        // The next window's first bytes (indicator, delta length, target length 60): 120 in
+        // all is past the limit, known before its body is sent or buffered.
+        let mut second = Vec::new();
+        run_window(b'y', 60, &mut second);
+        assert_eq!(d.push(&second[..3]), Err(DecodeError::OutputTooLarge { limit: 100 }));
+        // And the decoder stays failed, keeping nothing of what follows.
+        assert_eq!(d.push(&second[3..]), Err(DecodeError::OutputTooLarge { limit: 100 }));
+    }
+
     #[test]
     fn many_empty_windows_cost_little() {
         let mut delta = vec![0xD6, 0xC3, 0xC4, 0, 0];

@@ -73,7 +73,7 @@ impl WindowHeader {
         // Real encoders spend at most about two delta bytes per target byte; anything far
         // beyond is refused rather than buffered.
         let max_delta_len = target_len.saturating_mul(4).saturating_add(64 * 1024);
-        let too_large = DecodeError::WindowTooLarge { size: delta_len, limit: max_delta_len };
+        let too_large = DecodeError::DeltaTooLarge { size: delta_len, limit: max_delta_len };
         if delta_len > max_delta_len {
             return Err(too_large);
         }
@@ -114,7 +114,6 @@ impl WindowHeader {
         if (p as u64).checked_add(sections) != Some(delta_len) {
             return Err(DecodeError::LengthMismatch);
         }
-        // The lengths add up to `delta_len`, which fits in memory: these cannot overflow.
         // The lengths add up to `delta_len`, which fits in memory: these cannot overflow.
         let data_start = delta_start + p;
         let inst_start = data_start + data_len as usize;
