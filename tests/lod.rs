@@ -3,6 +3,7 @@
 
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 
 use tower_delta::lod::LodError;
 use tower_delta::lod::Mesh;
@@ -229,4 +230,26 @@ fn clod_from_a_mesh_file_has_prefix_points_across_listed_lods() {
     assert!((faces - 0.37).abs() < 0.02, "{faces}");
     let doc = Document::parse(&cut.x3d, &Limits::default()).unwrap();
     assert_eq!(doc.mesh(0).unwrap(), cut.meshes[0]);
+}
+
+#[test]
+fn cuts_on_request_are_kept_by_recent_use_within_a_byte_budget_and_same_counts_share_one() {
+    let path = models().join("suzanne/subdiv1.obj");
+    let one = Model::load("s", &path, &LoadOptions::default()).unwrap().at_ratio(0.37).unwrap();
+    // Room for about two cuts of this size.
+    let budget = (one.x3d.len() + one.vertices * 24 + one.faces * 16) * 5 / 2;
+    let options = LoadOptions { max_cached_cut_bytes: budget, ..LoadOptions::default() };
+    let model = Model::load("s", &path, &options).unwrap();
+    let a = model.at_ratio(0.37).unwrap();
+    let b = model.at_ratio(0.38).unwrap();
+    assert!(model.cached_at_ratio(0.37).is_some(), "used again: now the most recent");
+    let _c = model.at_ratio(0.36).unwrap();
+    assert!(model.cached_at_ratio(0.37).is_some_and(|l| Arc::ptr_eq(&l, &a)), "the most recently used stays");
+    assert!(model.cached_at_ratio(0.38).is_none(), "the least recently used went, for the budget");
+    assert!(model.cached_at_ratio(0.38 + 1e-12).is_none());
+    drop(b);
+    // A ratio that asks the (one) node for the same face count is the same cut.
+    let full = model.full_faces() as f64;
+    let asked = (0.37 * full + 1e-6).floor();
+    assert!(model.cached_at_ratio((asked + 0.25) / full).is_some_and(|l| Arc::ptr_eq(&l, &a)));
 }

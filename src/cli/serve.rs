@@ -115,6 +115,10 @@ pub(crate) struct ServeArgs {
     /// computed while a client waited).
     #[arg(long, env = "TOWER_DELTA_DELTA_CACHE_BYTES", default_value_t = 128 << 20)]
     delta_cache_bytes: u64,
+    /// Bytes of LODs cut on request (`?faces=R`) each continuous model keeps, the most
+    /// recently used (at most 32 of them).
+    #[arg(long, env = "TOWER_DELTA_CUT_CACHE_BYTES", default_value_t = 256 << 20)]
+    cut_cache_bytes: usize,
     /// Bytes of bodies compressed by --prepare, kept apart from those computed on request so
     /// that traffic never evicts them (the default models take about 96 MB).
     #[arg(long, env = "TOWER_DELTA_PREPARED_CACHE_BYTES", default_value_t = 512 << 20)]
@@ -233,6 +237,9 @@ struct Entry {
     /// ETags of LODs cut on request, by face and vertex count: a cut is deterministic, so its tag is
     /// computed once, not hashed again on every request.
     cut_tags: std::sync::Mutex<std::collections::HashMap<(usize, usize), HeaderValue>>,
+    /// Held while a LOD is cut on request: one cut of a model at a time (a core each), and
+    /// requests for the same new ratio wait for the first one's cut instead of repeating it.
+    cutting: tokio::sync::Mutex<()>,
 }
 
 /// How many cut ETags a model remembers before it starts over.
@@ -300,7 +307,7 @@ impl Catalog {
             }
         }
         let scene = Bytes::from(scene_stub(&model));
-        let entry = Arc::new(Entry { served, scene, cut_tags: Default::default(), model });
+        let entry = Arc::new(Entry { served, scene, cut_tags: Default::default(), cutting: Default::default(), model });
         if let Ok(mut models) = self.models.write() {
             models.insert(entry.model.id().to_owned(), entry);
         }
@@ -374,6 +381,7 @@ async fn serve(args: ServeArgs) -> Result<(), String> {
         limits: tower_delta::lod::x3d::Limits { max_bytes: args.max_file_bytes, ..Default::default() },
         align: !args.no_align,
         ratios: args.ratios.clone(),
+        max_cached_cut_bytes: args.cut_cache_bytes,
         ..LoadOptions::default()
     };
     let authoring_options = options.clone();
@@ -626,6 +634,13 @@ async fn cut(State(catalog): State<Arc<Catalog>>, Path(id): Path<String>, reques
     };
     let full = entry.model.full_faces() as f64;
     let ratio = if value <= 1.0 { value } else { (value / full).min(1.0) };
+    // A cut not held yet waits for the model's other cuts (its own included, if another
+    // request is making it); one held is served at once.
+    let held = entry.clone();
+    let _cutting = match entry.model.cached_at_ratio(ratio) {
+        Some(_) => None,
+        None => Some(held.cutting.lock().await),
+    };
     // Cutting and hashing a LOD of a large model takes milliseconds: off the async threads.
     let cut = tokio::task::spawn_blocking(move || {
         let lod = entry.model.at_ratio(ratio)?;

@@ -46,13 +46,23 @@ pub struct LoadOptions {
     pub align: bool,
     /// The ratios of faces a continuous model's listed LODs are cut at.
     pub ratios: Vec<f64>,
-    /// How many LODs cut on request (`?faces=`) a continuous model keeps, most recent first.
+    /// How many LODs cut on request (`?faces=`) a continuous model keeps, the most recently
+    /// used ones.
     pub max_cached_cuts: usize,
+    /// And how many bytes they may take in all (X3D text and meshes, estimated): a near-full
+    /// cut of a large model is tens of megabytes.
+    pub max_cached_cut_bytes: usize,
 }
 
 impl Default for LoadOptions {
     fn default() -> Self {
-        LoadOptions { limits: Limits::default(), align: true, ratios: DEFAULT_RATIOS.to_vec(), max_cached_cuts: 32 }
+        LoadOptions {
+            limits: Limits::default(),
+            align: true,
+            ratios: DEFAULT_RATIOS.to_vec(),
+            max_cached_cuts: 32,
+            max_cached_cut_bytes: 256 << 20,
+        }
     }
 }
 
@@ -119,12 +129,22 @@ struct Continuous {
     format: NumberFormat,
     cuts: Mutex<Cuts>,
     max_cuts: usize,
+    max_cut_bytes: usize,
 }
 
 #[derive(Debug, Default)]
 struct Cuts {
-    by_faces: HashMap<usize, Arc<Lod>>,
-    order: Vec<usize>,
+    /// By the face count each geometry node is cut at: what decides a cut's bytes.
+    by_faces: HashMap<Vec<usize>, Arc<Lod>>,
+    /// Their keys, least recently used first.
+    order: Vec<Vec<usize>>,
+    /// Estimated bytes of the cuts held.
+    bytes: usize,
+}
+
+/// Memory a LOD holds, estimated: its text, 24 bytes per vertex and 16 per face.
+fn weight(lod: &Lod) -> usize {
+    lod.x3d.len() + lod.vertices * 24 + lod.faces * 16
 }
 
 #[derive(Debug)]
@@ -226,6 +246,7 @@ impl Model {
             format,
             cuts: Mutex::new(Cuts::default()),
             max_cuts: options.max_cached_cuts,
+            max_cut_bytes: options.max_cached_cut_bytes,
         };
         let mut lods = Vec::with_capacity(ratios.len());
         for &ratio in &ratios {
@@ -379,30 +400,50 @@ impl Model {
     /// A continuous model's LOD at `ratio` of its faces (0 < ratio ≤ 1), cut on first request
     /// and kept among the most recent cuts. `None` for discrete models.
     pub fn at_ratio(&self, ratio: f64) -> Option<Arc<Lod>> {
-        let continuous = self.continuous.as_ref()?;
-        let ratio = if ratio.is_finite() { ratio.clamp(0.0, 1.0) } else { 1.0 };
-        let faces =
-            (ratio * continuous.nodes.iter().map(ProgressiveMesh::face_count).sum::<usize>() as f64).round() as usize;
-        if let Some(listed) = self.lods.iter().find(|l| l.faces == faces) {
-            return Some(listed.clone());
-        }
-        let cached = continuous.cuts.lock().ok().and_then(|c| c.by_faces.get(&faces).cloned());
-        if let Some(lod) = cached {
+        if let Some(lod) = self.cached_at_ratio(ratio) {
             return Some(lod);
         }
+        let continuous = self.continuous.as_ref()?;
+        let ratio = clamp_ratio(ratio);
+        let faces = continuous.faces_at(ratio);
         let mut lod = continuous.cut(ratio).ok()?;
         lod.id = ratio_id(ratio);
         lod.quality_ranking = 0;
         let lod = Arc::new(lod);
         if let Ok(mut cuts) = continuous.cuts.lock() {
-            if cuts.by_faces.insert(faces, lod.clone()).is_none() {
-                cuts.order.push(faces);
+            let added = weight(&lod);
+            if let Some(old) = cuts.by_faces.insert(faces.clone(), lod.clone()) {
+                cuts.bytes -= weight(&old);
+                cuts.order.retain(|f| *f != faces);
             }
-            while cuts.order.len() > continuous.max_cuts {
+            cuts.order.push(faces);
+            cuts.bytes += added;
+            // The newest cut stays whatever it weighs: it is the one being served.
+            while cuts.order.len() > 1
+                && (cuts.order.len() > continuous.max_cuts || cuts.bytes > continuous.max_cut_bytes)
+            {
                 let oldest = cuts.order.remove(0);
-                cuts.by_faces.remove(&oldest);
+                if let Some(old) = cuts.by_faces.remove(&oldest) {
+                    cuts.bytes -= weight(&old);
+                }
             }
         }
+        Some(lod)
+    }
+
+    /// [`at_ratio`](Self::at_ratio) without cutting: a listed LOD or a cut held already (which
+    /// becomes the most recently used), else `None`.
+    pub fn cached_at_ratio(&self, ratio: f64) -> Option<Arc<Lod>> {
+        let continuous = self.continuous.as_ref()?;
+        let faces = continuous.faces_at(clamp_ratio(ratio));
+        let total: usize = faces.iter().sum();
+        if let Some(listed) = self.lods.iter().find(|l| l.faces == total) {
+            return Some(listed.clone());
+        }
+        let mut cuts = continuous.cuts.lock().ok()?;
+        let lod = cuts.by_faces.get(&faces).cloned()?;
+        cuts.order.retain(|f| *f != faces);
+        cuts.order.push(faces);
         Some(lod)
     }
 
@@ -424,7 +465,18 @@ impl Model {
     }
 }
 
+/// A ratio as a cut takes it: within [0, 1], NaN as the whole model.
+fn clamp_ratio(ratio: f64) -> f64 {
+    if ratio.is_nan() { 1.0 } else { ratio.clamp(0.0, 1.0) }
+}
+
 impl Continuous {
+    /// The face count each node is cut at for `ratio`, as [`ProgressiveMesh::extract`]
+    /// computes it: two ratios with the same counts give the same cut.
+    fn faces_at(&self, ratio: f64) -> Vec<usize> {
+        self.nodes.iter().map(|n| (ratio * n.face_count() as f64 + 1e-6).floor() as usize).collect()
+    }
+
     fn cut(&self, ratio: f64) -> Result<Lod, LodError> {
         let cuts: Vec<_> = self.nodes.iter().map(|n| n.extract(ratio)).collect();
         let error = cuts.iter().map(|c| c.error).fold(0.0, f64::max);
