@@ -390,6 +390,10 @@ fn uploads_that_would_break_urls_documents_or_bounds_are_refused() {
         assert_eq!(r.status, 400, "{body:.80}");
         assert!(String::from_utf8_lossy(&r.body).contains(says), "{}", String::from_utf8_lossy(&r.body));
     }
+    let two = serde_json::json!({ "id": "m", "lods": [{ "name": "a.x3d", "data": mesh }, { "name": "a.obj", "data": mesh }] });
+    let r = post(&server, "/author/models", two.to_string().as_bytes());
+    assert_eq!(r.status, 400);
+    assert!(String::from_utf8_lossy(&r.body).contains("would be one LOD"), "{}", String::from_utf8_lossy(&r.body));
     let many: Vec<f64> = (1..=1000).map(|i| f64::from(i) / 1000.0).collect();
     let clod = serde_json::json!({ "id": "c", "name": "m.x3d", "data": mesh, "ratios": many });
     let r = post(&server, "/author/continuous", clod.to_string().as_bytes());

@@ -274,6 +274,11 @@ async fn store(library: &Arc<Library>, body: &[u8]) -> Result<String, Refusal> {
         if uploads.iter().any(|u: &Upload| u.name == name) {
             return Err(bad(format!("{name:?} is given twice")));
         }
+        // The stem is the LOD's id: `a.obj` and `a.x3d` would be one LOD, the other dropped.
+        let stem = |n: &str| n.rsplit_once('.').map_or(n, |(s, _)| s).to_owned();
+        if let Some(other) = uploads.iter().find(|u| stem(&u.name) == stem(&name)) {
+            return Err(bad(format!("{:?} and {name:?} would be one LOD: give them different names", other.name)));
+        }
         let bandwidth = match &lod["bandwidth"] {
             serde_json::Value::Null => None,
             v => Some(
