@@ -139,3 +139,14 @@ fn help_documents_every_flag() {
         assert!(help.contains(flag), "{flag} missing from help");
     }
 }
+
+#[test]
+fn bench_of_a_path_that_does_not_exist_fails_in_one_line() {
+    for sub in ["lod", "dictionaries"] {
+        let run = bin().args(["bench", sub, "/nonexistent/model"]).output().unwrap();
+        assert!(!run.status.success(), "bench {sub}");
+        let stderr = String::from_utf8(run.stderr).unwrap();
+        assert_eq!(stderr.lines().count(), 1, "bench {sub}: {stderr}");
+        assert!(stderr.contains("/nonexistent/model: no such file or directory"), "bench {sub}: {stderr}");
+    }
+}

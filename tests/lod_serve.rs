@@ -632,3 +632,29 @@ fn a_half_sent_request_head_is_cut_off_after_the_header_timeout() {
     // Whole requests are still served.
     assert_eq!(get(&server, "/models", &[]).status, 200);
 }
+
+#[test]
+fn past_max_connections_a_new_connection_waits_until_one_closes() {
+    let mut args = model_args();
+    args.extend(["--max-connections".into(), "1".into()]);
+    let server = start(&args);
+    let request = b"GET /models HTTP/1.1\r\nHost: test\r\n\r\n";
+    // The one connection allowed, kept open after its response.
+    let mut first = TcpStream::connect(&server.addr).unwrap();
+    first.write_all(request).unwrap();
+    let mut head = [0u8; 12];
+    first.read_exact(&mut head).unwrap();
+    assert_eq!(&head, b"HTTP/1.1 200");
+    // A second one is taken into the kernel's backlog, but not served...
+    let mut second = TcpStream::connect(&server.addr).unwrap();
+    second.write_all(request).unwrap();
+    second.set_read_timeout(Some(std::time::Duration::from_millis(1500))).unwrap();
+    let mut byte = [0u8; 1];
+    let waited = second.read(&mut byte);
+    assert!(waited.is_err(), "served past the limit: {waited:?}");
+    // ...until the first closes.
+    drop(first);
+    second.set_read_timeout(Some(std::time::Duration::from_secs(30))).unwrap();
+    second.read_exact(&mut head).unwrap();
+    assert_eq!(&head, b"HTTP/1.1 200");
+}

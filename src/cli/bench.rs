@@ -155,6 +155,9 @@ fn bench_lod(args: &LodArgs) -> Result<(), String> {
 }
 
 fn bench_model(path: &Path, args: &LodArgs) -> Result<Report, String> {
+    if !path.exists() {
+        return Err(format!("{}: no such file or directory", path.display()));
+    }
     let name = path.file_stem().and_then(|s| s.to_str()).unwrap_or("model").to_owned();
     let dlod_dir =
         if path.join("dlod").is_dir() { Some(path.join("dlod")) } else { path.is_dir().then(|| path.to_owned()) };

@@ -90,6 +90,9 @@ struct Report {
 /// The LOD chains a model is delivered as: its discrete LODs aligned as `serve` serves them,
 /// and continuous LODs cut at the same face ratios from its highest LOD (or from the one mesh).
 fn chains(path: &Path) -> Result<Vec<(String, Model)>, String> {
+    if !path.exists() {
+        return Err(format!("{}: no such file or directory", path.display()));
+    }
     let name = path.file_stem().and_then(|s| s.to_str()).unwrap_or("model").to_owned();
     let dir = if path.join("dlod").is_dir() { Some(path.join("dlod")) } else { path.is_dir().then(|| path.to_owned()) };
     let mut out = Vec::new();

@@ -203,7 +203,11 @@ pub(crate) fn run(args: ProxyArgs) -> Result<(), String> {
         runtime.worker_threads(usize::from(threads));
     }
     let runtime = runtime.enable_all().build().map_err(|e| e.to_string())?;
-    runtime.block_on(serve(args))
+    let result = runtime.block_on(serve(args));
+    // Dropping a runtime waits for every blocking task (a delta being computed): the grace
+    // period is over, so they get a second more, not as long as they take.
+    runtime.shutdown_timeout(std::time::Duration::from_secs(1));
+    result
 }
 
 /// The certificates of a `--upstream-ca` PEM file; one that holds none is an error.
@@ -309,7 +313,12 @@ where
     // Without a timer hyper drops its 30 s limit on reading a request head, and a client that
     // sends half a request line would hold its connection for ever.
     server.http1().timer(hyper_util::rt::TokioTimer::new());
-    server.http2().timer(hyper_util::rt::TokioTimer::new());
+    // An HTTP/2 connection whose peer went away answers no ping: closed after 50 s.
+    server
+        .http2()
+        .timer(hyper_util::rt::TokioTimer::new())
+        .keep_alive_interval(std::time::Duration::from_secs(30))
+        .keep_alive_timeout(std::time::Duration::from_secs(20));
     let graceful = GracefulShutdown::new();
     let mut signal = pin!(shutdown_signal());
     loop {

@@ -189,6 +189,10 @@ pub(crate) struct ServeArgs {
     /// hold connections open.
     #[arg(long, default_value_t = 30, value_parser = clap::value_parser!(u64).range(1..))]
     header_timeout: u64,
+    /// Most connections served at once; beyond it, new ones wait in the listen backlog until
+    /// one closes (each connection may hold a request body and a response in memory).
+    #[arg(long, default_value_t = 4096, value_parser = clap::value_parser!(u64).range(1..=1_000_000))]
+    max_connections: u64,
     /// Where models added at /author are stored (and loaded from at start-up). Default:
     /// $XDG_DATA_HOME/tower-delta, else ~/.local/share/tower-delta.
     #[arg(long, env = "TOWER_DELTA_DATA", value_name = "DIR")]
@@ -371,7 +375,11 @@ pub(crate) fn run(args: ServeArgs) -> Result<(), String> {
     // Logs on stderr: stdout carries only the start-up lines scripts read.
     tracing_subscriber::fmt().with_env_filter(filter).with_target(false).with_writer(std::io::stderr).init();
     let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build().map_err(|e| e.to_string())?;
-    runtime.block_on(serve(args))
+    let result = runtime.block_on(serve(args));
+    // Dropping a runtime waits for every blocking task (a brotli-11 preparation, a cut): the
+    // grace period is over, so they get a second, not minutes.
+    runtime.shutdown_timeout(Duration::from_secs(1));
+    result
 }
 
 async fn serve(args: ServeArgs) -> Result<(), String> {
@@ -479,6 +487,7 @@ async fn serve(args: ServeArgs) -> Result<(), String> {
     let limits = tls::Limits {
         grace: Duration::from_secs(args.shutdown_grace),
         header: Duration::from_secs(args.header_timeout),
+        connections: args.max_connections as usize,
     };
     if let Some(tls) = tls {
         tracing::info!("listening on https://{local}/");

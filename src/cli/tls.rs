@@ -193,6 +193,8 @@ pub(crate) struct Limits {
     pub(crate) grace: Duration,
     /// What a client gets to send a request's head (line and headers).
     pub(crate) header: Duration,
+    /// Connections served at once; the next is accepted when one closes.
+    pub(crate) connections: usize,
 }
 
 /// As [`serve`], over plain TCP. Not `axum::serve`: that sets hyper no timer, and without one
@@ -209,19 +211,34 @@ async fn serve_until(
     limits: Limits,
     signal: impl Future<Output = ()>,
 ) {
-    let Limits { grace, header } = limits;
+    let Limits { grace, header, connections } = limits;
+    let open = Arc::new(tokio::sync::Semaphore::new(connections));
     let tls = tls.map(|tls| (TlsAcceptor::from(tls.config), tls.handshake_timeout));
     let mut server = auto::Builder::new(TokioExecutor::new());
     // Without a timer hyper drops its 30 s limit on reading a request head, and a client that
     // sends half a request line would hold its connection for ever.
     server.http1().timer(hyper_util::rt::TokioTimer::new()).header_read_timeout(header);
-    server.http2().timer(hyper_util::rt::TokioTimer::new());
+    // An HTTP/2 connection whose peer went away answers no ping: closed after 50 s.
+    server
+        .http2()
+        .timer(hyper_util::rt::TokioTimer::new())
+        .keep_alive_interval(Duration::from_secs(30))
+        .keep_alive_timeout(Duration::from_secs(20));
     let graceful = GracefulShutdown::new();
     // Handshakes still under way when shutdown starts are dropped at once rather than waited
     // for: they have no request in flight yet.
     let (stopping, stop) = tokio::sync::watch::channel(false);
     let mut signal = pin!(signal);
     loop {
+        // At the connection limit nothing more is accepted: new clients wait in the kernel's
+        // backlog, and no task or buffer is made for them.
+        let permit = tokio::select! {
+            permit = open.clone().acquire_owned() => match permit {
+                Ok(permit) => permit,
+                Err(_) => break,
+            },
+            () = signal.as_mut() => break,
+        };
         tokio::select! {
             accepted = listener.accept() => {
                 let (stream, peer) = match accepted {
@@ -242,6 +259,7 @@ async fn serve_until(
                 let watcher = graceful.watcher();
                 let mut stop = stop.clone();
                 tokio::spawn(async move {
+                    let _permit = permit;
                     let Some((acceptor, handshake_timeout)) = tls else {
                         let connection = server.serve_connection(TokioIo::new(stream), service(app, false));
                         if let Err(error) = watcher.watch(connection).await {
@@ -375,7 +393,7 @@ mod tests {
             listener,
             Some(tls),
             app,
-            Limits { grace: Duration::from_secs(5), header: Duration::from_secs(30) },
+            Limits { grace: Duration::from_secs(5), header: Duration::from_secs(30), connections: 64 },
             async move {
                 let _ = stopped.await;
             },

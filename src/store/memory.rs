@@ -10,8 +10,11 @@ use std::time::Duration;
 
 /// Bytes charged per entry on top of its body and key, for bookkeeping.
 const ENTRY_OVERHEAD: u32 = 128;
-/// Budget per tracked resource in the per-resource tag lists: a typical key plus overhead.
+/// Budget per tracked resource in the per-resource tag lists: a typical key plus overhead...
 const RECENT_BYTES_PER_RESOURCE: u64 = 256;
+/// ...plus this per tag a list can hold (a 43-character tag in its `Arc`, and its slot): a
+/// list is weighed full, as it soon is.
+const TAG_BYTES: u64 = 80;
 
 /// An in-process [`InstanceStore`] bounded by total bytes, instances per resource and age.
 ///
@@ -158,7 +161,7 @@ impl MemoryStoreBuilder {
     }
 
     /// Resources whose instance lists are tracked (default 100,000; counted as 256 bytes
-    /// each, so long keys leave room for fewer).
+    /// each plus 80 per instance a list may hold, so long keys leave room for fewer).
     pub fn max_resources(mut self, n: u64) -> Self {
         self.max_resources = n;
         self
@@ -180,15 +183,18 @@ impl MemoryStoreBuilder {
     pub fn build(self) -> MemoryStore {
         let mut instances =
             Cache::builder().max_capacity(self.max_bytes).weigher(|k: &(ResourceKey, StrongTag), v: &Bytes| {
-                // Keys count too: resource keys come from request URIs, which clients choose.
-                let len = v.len() + k.0.as_str().len();
+                // Keys count too: resource keys come from request URIs, which clients choose,
+                // and trusted inner tags can be long.
+                let len = v.len() + k.0.as_str().len() + k.1.as_str().len();
                 u32::try_from(len).unwrap_or(u32::MAX).saturating_add(ENTRY_OVERHEAD)
             });
         // Bounded by bytes of keys, not by count, for the same reason.
+        let list_bytes = (self.per_resource as u64).saturating_mul(TAG_BYTES);
+        let list_weight = u32::try_from(list_bytes).unwrap_or(u32::MAX).saturating_add(ENTRY_OVERHEAD);
         let mut recent = Cache::builder()
-            .max_capacity(self.max_resources.saturating_mul(RECENT_BYTES_PER_RESOURCE))
-            .weigher(|k: &ResourceKey, _v: &Arc<Mutex<VecDeque<StrongTag>>>| {
-                u32::try_from(k.as_str().len()).unwrap_or(u32::MAX).saturating_add(ENTRY_OVERHEAD)
+            .max_capacity(self.max_resources.saturating_mul(RECENT_BYTES_PER_RESOURCE.saturating_add(list_bytes)))
+            .weigher(move |k: &ResourceKey, _v: &Arc<Mutex<VecDeque<StrongTag>>>| {
+                u32::try_from(k.as_str().len()).unwrap_or(u32::MAX).saturating_add(list_weight)
             });
         if let Some(ttl) = self.time_to_live {
             instances = instances.time_to_live(ttl);
