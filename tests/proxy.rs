@@ -977,7 +977,7 @@ fn a_config_file_sets_every_flag_and_flags_and_environment_override_it() {
         format!(
             "upstream = \"{}\"\nlisten = \"127.0.0.1:0\"\nadmin = \"127.0.0.1:0\"\nstore-bytes = 100000\n\
              delta-cache-bytes = 200000\nmax-body = 1000000\nupstream-timeout = \"5s\"\nrewrite-host = true\n\
-             shutdown-grace = 2\ndictionaries = \"loopback\"\nuse-as-dictionary = [\"/lod/*\"]\n\
+             shutdown-grace = 2\nmax-connections = 100\ndictionaries = \"loopback\"\nuse-as-dictionary = [\"/lod/*\"]\n\
              dictionary-bytes = 300000\n",
             url(&up)
         )
@@ -1072,4 +1072,27 @@ fn help_names_every_environment_variable() {
     ] {
         assert!(help.contains(&format!("[env: {var}")), "{var} in\n{help}");
     }
+}
+
+#[test]
+fn past_max_connections_a_client_waits_while_the_admin_port_still_answers() {
+    use std::io::{Read, Write};
+    let up = upstream();
+    let p = proxy(&url(&up), &["--max-connections", "1"]);
+    let request = b"GET /echo HTTP/1.1\r\nHost: test\r\n\r\n";
+    let mut head = [0u8; 12];
+    let mut first = std::net::TcpStream::connect(&p.addr).unwrap();
+    first.write_all(request).unwrap();
+    first.read_exact(&mut head).unwrap();
+    assert_eq!(&head, b"HTTP/1.1 200");
+    let mut second = std::net::TcpStream::connect(&p.addr).unwrap();
+    second.write_all(request).unwrap();
+    second.set_read_timeout(Some(std::time::Duration::from_millis(1500))).unwrap();
+    let waited = second.read(&mut [0u8; 1]);
+    assert!(waited.is_err(), "served past the limit: {waited:?}");
+    assert_eq!(get(&p.admin, "/metrics", &[]).status, 200, "the admin port is not counted");
+    drop(first);
+    second.set_read_timeout(Some(std::time::Duration::from_secs(30))).unwrap();
+    second.read_exact(&mut head).unwrap();
+    assert_eq!(&head, b"HTTP/1.1 200");
 }

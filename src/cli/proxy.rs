@@ -94,6 +94,11 @@ pub(crate) struct ProxyArgs {
     /// Seconds in-flight requests get to finish after SIGTERM or ctrl-c [default: 10].
     #[arg(long, env = "TOWER_DELTA_SHUTDOWN_GRACE", value_name = "SECONDS")]
     shutdown_grace: Option<u64>,
+    /// Client connections served at once; beyond it new ones wait in the listen backlog until
+    /// one closes [default: 4096]. The admin port is not counted.
+    #[arg(long, env = "TOWER_DELTA_MAX_CONNECTIONS", value_name = "N",
+          value_parser = clap::value_parser!(u64).range(1..=1_000_000))]
+    max_connections: Option<u64>,
     /// Worker threads serving requests [default: one per CPU core]. A sidecar sharing a small
     /// host with its origin may do better with fewer: on two cores, one worker used about a
     /// third less CPU per request than two (README, proxy figures).
@@ -321,10 +326,18 @@ where
         .keep_alive_timeout(std::time::Duration::from_secs(20));
     let graceful = GracefulShutdown::new();
     let mut signal = pin!(shutdown_signal());
+    let open = Arc::new(tokio::sync::Semaphore::new(args.max_connections));
+    // The permit for the next client connection, taken before accepting it: at the limit the
+    // public port accepts nothing (clients wait in the backlog) while the admin port still does.
+    let mut permit = None;
     loop {
         tokio::select! {
-            accepted = public.accept() => {
+            taken = open.clone().acquire_owned(), if permit.is_none() => {
+                permit = taken.ok();
+            }
+            accepted = public.accept(), if permit.is_some() => {
                 let Some((stream, peer)) = accepted_or_pause(accepted).await else { continue };
+                let held = permit.take();
                 let service = service.clone();
                 let observed = observed.clone();
                 let handler = hyper::service::service_fn(move |mut request: Request<Incoming>| {
@@ -335,6 +348,7 @@ where
                 let connection = server.serve_connection_with_upgrades(TokioIo::new(stream), handler).into_owned();
                 let connection = graceful.watch(connection);
                 tokio::spawn(async move {
+                    let _held = held;
                     if let Err(error) = connection.await {
                         tracing::debug!(%peer, %error, "connection ended with an error");
                     }

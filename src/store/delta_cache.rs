@@ -66,7 +66,9 @@ pub trait DeltaCache: Clone + Send + Sync + 'static {
     fn get(&self, key: &DeltaKey) -> impl Future<Output = Option<Option<Bytes>>> + Send;
 
     /// The cached result for `key`, or the result of `compute`, stored for next time.
-    /// Concurrent calls for the same key run `compute` once and share its result.
+    /// Concurrent calls for the same key should run `compute` once and share its result: the
+    /// in-memory cache does so; a cache shared by several processes should at least do so
+    /// within each one (two replicas may then compute one delta twice, never a wrong one).
     fn get_or_compute<F>(&self, key: DeltaKey, compute: F) -> impl Future<Output = Option<Bytes>> + Send
     where
         F: Future<Output = Option<Bytes>> + Send;

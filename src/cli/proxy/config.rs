@@ -25,6 +25,7 @@ struct File {
     upstream_read_timeout: Option<String>,
     rewrite_host: Option<bool>,
     shutdown_grace: Option<u64>,
+    max_connections: Option<u64>,
     threads: Option<u16>,
     dictionaries: Option<String>,
     use_as_dictionary: Option<Vec<String>>,
@@ -46,6 +47,7 @@ pub(super) struct Settings {
     pub(super) upstream_read_timeout: Duration,
     pub(super) rewrite_host: bool,
     pub(super) shutdown_grace: u64,
+    pub(super) max_connections: usize,
     /// None: tokio's default, one per core.
     pub(super) threads: Option<u16>,
     pub(super) dictionaries: Dictionaries,
@@ -110,6 +112,10 @@ pub(super) fn resolve(args: ProxyArgs) -> Result<Settings, String> {
         upstream_read_timeout,
         rewrite_host: args.rewrite_host.or(file.rewrite_host).unwrap_or(false),
         shutdown_grace: args.shutdown_grace.or(file.shutdown_grace).unwrap_or(10),
+        max_connections: match args.max_connections.or(file.max_connections).unwrap_or(4096) {
+            0 => return Err(in_file("max-connections", "must be at least 1".into())),
+            n => usize::try_from(n).unwrap_or(usize::MAX),
+        },
         threads: match args.threads.or(file.threads) {
             Some(0) => return Err(in_file("threads", "must be at least 1".into())),
             threads => threads,
