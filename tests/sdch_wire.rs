@@ -107,9 +107,19 @@ async fn origin(req: Request<Incoming>) -> Result<Response<Full<Bytes>>, Infalli
 }
 
 async fn start(layer: SdchLayer) -> std::net::SocketAddr {
+    listen(ServiceBuilder::new().layer(layer).service(tower::service_fn(origin))).await
+}
+
+/// `svc` behind hyper on a loopback port.
+async fn listen<S, B>(svc: S) -> std::net::SocketAddr
+where
+    S: tower::Service<Request<Incoming>, Response = Response<B>, Error = Infallible> + Clone + Send + 'static,
+    S::Future: Send + 'static,
+    B: http_body::Body<Data = Bytes> + Send + 'static,
+    B::Error: Into<Box<dyn std::error::Error + Send + Sync>>,
+{
     let listener = TcpListener::bind("127.0.0.1:0").await.unwrap();
     let addr = listener.local_addr().unwrap();
-    let svc = ServiceBuilder::new().layer(layer).service(tower::service_fn(origin));
     tokio::spawn(async move {
         loop {
             let Ok((stream, _)) = listener.accept().await else { continue };
@@ -514,23 +524,13 @@ async fn over_a_delta_layer_each_version_of_a_changing_page_is_encoded_from_its_
         b.extend_from_slice(format!("<p>version {n}</p>\n").as_bytes());
         b
     };
-    let listener = TcpListener::bind("127.0.0.1:0").await.unwrap();
-    let addr = listener.local_addr().unwrap();
-    let svc = ServiceBuilder::new().layer(layer()).layer(tower_delta::delta::DeltaLayer::new()).service(
+    let addr = listen(ServiceBuilder::new().layer(layer()).layer(tower_delta::delta::DeltaLayer::new()).service(
         tower::service_fn(move |_req: Request<Incoming>| {
             let body = body_of(v.load(std::sync::atomic::Ordering::SeqCst));
             async move { Ok::<_, Infallible>(Response::new(Full::new(Bytes::from(body)))) }
         }),
-    );
-    tokio::spawn(async move {
-        loop {
-            let Ok((stream, _)) = listener.accept().await else { continue };
-            let svc = TowerToHyperService::new(svc.clone());
-            tokio::spawn(async move {
-                let _ = hyper::server::conn::http1::Builder::new().serve_connection(TokioIo::new(stream), svc).await;
-            });
-        }
-    });
+    ))
+    .await;
     for n in [1, 2, 1, 3] {
         version.store(n, std::sync::atomic::Ordering::SeqCst);
         for _ in 0..2 {

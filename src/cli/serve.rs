@@ -734,23 +734,10 @@ fn scene_stub(model: &Model) -> String {
     )
 }
 
-/// Text for XML and HTML, attributes included; characters XML 1.0 forbids (most controls)
-/// become U+FFFD, so the document stays well-formed whatever a title holds.
+/// Text for XML and HTML, attributes in either quotes included; characters XML 1.0 forbids
+/// (most controls) become U+FFFD, so the document stays well-formed whatever a title holds.
 fn escape(text: &str) -> String {
-    let mut out = String::with_capacity(text.len());
-    for c in text.chars() {
-        match c {
-            '&' => out.push_str("&amp;"),
-            '<' => out.push_str("&lt;"),
-            '>' => out.push_str("&gt;"),
-            '"' => out.push_str("&quot;"),
-            '\'' => out.push_str("&apos;"),
-            '\t' | '\n' | '\r' => out.push(c),
-            c if c < ' ' || c == '\u{FFFE}' || c == '\u{FFFF}' => out.push('\u{FFFD}'),
-            c => out.push(c),
-        }
-    }
-    out
+    tower_delta::lod::x3d::escape_attribute(text).replace('\'', "&apos;")
 }
 
 async fn list(State(catalog): State<Arc<Catalog>>) -> Response {

@@ -604,8 +604,15 @@ pub fn scene(mesh: &Mesh, name: &str, format: NumberFormat) -> String {
     )
 }
 
-/// Escapes text for a double-quoted XML attribute (as the MPD writer does).
-pub(crate) fn escape_attribute(text: &str) -> String {
+/// Escapes text for a double-quoted XML attribute (as the MPD writer does); characters XML 1.0
+/// forbids become U+FFFD, so the document stays well-formed whatever the text holds.
+///
+/// ```
+/// use tower_delta::lod::x3d::escape_attribute;
+///
+/// assert_eq!(escape_attribute("a \"b\" & <c>\u{1}"), "a &quot;b&quot; &amp; &lt;c&gt;\u{fffd}");
+/// ```
+pub fn escape_attribute(text: &str) -> String {
     let mut out = String::with_capacity(text.len());
     super::mpd::push_escaped(&mut out, text, true);
     out
