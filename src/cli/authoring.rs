@@ -122,8 +122,17 @@ fn valid_id(id: &str) -> bool {
 pub(crate) fn author_router(library: Arc<Library>) -> Router {
     Router::new()
         .route("/author", get(author_page))
-        .route("/author/models", post(upload).layer(DefaultBodyLimit::max(MAX_UPLOAD)))
-        .route("/author/continuous", post(upload_continuous).layer(DefaultBodyLimit::max(MAX_UPLOAD)))
+        // The origin check runs before the body is read: a refused upload is not buffered.
+        .route(
+            "/author/models",
+            post(upload).layer(DefaultBodyLimit::max(MAX_UPLOAD)).layer(axum::middleware::from_fn(same_site_only)),
+        )
+        .route(
+            "/author/continuous",
+            post(upload_continuous)
+                .layer(DefaultBodyLimit::max(MAX_UPLOAD))
+                .layer(axum::middleware::from_fn(same_site_only)),
+        )
         .with_state(library)
 }
 
@@ -240,17 +249,17 @@ fn same_site_json(uri: &http::Uri, headers: &http::HeaderMap) -> Result<(), Refu
     Ok(())
 }
 
-/// `POST /author/models` with `{"id", "title"?, "lods": [{"name", "bandwidth"?, "data": base64}]}`.
-async fn upload(
-    State(library): State<Arc<Library>>,
-    uri: http::Uri,
-    headers: http::HeaderMap,
-    body: Bytes,
-) -> Response {
-    match same_site_json(&uri, &headers) {
-        Ok(()) => created(store(&library, &body).await),
+/// [`same_site_json`] in front of both upload routes.
+async fn same_site_only(request: axum::extract::Request, next: axum::middleware::Next) -> Response {
+    match same_site_json(request.uri(), request.headers()) {
+        Ok(()) => next.run(request).await,
         Err(refusal) => refusal.into_response(),
     }
+}
+
+/// `POST /author/models` with `{"id", "title"?, "lods": [{"name", "bandwidth"?, "data": base64}]}`.
+async fn upload(State(library): State<Arc<Library>>, body: Bytes) -> Response {
+    created(store(&library, &body).await)
 }
 
 async fn store(library: &Arc<Library>, body: &[u8]) -> Result<String, Refusal> {
@@ -399,16 +408,8 @@ fn continuous_model(
 /// `POST /author/continuous` with `{"id", "title"?, "name", "data": base64, "ratios": [R...]}`:
 /// a continuous model cut at the ratios. An `id` that is an authored continuous model already
 /// gets the new ratios (and, if given, the new mesh).
-async fn upload_continuous(
-    State(library): State<Arc<Library>>,
-    uri: http::Uri,
-    headers: http::HeaderMap,
-    body: Bytes,
-) -> Response {
-    match same_site_json(&uri, &headers) {
-        Ok(()) => created(store_continuous(&library, &body).await),
-        Err(refusal) => refusal.into_response(),
-    }
+async fn upload_continuous(State(library): State<Arc<Library>>, body: Bytes) -> Response {
+    created(store_continuous(&library, &body).await)
 }
 
 /// Checks the author's ratios: each in (0, 1], at most [`MAX_FILES`], at least one, none twice

@@ -646,13 +646,18 @@ async fn cut(State(catalog): State<Arc<Catalog>>, Path(id): Path<String>, reques
     // A cut not held yet waits for the model's other cuts (its own included, if another
     // request is making it); one held is served at once.
     let held = entry.clone();
-    let _cutting = match entry.model.cached_at_ratio(ratio) {
+    let cached = entry.model.cached_at_ratio(ratio);
+    let _cutting = match cached {
         Some(_) => None,
         None => Some(held.cutting.lock().await),
     };
     // Cutting and hashing a LOD of a large model takes milliseconds: off the async threads.
     let cut = tokio::task::spawn_blocking(move || {
-        let lod = entry.model.at_ratio(ratio)?;
+        let lod = match cached {
+            Some(lod) => lod,
+            // Another request may have cut it while this one waited: at_ratio looks first.
+            None => entry.model.at_ratio(ratio)?,
+        };
         let known = entry.cut_tags.lock().ok().and_then(|tags| tags.get(&(lod.faces, lod.vertices)).cloned());
         match known {
             Some(etag) => Some(Served { body: Bytes::from_owner(ArcText(lod.x3d.clone())), etag, lod }),
