@@ -367,6 +367,51 @@ fn a_stored_model_that_failed_to_load_is_not_replaced_by_an_upload() {
     assert!(broken.join("lods.toml").exists());
 }
 
+/// Uploads are held in memory whole while they wait to be built, so only two are read at a
+/// time: a third waits unread until one of them is answered.
+#[test]
+fn a_third_upload_waits_unread_while_two_are_in_progress() {
+    let data = Scratch::new("serve-admitted-uploads");
+    let server = start(&[
+        "--data".into(),
+        data.0.display().to_string(),
+        "--model".into(),
+        format!("suzanne={}", models().join("suzanne/dlod").display()),
+    ]);
+    // Two uploads that have sent their head and a little of their body.
+    let held: Vec<TcpStream> = (0..2)
+        .map(|_| {
+            let mut s = TcpStream::connect(&server.addr).unwrap();
+            let head = "POST /author/models HTTP/1.1\r\nHost: test\r\nContent-Type: application/json\r\nContent-Length: 1000000\r\n\r\n{\"id\": \"m";
+            s.write_all(head.as_bytes()).unwrap();
+            s
+        })
+        .collect();
+    // Both have been admitted before the third arrives.
+    std::thread::sleep(std::time::Duration::from_millis(300));
+    let mut third = TcpStream::connect(&server.addr).unwrap();
+    let body = "{}";
+    let request = format!(
+        "POST /author/models HTTP/1.1\r\nHost: test\r\nConnection: close\r\nContent-Type: application/json\r\nContent-Length: {}\r\n\r\n{body}",
+        body.len()
+    );
+    third.write_all(request.as_bytes()).unwrap();
+    third.set_read_timeout(Some(std::time::Duration::from_millis(700))).unwrap();
+    let mut byte = [0u8; 1];
+    let early = third.read(&mut byte);
+    assert!(
+        matches!(&early, Err(e) if matches!(e.kind(), std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut)),
+        "the third upload was answered while two were in progress: {early:?}"
+    );
+    // One held upload goes away; its turn passes to the third, which is read and refused.
+    drop(held.into_iter().next());
+    third.set_read_timeout(None).unwrap();
+    let mut bytes = Vec::new();
+    third.read_to_end(&mut bytes).unwrap();
+    let r = Wire::parse(&bytes);
+    assert_eq!(r.status, 400, "{}", String::from_utf8_lossy(&r.body));
+}
+
 /// Names become LOD ids, URL segments and MPD BaseURLs, titles go into HTML, X3D and TOML:
 /// what would break one of them is refused, and ratio lists are bounded.
 #[test]

@@ -52,7 +52,14 @@ pub(crate) struct Library {
     /// One upload is built at a time: building aligns meshes or simplifies one (seconds of a
     /// core each), and two uploads of one id must not swap directories under each other.
     building: tokio::sync::Mutex<()>,
+    /// Uploads in progress, from their first body byte to their answer. An upload is held in
+    /// memory whole (up to [`MAX_UPLOAD`], and about as much again once parsed) while it waits
+    /// for `building`: without this bound, every open connection could hold one.
+    admitted: tokio::sync::Semaphore,
 }
+
+/// Uploads read or built at once: one building and one read, parsed and waiting its turn.
+const UPLOADS_AT_ONCE: usize = 2;
 
 impl Library {
     /// Loads every model stored under `dir` into `catalog`, skipping ids it has already.
@@ -70,7 +77,14 @@ impl Library {
             catalog.add(model).await;
         }
         tracing::info!(models = count, dir = %dir.display(), "authored models loaded");
-        Ok(Library { dir, catalog, taken, options, building: tokio::sync::Mutex::new(()) })
+        Ok(Library {
+            dir,
+            catalog,
+            taken,
+            options,
+            building: tokio::sync::Mutex::new(()),
+            admitted: tokio::sync::Semaphore::new(UPLOADS_AT_ONCE),
+        })
     }
 
     /// Serves `model` from now on, as every other model is.
@@ -120,19 +134,14 @@ fn valid_id(id: &str) -> bool {
 
 /// `/author` and the upload endpoint.
 pub(crate) fn author_router(library: Arc<Library>) -> Router {
+    // The origin check and the admission run before the body is read: a refused upload is not
+    // buffered, and one beyond [`UPLOADS_AT_ONCE`] waits unread (its bytes stay in the kernel's
+    // socket buffers, then on the author's side).
+    let admit = || axum::middleware::from_fn_with_state(library.clone(), admit_upload);
     Router::new()
         .route("/author", get(author_page))
-        // The origin check runs before the body is read: a refused upload is not buffered.
-        .route(
-            "/author/models",
-            post(upload).layer(DefaultBodyLimit::max(MAX_UPLOAD)).layer(axum::middleware::from_fn(same_site_only)),
-        )
-        .route(
-            "/author/continuous",
-            post(upload_continuous)
-                .layer(DefaultBodyLimit::max(MAX_UPLOAD))
-                .layer(axum::middleware::from_fn(same_site_only)),
-        )
+        .route("/author/models", post(upload).layer(DefaultBodyLimit::max(MAX_UPLOAD)).layer(admit()))
+        .route("/author/continuous", post(upload_continuous).layer(DefaultBodyLimit::max(MAX_UPLOAD)).layer(admit()))
         .with_state(library)
 }
 
@@ -249,12 +258,21 @@ fn same_site_json(uri: &http::Uri, headers: &http::HeaderMap) -> Result<(), Refu
     Ok(())
 }
 
-/// [`same_site_json`] in front of both upload routes.
-async fn same_site_only(request: axum::extract::Request, next: axum::middleware::Next) -> Response {
-    match same_site_json(request.uri(), request.headers()) {
-        Ok(()) => next.run(request).await,
-        Err(refusal) => refusal.into_response(),
+/// In front of both upload routes: [`same_site_json`], then a turn among the
+/// [`UPLOADS_AT_ONCE`] uploads held in memory, kept until the upload is answered.
+async fn admit_upload(
+    State(library): State<Arc<Library>>,
+    request: axum::extract::Request,
+    next: axum::middleware::Next,
+) -> Response {
+    if let Err(refusal) = same_site_json(request.uri(), request.headers()) {
+        return refusal.into_response();
     }
+    // The semaphore is never closed, so acquiring only waits.
+    let Ok(_turn) = library.admitted.acquire().await else {
+        return Refusal(StatusCode::SERVICE_UNAVAILABLE, "the server is shutting down".into()).into_response();
+    };
+    next.run(request).await
 }
 
 /// `POST /author/models` with `{"id", "title"?, "lods": [{"name", "bandwidth"?, "data": base64}]}`.
