@@ -150,3 +150,24 @@ fn bench_of_a_path_that_does_not_exist_fails_in_one_line() {
         assert!(stderr.contains("/nonexistent/model: no such file or directory"), "bench {sub}: {stderr}");
     }
 }
+
+/// `tower-delta bench lod MODEL | head`: a reader that goes away ends the report quietly, with
+/// SIGPIPE's status, instead of a panic on stderr.
+#[cfg(unix)]
+#[test]
+fn a_report_piped_into_a_reader_that_quits_ends_quietly() {
+    let models = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/models/suzanne/dlod");
+    let mut child = bin()
+        .args(["bench", "lod"])
+        .arg(&models)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    // Closed before the report's first line: that write fails with EPIPE.
+    drop(child.stdout.take());
+    let run = child.wait_with_output().unwrap();
+    let stderr = String::from_utf8(run.stderr).unwrap();
+    assert!(!stderr.contains("panicked"), "{stderr}");
+    assert_eq!(run.status.code(), Some(141), "{stderr}");
+}

@@ -149,7 +149,7 @@ fn bench_lod(args: &LodArgs) -> Result<(), String> {
     }
     if args.json {
         let text = serde_json::to_string_pretty(&reports).map_err(|e| e.to_string())?;
-        println!("{text}");
+        outln!("{text}");
     }
     Ok(())
 }
@@ -362,33 +362,33 @@ fn dcz(dictionary: &[u8], data: &[u8], level: i32) -> Option<usize> {
 }
 
 fn print_markdown(report: &Report) {
-    println!("## {}\n", report.model);
+    outln!("## {}\n", report.model);
     for v in &report.variants {
-        println!("### {}\n", v.name);
+        outln!("### {}\n", v.name);
         if let (Some(b), Some(e)) = (v.build_ms, v.extract_ms) {
-            println!("Progressive mesh built in {b} ms; a LOD cut on request in {e:.1} ms.\n");
+            outln!("Progressive mesh built in {b} ms; a LOD cut on request in {e:.1} ms.\n");
         }
-        println!("| LOD | faces | vertices | X3D bytes | Hausdorff max / mean (% of diagonal) |");
-        println!("|---|---:|---:|---:|---:|");
+        outln!("| LOD | faces | vertices | X3D bytes | Hausdorff max / mean (% of diagonal) |");
+        outln!("|---|---:|---:|---:|---:|");
         for l in &v.lods {
             let error = match (l.hausdorff_max_percent, l.hausdorff_mean_percent) {
                 (Some(m), Some(a)) => format!("{m:.3} / {a:.4}"),
                 _ => "–".into(),
             };
-            println!("| {} | {} | {} | {} | {} |", l.id, l.faces, l.vertices, l.bytes, error);
+            outln!("| {} | {} | {} | {} | {} |", l.id, l.faces, l.vertices, l.bytes, error);
         }
-        println!();
-        println!(
+        outln!();
+        outln!(
             "| step | full X3D | gzip | brotli | vcdiff | vcdiff+gzip | attributes vcdiff+gzip | saved vs full | dcb q11 (previous LOD as dictionary) | dcb q5 (on the fly) | dcz 9 (on the fly) | dcz 19 | serve's default (prepared) |"
         );
-        println!("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
+        outln!("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
         for s in &v.steps {
             let label = match &s.from {
                 Some(f) => format!("{f} → {}", s.to),
                 None => format!("first load {}", s.to),
             };
             let opt = |x: Option<usize>| x.map_or("–".to_owned(), |x| x.to_string());
-            println!(
+            outln!(
                 "| {label} | {} | {} | {} | {} | {} | {} | {:.1} % | {} | {} | {} | {} | {} |",
                 s.full,
                 s.gzip,
@@ -404,8 +404,8 @@ fn print_markdown(report: &Report) {
                 opt(s.served)
             );
         }
-        println!();
-        println!(
+        outln!();
+        outln!(
             "Chain (consecutive steps), as % of the target files' bytes: vcdiff+gzip **{:.1} %**, dcb q11 **{:.1} %**, dcb q5 {:.1} %, dcz 9 {:.1} %, serve's default **{:.1} %**, brotli of each file {:.1} %, gzip {:.1} %. Progressive overhead (brotli of the first LOD + all steps ÷ brotli of the highest LOD alone): vcdiff+gzip **{:.3}**, dcb q11 **{:.3}**, dcb q5 {:.3}, dcz 9 {:.3}, serve's default **{:.3}**. Slowest dcb q11 encode of a step: {:.0} ms.\n",
             v.chain_percent,
             v.chain_dcb_percent,

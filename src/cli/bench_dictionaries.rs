@@ -133,7 +133,7 @@ pub(crate) fn bench_dictionaries(args: &DictionariesArgs) -> Result<(), String> 
         report.models.push((name, variants));
     }
     if args.json {
-        println!("{}", serde_json::to_string_pretty(&report).map_err(|e| e.to_string())?);
+        outln!("{}", serde_json::to_string_pretty(&report).map_err(|e| e.to_string())?);
     } else {
         print_markdown(&report, args);
     }
@@ -229,23 +229,26 @@ fn variant(
 }
 
 fn print_markdown(report: &Report, args: &DictionariesArgs) {
-    println!(
+    outln!(
         "VCDIFF level {}, zstd level {}, brotli quality {}; SDCH bodies gzipped (`sdch, gzip`); \
          trained SDCH dictionary {} bytes gzipped.\n",
-        args.level, args.zstd_level, args.brotli_quality, report.sdch_trained_dictionary
+        args.level,
+        args.zstd_level,
+        args.brotli_quality,
+        report.sdch_trained_dictionary
     );
     for (_, variants) in &report.models {
         for v in variants {
-            println!("### {} (model dictionary {} bytes gzipped)\n", v.name, v.sdch_model_dictionary);
-            println!("| step | full | brotli | zstd | vcdiff | vcdiff+gzip | SDCH model | SDCH trained | dcz | dcb |");
-            println!("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
+            outln!("### {} (model dictionary {} bytes gzipped)\n", v.name, v.sdch_model_dictionary);
+            outln!("| step | full | brotli | zstd | vcdiff | vcdiff+gzip | SDCH model | SDCH trained | dcz | dcb |");
+            outln!("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
             let opt = |o: Option<usize>| o.map_or("–".to_owned(), |n| n.to_string());
             for s in &v.steps {
                 let step = match &s.from {
                     Some(f) => format!("{f} → {}", s.to),
                     None => format!("→ {}", s.to),
                 };
-                println!(
+                outln!(
                     "| {step} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
                     s.full,
                     s.brotli,
@@ -258,17 +261,17 @@ fn print_markdown(report: &Report, args: &DictionariesArgs) {
                     opt(s.dcb)
                 );
             }
-            println!("\n| scheme | chain, % of targets | progressive overhead | of which the dictionary |");
-            println!("|---|---:|---:|---:|");
+            outln!("\n| scheme | chain, % of targets | progressive overhead | of which the dictionary |");
+            outln!("|---|---:|---:|---:|");
             for s in &v.schemes {
                 let dict = if s.dictionary > 0 {
                     format!("{:.3}", s.dictionary as f64 / highest_brotli(v))
                 } else {
                     "–".into()
                 };
-                println!("| {} | {:.1} | {:.3} | {dict} |", s.name, s.chain_percent, s.progressive_overhead);
+                outln!("| {} | {:.1} | {:.3} | {dict} |", s.name, s.chain_percent, s.progressive_overhead);
             }
-            println!();
+            outln!();
         }
     }
 }

@@ -85,7 +85,7 @@ fn build(args: BuildArgs) -> Result<(), String> {
     }
     result?;
     for lod in model.lods() {
-        println!(
+        outln!(
             "{}/{}.x3d  {} faces  {} vertices  {} bytes",
             args.out.display(),
             lod.id,

@@ -3,6 +3,26 @@
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
 
+/// `println!` for reports: a reader that went away (`tower-delta bench lod … | head`) ends the
+/// process quietly, with the status a C tool killed by SIGPIPE has, instead of a panic.
+macro_rules! outln {
+    () => { $crate::cli::write_line(format_args!("")) };
+    ($($arg:tt)*) => { $crate::cli::write_line(format_args!($($arg)*)) };
+}
+
+/// What [`outln!`] does.
+pub(crate) fn write_line(args: std::fmt::Arguments<'_>) {
+    use std::io::Write;
+    let mut out = std::io::stdout().lock();
+    if let Err(e) = out.write_fmt(args).and_then(|()| out.write_all(b"\n")) {
+        if e.kind() == std::io::ErrorKind::BrokenPipe {
+            std::process::exit(141);
+        }
+        eprintln!("tower-delta: standard output: {e}");
+        std::process::exit(1);
+    }
+}
+
 mod authoring;
 mod bench;
 mod bench_dictionaries;

@@ -504,7 +504,7 @@ pub(crate) fn bench_proxy(args: &ProxyArgs) -> Result<(), String> {
         })
     })?;
     if args.json {
-        println!("{}", serde_json::to_string_pretty(&report).map_err(|e| e.to_string())?);
+        outln!("{}", serde_json::to_string_pretty(&report).map_err(|e| e.to_string())?);
     } else {
         print_markdown(&report);
     }
