@@ -109,6 +109,47 @@ element face 1\nproperty list uchar int vertex_indices\nend_header\n0 0 0\n3 0 1
     assert!(matches!(read_mesh_bytes(bad, MeshFormat::Ply, &Limits::default()), Err(LodError::IndexOutOfRange { .. })));
 }
 
+/// A PLY header is a promise about the payload: one that claims more than the file can hold,
+/// or entries with nothing in them (which ply-rs would read forever without consuming a byte),
+/// is refused before any payload is read. Other elements are read past, as before.
+#[test]
+fn ply_headers_that_claim_more_than_the_file_holds_are_refused_before_reading() {
+    let triangle = |extra_header: &str| {
+        let mut f = format!(
+            "ply\nformat binary_little_endian 1.0\nelement vertex 3\nproperty float x\nproperty float y\n\
+property float z\nelement face 1\nproperty list uchar uint vertex_indices\n{extra_header}end_header\n"
+        )
+        .into_bytes();
+        for c in [0.0f32, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0] {
+            f.extend_from_slice(&c.to_le_bytes());
+        }
+        f.push(3);
+        for i in [0u32, 1, 2] {
+            f.extend_from_slice(&i.to_le_bytes());
+        }
+        f
+    };
+    let limits = Limits::default();
+    let endless = triangle("element junk 18446744073709551615\n");
+    let e = read_mesh_bytes(&endless, MeshFormat::Ply, &limits).unwrap_err().to_string();
+    assert!(e.contains("no properties"), "{e}");
+    let large = triangle("element edge 4000000000\nproperty int vertex1\n");
+    let e = read_mesh_bytes(&large, MeshFormat::Ply, &limits).unwrap_err().to_string();
+    assert!(e.contains("more than the file"), "{e}");
+    let tight = Limits { max_vertices: 2, ..Limits::default() };
+    assert!(matches!(
+        read_mesh_bytes(&triangle(""), MeshFormat::Ply, &tight),
+        Err(LodError::TooMany { what: "vertices", .. })
+    ));
+    // An element we do not use, declared after the faces and present, is read past.
+    let mut with_edges = triangle("element edge 1\nproperty int vertex1\nproperty int vertex2\n");
+    for i in [0i32, 1] {
+        with_edges.extend_from_slice(&i.to_le_bytes());
+    }
+    let file = read_mesh_bytes(&with_edges, MeshFormat::Ply, &limits).unwrap();
+    assert_eq!(file.mesh.face(0), &[0, 1, 2]);
+}
+
 #[test]
 fn bad_files_give_errors_that_name_the_file() {
     let dir = std::env::temp_dir().join(format!("tower-delta-lod-bad-{}", std::process::id()));

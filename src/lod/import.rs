@@ -13,8 +13,8 @@
 use std::io::{BufReader, Read};
 use std::path::Path;
 
-use ply_rs_bw::parser::Parser;
-use ply_rs_bw::ply::{DefaultElement, Property};
+use ply_rs_bw::parser::{Parser, Reader};
+use ply_rs_bw::ply::{Property, PropertyAccess, PropertyAccessResult};
 
 use super::number::NumberFormat;
 use super::x3d::{Document, Limits};
@@ -106,7 +106,7 @@ pub fn read_mesh_bytes(bytes: &[u8], format: MeshFormat, limits: &Limits) -> Res
             MeshFile { format: NumberFormat::for_values(mesh.positions()), mesh, document: None }
         }
         MeshFormat::Ply => {
-            let mesh = read_ply(bytes)?;
+            let mesh = read_ply(bytes, limits)?;
             MeshFile { format: NumberFormat::for_values(mesh.positions()), mesh, document: None }
         }
     };
@@ -183,30 +183,125 @@ fn read_obj(bytes: &[u8]) -> Result<Mesh, LodError> {
     Ok(concatenate(&meshes))
 }
 
-fn read_ply(bytes: &[u8]) -> Result<Mesh, LodError> {
-    let mut reader = BufReader::new(bytes);
-    let ply = Parser::<DefaultElement>::new().read_ply(&mut reader).map_err(|e| LodError::Ply(e.to_string()))?;
-    let vertices = ply.payload.get("vertex").ok_or_else(|| LodError::Ply("no vertex element".into()))?;
-    let mut mesh = Mesh::new();
-    for (i, vertex) in vertices.iter().enumerate() {
-        let coordinate = |key: &str| -> Result<f64, LodError> {
-            vertex.get(key).and_then(scalar).ok_or_else(|| LodError::Ply(format!("vertex {i} has no numeric {key}")))
-        };
-        mesh.push_vertex([coordinate("x")?, coordinate("y")?, coordinate("z")?]);
+/// A PLY vertex as read: its position, nothing else.
+struct PlyVertex([Option<f64>; 3]);
+
+impl PropertyAccess for PlyVertex {
+    fn new() -> Self {
+        PlyVertex([None; 3])
     }
-    let faces = ply.payload.get("face").ok_or_else(|| LodError::Ply("no face element".into()))?;
-    let mut corners = Vec::new();
-    for (i, face) in faces.iter().enumerate() {
-        let list = face
-            .get("vertex_indices")
-            .or_else(|| face.get("vertex_index"))
-            .ok_or_else(|| LodError::Ply(format!("face {i} has no vertex_indices")))?;
-        corners.clear();
-        if !list_into(list, &mut corners) {
-            return Err(LodError::Ply(format!("face {i}: vertex_indices is not a list of non-negative integers")));
+
+    fn set_property(&mut self, name: &str, property: Property) -> PropertyAccessResult {
+        let axis = match name {
+            "x" => 0,
+            "y" => 1,
+            "z" => 2,
+            _ => return PropertyAccessResult::Ignored,
+        };
+        self.0[axis] = scalar(&property);
+        PropertyAccessResult::Set
+    }
+}
+
+/// A PLY face as read: its corner list, if it has one of non-negative integers.
+enum PlyFace {
+    NoList,
+    NotIndices,
+    Corners(Vec<u32>),
+}
+
+impl PropertyAccess for PlyFace {
+    fn new() -> Self {
+        PlyFace::NoList
+    }
+
+    fn set_property(&mut self, name: &str, property: Property) -> PropertyAccessResult {
+        if name != "vertex_indices" && name != "vertex_index" {
+            return PropertyAccessResult::Ignored;
         }
-        if corners.len() >= 3 {
-            mesh.push_face(&corners);
+        let mut corners = Vec::new();
+        *self = if list_into(&property, &mut corners) { PlyFace::Corners(corners) } else { PlyFace::NotIndices };
+        PropertyAccessResult::Set
+    }
+}
+
+/// Any other element (edges, materials, ...): read past, kept as nothing.
+struct Skipped;
+
+impl PropertyAccess for Skipped {
+    fn new() -> Self {
+        Skipped
+    }
+}
+
+/// Reads a PLY file into typed vertices and faces. The header is checked before any payload
+/// is read: ply-rs reads an element with no properties without consuming input, so a header
+/// claiming 2^64 of them would loop (and allocate) forever on a 90-byte file, and element
+/// counts beyond what the file or the limits can hold are refused the same way.
+fn read_ply(bytes: &[u8], limits: &Limits) -> Result<Mesh, LodError> {
+    fn ply_error(e: impl std::fmt::Display) -> LodError {
+        LodError::Ply(e.to_string())
+    }
+    let mut reader = Reader::new(BufReader::new(bytes));
+    let header = Parser::<Skipped>::new().read_header(&mut reader).map_err(ply_error)?;
+    for element in header.elements.values() {
+        let (name, count) = (&element.name, element.count);
+        if count > 0 && element.properties.is_empty() {
+            return Err(LodError::Ply(format!("element {name:?} has {count} entries but no properties")));
+        }
+        // Every entry takes at least a byte (a value, or a separator) of the file.
+        if count > bytes.len() {
+            return Err(LodError::Ply(format!(
+                "element {name:?} claims {count} entries, more than the file's {} bytes can hold",
+                bytes.len()
+            )));
+        }
+        if name == "vertex" && count > limits.max_vertices {
+            return Err(LodError::TooMany { what: "vertices", count, limit: limits.max_vertices });
+        }
+        if name == "face" && count > limits.max_indices {
+            return Err(LodError::TooMany { what: "faces", count, limit: limits.max_indices });
+        }
+    }
+    let (mut vertices, mut faces) = (None, None);
+    for element in header.elements.values() {
+        match element.name.as_str() {
+            "vertex" => {
+                vertices = Some(
+                    Parser::<PlyVertex>::new()
+                        .read_payload_for_element(&mut reader, element, &header)
+                        .map_err(ply_error)?,
+                )
+            }
+            "face" => {
+                faces = Some(
+                    Parser::<PlyFace>::new()
+                        .read_payload_for_element(&mut reader, element, &header)
+                        .map_err(ply_error)?,
+                )
+            }
+            _ => {
+                Parser::<Skipped>::new().read_payload_for_element(&mut reader, element, &header).map_err(ply_error)?;
+            }
+        }
+    }
+    let vertices = vertices.ok_or_else(|| LodError::Ply("no vertex element".into()))?;
+    let mut mesh = Mesh::new();
+    for (i, PlyVertex(position)) in vertices.into_iter().enumerate() {
+        let axis = |k: usize, key: &str| -> Result<f64, LodError> {
+            position[k].ok_or_else(|| LodError::Ply(format!("vertex {i} has no numeric {key}")))
+        };
+        mesh.push_vertex([axis(0, "x")?, axis(1, "y")?, axis(2, "z")?]);
+    }
+    let faces = faces.ok_or_else(|| LodError::Ply("no face element".into()))?;
+    for (i, face) in faces.into_iter().enumerate() {
+        match face {
+            PlyFace::NoList => return Err(LodError::Ply(format!("face {i} has no vertex_indices"))),
+            PlyFace::NotIndices => {
+                return Err(LodError::Ply(format!("face {i}: vertex_indices is not a list of non-negative integers")));
+            }
+            PlyFace::Corners(corners) if corners.len() >= 3 => mesh.push_face(&corners),
+            PlyFace::Corners(_) => {}
         }
     }
     Ok(mesh)
