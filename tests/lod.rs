@@ -150,6 +150,28 @@ property float z\nelement face 1\nproperty list uchar uint vertex_indices\n{extr
     assert_eq!(file.mesh.face(0), &[0, 1, 2]);
 }
 
+/// One polygon of many corners, fanned into triangles, gives a vertex on every face: building
+/// a progressive mesh of it took minutes of a core (the authoring upload holds the build
+/// lock meanwhile). It is refused within a work budget; a polygon of a few hundred corners,
+/// and the bunny, still build.
+#[test]
+fn a_progressive_mesh_of_one_huge_polygon_is_refused_instead_of_taking_minutes() {
+    let polygon = |corners: usize| {
+        let mut mesh = tower_delta::lod::Mesh::new();
+        for i in 0..corners {
+            let a = i as f64 * std::f64::consts::TAU / corners as f64;
+            mesh.push_vertex([a.cos(), a.sin(), 0.0]);
+        }
+        mesh.push_face(&(0..corners as u32).collect::<Vec<_>>());
+        mesh
+    };
+    assert!(matches!(
+        tower_delta::lod::ProgressiveMesh::build(&polygon(20_000)),
+        Err(LodError::TooIrregular { triangles: 19_998 })
+    ));
+    assert!(tower_delta::lod::ProgressiveMesh::build(&polygon(300)).is_ok());
+}
+
 #[test]
 fn bad_files_give_errors_that_name_the_file() {
     let dir = std::env::temp_dir().join(format!("tower-delta-lod-bad-{}", std::process::id()));

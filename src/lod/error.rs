@@ -29,6 +29,16 @@ pub enum LodError {
         /// The configured cap.
         limit: u64,
     },
+    /// Simplifying the mesh into a progressive one would cost far more than its size
+    /// warrants: a vertex shared by thousands of faces (one polygon of many corners, fanned
+    /// into triangles) makes each step around it scan them all.
+    #[error(
+        "the mesh is too irregular to simplify ({triangles} triangles): split polygons of thousands of corners into smaller faces"
+    )]
+    TooIrregular {
+        /// Triangles of the mesh.
+        triangles: usize,
+    },
     /// The mesh has more vertices or faces than the configured cap.
     #[error("{what}: {count} is over the limit of {limit}")]
     TooMany {

@@ -178,7 +178,13 @@ impl ProgressiveMesh {
             return Err(LodError::TooMany { what: "triangles", count: triangles.len(), limit });
         }
         let mut simplifier = Simplifier::new(mesh.positions(), triangles);
-        simplifier.run();
+        // Measured: about 185 units per triangle on the bunny, Suzanne and a UV sphere with
+        // poles of valence 512; a 20,000-corner polygon (one vertex of valence 19,999 once
+        // fanned) took minutes. Ten times the normal cost is refused as an error.
+        let budget = (triangles_len(&simplifier) as u64).saturating_mul(WORK_PER_TRIANGLE).saturating_add(WORK_BASE);
+        if !simplifier.run(budget) {
+            return Err(LodError::TooIrregular { triangles: triangles_len(&simplifier) });
+        }
         Ok(simplifier.layout(mesh.positions()))
     }
 
@@ -577,9 +583,28 @@ struct Simplifier {
     order: Vec<u32>,
     /// Per collapse, its error.
     collapse_errors: Vec<f64>,
+    /// Face-list entries scanned so far: the cost of the run, which a vertex of very high
+    /// valence (one polygon of 10^5 corners, fanned) would make quadratic.
+    work: std::cell::Cell<u64>,
+    /// Past this much work, searches give up (see [`Simplifier::run`]).
+    budget: u64,
+}
+
+/// Work allowed per triangle (see [`ProgressiveMesh::build`])...
+const WORK_PER_TRIANGLE: u64 = 2_000;
+/// ...and on top, so that small meshes are never refused.
+const WORK_BASE: u64 = 10_000_000;
+
+fn triangles_len(simplifier: &Simplifier) -> usize {
+    simplifier.triangles.len()
 }
 
 impl Simplifier {
+    #[inline]
+    fn spend(&self, units: usize) {
+        self.work.set(self.work.get().saturating_add(units as u64));
+    }
+
     fn new(positions: &[Point], triangles: Vec<[u32; 3]>) -> Self {
         let center = bounding_center(positions);
         let positions: Vec<Point> = positions.iter().map(|&p| sub(p, center)).collect();
@@ -655,17 +680,27 @@ impl Simplifier {
             killed_by: vec![u32::MAX; faces],
             order: Vec::new(),
             collapse_errors: Vec::new(),
+            work: std::cell::Cell::new(0),
+            budget: u64::MAX,
         }
     }
 
-    /// Collapses the cheapest valid edge until none is left.
-    fn run(&mut self) {
+    /// Collapses the cheapest valid edge until none is left; false if that took more than
+    /// `budget` units of work, when the result is not to be used.
+    fn run(&mut self, budget: u64) -> bool {
+        self.budget = budget;
         let mut heap = BinaryHeap::new();
         for v in 0..self.positions.len() {
             self.propose(v, &mut heap);
+            if self.work.get() > budget {
+                return false;
+            }
         }
         let (mut around_v, mut around_u) = (Vec::new(), Vec::new());
         while let Some(candidate) = heap.pop() {
+            if self.work.get() > budget {
+                return false;
+            }
             let (v, u) = (candidate.v as usize, candidate.u as usize);
             if self.removed[v] || self.stamp[v] != candidate.stamp {
                 continue;
@@ -685,6 +720,7 @@ impl Simplifier {
                 self.propose(w as usize, &mut heap);
             }
         }
+        true
     }
 
     /// Replaces `v`'s proposal with its cheapest valid collapse, if it has one.
@@ -711,14 +747,21 @@ impl Simplifier {
         // total error. `u`'s own quadric at `u` is unchanged by it.
         options.clear();
         options.extend(around_v.iter().map(|&u| (self.cost[v].eval(self.positions[u as usize]), u)));
+        self.spend(options.len());
         options.sort_unstable_by(|x, y| x.0.total_cmp(&y.0).then(x.1.cmp(&y.1)));
-        let best = options.iter().copied().find(|&(_, u)| self.can_collapse(v, u as usize, &around_v, &mut around_u));
+        // One vertex's candidates alone can cost a quadratic search: it stops at the budget.
+        let best = options
+            .iter()
+            .copied()
+            .take_while(|_| self.work.get() <= self.budget)
+            .find(|&(_, u)| self.can_collapse(v, u as usize, &around_v, &mut around_u));
         self.scratch = (around_v, around_u, options);
         best
     }
 
     /// The vertices sharing a live face with `v`, sorted.
     fn neighbours(&self, v: usize, out: &mut Vec<u32>) {
+        self.spend(self.faces_of[v].len());
         out.clear();
         for &f in &self.faces_of[v] {
             out.extend(self.triangles[f as usize].iter().filter(|&&w| w as usize != v));
@@ -733,6 +776,7 @@ impl Simplifier {
     fn can_collapse(&self, v: usize, u: usize, around_v: &[u32], around_u: &mut Vec<u32>) -> bool {
         let u32_u = u as u32;
         let faces_v = &self.faces_of[v];
+        self.spend(faces_v.len() + self.faces_of[u].len());
         let mut shared = 0;
         let mut opposite = [0; 2];
         for &f in faces_v {
@@ -805,6 +849,14 @@ impl Simplifier {
     /// Merges `v` into `u`: faces with both die, the others take `u` in `v`'s place.
     fn collapse(&mut self, v: usize, u: usize) {
         let index = self.order.len() as u32;
+        // The faces that die are taken out of their other corners' lists.
+        let dying: usize = self.faces_of[v]
+            .iter()
+            .map(|&f| self.triangles[f as usize])
+            .filter(|t| t.contains(&(u as u32)))
+            .map(|t| t.iter().map(|&w| self.faces_of[w as usize].len()).sum::<usize>())
+            .sum();
+        self.spend(self.faces_of[v].len() + dying);
         for f in std::mem::take(&mut self.faces_of[v]) {
             let t = &mut self.triangles[f as usize];
             if t.contains(&(u as u32)) {
