@@ -447,6 +447,44 @@ fn uploads_that_would_break_urls_documents_or_bounds_are_refused() {
     assert!(!data.0.join("models").exists(), "nothing stored");
 }
 
+/// The viewer pages load an uploaded X3D document into their own DOM through X3DOM, which
+/// runs `on…` attributes and builds XHTML elements: a document that could run script on the
+/// server's origin is refused, and nothing is stored. Blender's own files are taken.
+#[test]
+fn uploaded_x3d_that_could_run_script_in_the_viewer_is_refused() {
+    use base64::Engine;
+    let data = Scratch::new("serve-active-x3d");
+    let server = start(&[
+        "--data".into(),
+        data.0.display().to_string(),
+        "--model".into(),
+        format!("suzanne={}", models().join("suzanne/dlod").display()),
+    ]);
+    let clean = std::fs::read_to_string(models().join("suzanne/dlod/lod030.x3d")).unwrap();
+    let upload = |document: &str| {
+        let data = base64::engine::general_purpose::STANDARD.encode(document);
+        serde_json::json!({ "id": "m", "lods": [{ "name": "a.x3d", "data": data }] }).to_string()
+    };
+    let inject = |at: &str, what: &str| clean.replacen(at, &format!("{at}{what}"), 1);
+    for (document, says) in [
+        (inject("<Scene>", r#"<Shape onclick="alert(1)"/>"#), "event handler"),
+        (inject("<Scene>", r#"<img xmlns="http://www.w3.org/1999/xhtml" src="x"/>"#), "namespace declaration"),
+        (inject("<Scene>", r#"<html:b xmlns:html="http://www.w3.org/1999/xhtml"/>"#), "namespace prefix"),
+        (inject("<Scene>", r#"<Script DEF="s"><![CDATA[ecmascript: function initialize() {}]]></Script>"#), "Script"),
+        (inject("<Scene>", r#"<Anchor url='"javascript:alert(1)"'/>"#), "javascript:"),
+        (inject("<Scene>", r#"<Anchor url='"&#106;avascript:alert(1)"'/>"#), "javascript:"),
+        (clean.replacen(".dtd\">", ".dtd\" [<!ENTITY js \"javascript:\">]>", 1), "internal subset"),
+    ] {
+        let r = post(&server, "/author/models", upload(&document).as_bytes());
+        let body = String::from_utf8_lossy(&r.body).into_owned();
+        assert_eq!(r.status, 400, "{says}: {body}");
+        assert!(body.contains(says), "{says}: {body}");
+    }
+    assert!(!data.0.join("models").exists(), "nothing stored");
+    let r = post(&server, "/author/models", upload(&clean).as_bytes());
+    assert_eq!(r.status, 201, "{}", String::from_utf8_lossy(&r.body));
+}
+
 /// A model added at /author joins serve's catalog: `/models` lists it, and its LODs go through
 /// the same delta and dictionary layers as the others, so serve's flags apply to it.
 #[test]

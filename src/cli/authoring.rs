@@ -166,6 +166,70 @@ struct Upload {
     bytes: Vec<u8>,
 }
 
+/// An uploaded X3D document is served as it came, outside its geometry, and the viewer pages
+/// load it into their own DOM through X3DOM, which runs `on…` attributes as script and builds
+/// elements of other namespaces (an XHTML `<img onerror=…>`) as HTML: anything that could run
+/// script on this server's origin for whoever opens the model is refused. Checked: `Script`
+/// nodes, `on…` attributes (not X3D's own `on` field), namespace declarations below the root
+/// and prefixed names, `javascript:`-style URLs (after entity decoding), and DOCTYPEs with an
+/// internal subset (entities could spell any of these).
+fn refuse_active_x3d(name: &str, bytes: &[u8]) -> Result<(), Refusal> {
+    use quick_xml::events::Event;
+    if !name.to_ascii_lowercase().ends_with(".x3d") {
+        return Ok(());
+    }
+    let refuse = |what: String| bad(format!("{name}: {what}; X3D uploads may not carry script or markup that runs it"));
+    // Not UTF-8 or not XML is the loader's to report, in its own words.
+    let Ok(text) = std::str::from_utf8(bytes) else { return Ok(()) };
+    let mut reader = quick_xml::Reader::from_str(text);
+    let mut root_seen = false;
+    loop {
+        let element = match reader.read_event() {
+            Err(_) | Ok(Event::Eof) => return Ok(()),
+            Ok(Event::DocType(doctype)) => {
+                if doctype.as_ref().contains('[') {
+                    return Err(refuse("a DOCTYPE with an internal subset".into()));
+                }
+                continue;
+            }
+            Ok(Event::Start(e) | Event::Empty(e)) => e,
+            Ok(_) => continue,
+        };
+        let element_name = element.name().as_ref().to_owned();
+        if element_name.contains(':') {
+            return Err(refuse(format!("element <{element_name}> has a namespace prefix")));
+        }
+        if element_name.eq_ignore_ascii_case("script") {
+            return Err(refuse("a Script node".into()));
+        }
+        let is_root = !root_seen;
+        root_seen = true;
+        for attr in element.attributes().with_checks(false) {
+            let Ok(attr) = attr else { return Err(refuse(format!("a malformed attribute in <{element_name}>"))) };
+            let key = attr.key.as_ref().to_ascii_lowercase();
+            if key.len() > 2 && key.starts_with("on") {
+                return Err(refuse(format!("an event handler attribute {key:?} in <{element_name}>")));
+            }
+            if !is_root && (key == "xmlns" || key.starts_with("xmlns:")) {
+                return Err(refuse(format!("a namespace declaration in <{element_name}>")));
+            }
+            let Ok(value) = attr.normalized_value(quick_xml::XmlVersion::Implicit1_0) else {
+                return Err(refuse(format!("an attribute of <{element_name}> with an unknown entity")));
+            };
+            let squeezed: String = value
+                .chars()
+                .filter(|c| !c.is_whitespace() && !c.is_control())
+                .collect::<String>()
+                .to_ascii_lowercase();
+            for scheme in ["javascript:", "vbscript:", "ecmascript:", "data:text/html", "data:image/svg"] {
+                if squeezed.contains(scheme) {
+                    return Err(refuse(format!("a {scheme} URL in <{element_name}>")));
+                }
+            }
+        }
+    }
+}
+
 /// `201 Created` with where the stored model's pages are, or the refusal.
 fn created(stored: Result<String, Refusal>) -> Response {
     match stored {
@@ -316,6 +380,7 @@ async fn store(library: &Arc<Library>, body: &[u8]) -> Result<String, Refusal> {
         };
         let data = lod["data"].as_str().ok_or_else(|| bad(format!("{name}: no data")))?;
         let bytes = base64_data(&name, data)?;
+        refuse_active_x3d(&name, &bytes)?;
         if bytes.is_empty() {
             return Err(bad(format!("{name} is empty")));
         }
@@ -475,7 +540,9 @@ async fn store_continuous(library: &Arc<Library>, body: &[u8]) -> Result<String,
     let mesh = match request["data"].as_str() {
         Some(data) => {
             let (name, ext) = mesh_name(request["name"].as_str().unwrap_or_default())?;
-            Some((format!("mesh.{ext}"), base64_data(&name, data)?))
+            let bytes = base64_data(&name, data)?;
+            refuse_active_x3d(&name, &bytes)?;
+            Some((format!("mesh.{ext}"), bytes))
         }
         None if updating => None,
         None => return Err(bad("no mesh: upload one, or pick a model of the server")),
