@@ -87,6 +87,13 @@ pub(crate) fn has_token(headers: &HeaderMap, name: &HeaderName, token: &str) -> 
     elements(headers, name).any(|e| element_name(e).eq_ignore_ascii_case(token.as_bytes()))
 }
 
+/// Whether `token` is listed without an argument: `private`, not `private="set-cookie"`, which
+/// (RFC 9111 §5.2.2.7) still lets a shared cache store the response without those fields.
+#[cfg(feature = "dictionary")]
+pub(crate) fn has_bare_token(headers: &HeaderMap, name: &HeaderName, token: &str) -> bool {
+    elements(headers, name).any(|e| !e.contains(&b'=') && element_name(e).eq_ignore_ascii_case(token.as_bytes()))
+}
+
 pub(crate) fn known_length<B: Body>(parts: &http::response::Parts, body: &B) -> Option<u64> {
     body.size_hint().exact().or_else(|| {
         let v = parts.headers.get(CONTENT_LENGTH)?.to_str().ok()?;
@@ -112,7 +119,8 @@ pub(crate) fn make_private(headers: &mut HeaderMap) {
         if name.eq_ignore_ascii_case(b"public") {
             continue;
         }
-        private |= name.eq_ignore_ascii_case(b"private");
+        // `private="field"` is not `private`: a shared cache may still store the response.
+        private |= name.eq_ignore_ascii_case(b"private") && !e.contains(&b'=');
         directives.push(e);
     }
     let mut value = directives.join(&b", "[..]);

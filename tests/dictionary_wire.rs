@@ -33,6 +33,8 @@ async fn origin(req: Request<Incoming>) -> Result<Response<Full<Bytes>>, Infalli
         "/own-dictionary" | "/public" | "/partial" | "/no-transform" | "/gzipped" => Some(lod(1)),
         "/lying-etag" => Some(lod(3)),
         "/no-store" => Some([&lod(1)[..], b"<!-- not for keeping -->"].concat()),
+        "/private" => Some([&lod(1)[..], b"<!-- mine -->"].concat()),
+        "/qualified-private" => Some(lod(2)),
         _ => None,
     };
     let mut response = Response::new(Full::new(Bytes::from(body.clone().unwrap_or_default())));
@@ -59,6 +61,12 @@ async fn origin(req: Request<Incoming>) -> Result<Response<Full<Bytes>>, Infalli
         }
         "/no-store" => {
             h.insert("cache-control", "no-store".parse().unwrap());
+        }
+        "/private" => {
+            h.insert("cache-control", "private, max-age=60".parse().unwrap());
+        }
+        "/qualified-private" => {
+            h.insert("cache-control", r#"max-age=600, private="set-cookie""#.parse().unwrap());
         }
         "/cors" => {}
         // A tag naming other bytes (lod 1's SHA-256) than the body's.
@@ -402,6 +410,44 @@ async fn a_response_announcing_its_own_dictionary_is_kept() {
     assert_eq!(w.header("content-encoding"), Some("dcz"));
     let dir = Scratch::new("dict-wire-own");
     assert_eq!(zstd_cli_decode_dcz(&dir, &own.body, &w.body).unwrap(), lod(2));
+}
+
+/// The dictionary store serves every client: a response only one user may see is not kept
+/// (nor announced), so nobody can confirm a guess at it by offering its hash; unless the
+/// layer is told such responses are the same for everyone.
+#[tokio::test]
+async fn responses_for_one_user_are_not_kept_as_dictionaries() {
+    let everything = || layer().use_as_dictionary(|_: &http::request::Parts| Some(UseAsDictionary::new("/*")));
+    let addr = start(everything()).await;
+    let mine = raw(addr, &get("/private", &[])).await;
+    assert_eq!(mine.status, 200);
+    assert_eq!(mine.header("use-as-dictionary"), None, "{:?}", mine.headers);
+    let w = raw(addr, &get("/lod/2", &[&available(&mine.body), BROWSER])).await;
+    assert_identity(addr, &w, "/lod/2").await;
+    // An answer to Authorization, unless the response says a shared cache may keep it.
+    let authorized = raw(addr, &get("/lod/3", &["Authorization: Bearer secret"])).await;
+    assert_eq!(authorized.header("use-as-dictionary"), None);
+    let w = raw(addr, &get("/lod/2", &[&available(&authorized.body), BROWSER])).await;
+    assert_identity(addr, &w, "/lod/2").await;
+    let public = raw(addr, &get("/public", &["Authorization: Bearer secret"])).await;
+    assert_eq!(public.header("use-as-dictionary"), Some(r#"match="/*""#));
+    let w = raw(addr, &get("/lod/2", &[&available(&public.body), BROWSER])).await;
+    assert_eq!(w.header("content-encoding"), Some("dcz"));
+
+    // `private="set-cookie"` leaves the body storable by shared caches: a coded response
+    // still gets a plain `private`.
+    let w = raw(addr, &get("/qualified-private", &[&available(&public.body), BROWSER])).await;
+    assert_eq!(w.header("content-encoding"), Some("dcz"));
+    let cc = w.all("cache-control").join(", ");
+    assert!(cc.split(',').any(|d| d.trim() == "private"), "{cc}");
+
+    let addr = start(everything().private_dictionaries(true)).await;
+    let mine = raw(addr, &get("/private", &[])).await;
+    assert!(mine.header("use-as-dictionary").is_some());
+    let w = raw(addr, &get("/lod/2", &[&available(&mine.body), BROWSER])).await;
+    assert_eq!(w.header("content-encoding"), Some("dcz"));
+    let dir = Scratch::new("dict-wire-private");
+    assert_eq!(zstd_cli_decode_dcz(&dir, &mine.body, &w.body).unwrap(), lod(2));
 }
 
 #[tokio::test]

@@ -43,6 +43,8 @@ pub(crate) struct RequestContext {
     secure: bool,
     fetch: FetchMetadata,
     use_as: Option<UseAsDictionary>,
+    /// The request carried `Authorization` (RFC 9111 §3.5).
+    authorized: bool,
 }
 
 impl RequestContext {
@@ -67,6 +69,7 @@ impl RequestContext {
             secure: config.secure.allows(parts),
             fetch: FetchMetadata::capture(&parts.headers),
             use_as: if get { config.rule.as_ref().and_then(|rule| rule(parts)) } else { None },
+            authorized: parts.headers.contains_key(http::header::AUTHORIZATION),
         }
     }
 }
@@ -209,6 +212,13 @@ async fn register<D: DictionaryStore, C, P>(
     body: &Bytes,
     known: Option<StrongTag>,
 ) -> Option<StrongTag> {
+    // One store serves every client: keep only what a shared cache may (RFC 9842 §9.2).
+    let cc = |directive: &str| has_token(headers, &CACHE_CONTROL, directive);
+    let shareable = !crate::headers::has_bare_token(headers, &CACHE_CONTROL, "private")
+        && (!ctx.authorized || cc("public") || cc("s-maxage") || cc("must-revalidate"));
+    if !shareable && !layer.config.private_dictionaries {
+        return None;
+    }
     if !headers.contains_key(&USE_AS_DICTIONARY) {
         let value = ctx.use_as.as_ref()?.to_header_value();
         match value.ok().and_then(|v| HeaderValue::from_str(&v).ok()) {

@@ -37,6 +37,9 @@ pub(crate) struct Config {
     pub(crate) prepared_dcz_level: i32,
     pub(crate) prepared_dcb_quality: u32,
     pub(crate) private: bool,
+    /// Keep responses only one user may see (`private`, or answers to `Authorization`) as
+    /// dictionaries too.
+    pub(crate) private_dictionaries: bool,
     /// Compress with `br`, `zstd` or `gzip` when no dictionary coding applies.
     pub(crate) plain: bool,
     pub(crate) limits: ListLimits,
@@ -145,6 +148,7 @@ impl Default for DictionaryLayer {
                 prepared_dcz_level: PREPARED_DCZ_LEVEL,
                 prepared_dcb_quality: PREPARED_DCB_QUALITY,
                 private: true,
+                private_dictionaries: false,
                 plain: false,
                 limits: ListLimits::default(),
                 rule: None,
@@ -312,6 +316,26 @@ impl<D, C, P> DictionaryLayer<D, C, P> {
     /// that ignores it would replay a `dcz` body to clients that cannot decode it.
     pub fn private(mut self, private: bool) -> Self {
         self.config_mut().private = private;
+        self
+    }
+
+    /// Whether responses that only one user may see are kept as dictionaries too (default
+    /// false). The dictionary store is one for all clients, keyed by SHA-256: keeping a
+    /// `Cache-Control: private` response, or an answer to a request with `Authorization`
+    /// (unless `public`, `s-maxage` or `must-revalidate` allows a shared cache to store it,
+    /// RFC 9111 §3.5), would let any client confirm a guess at another user's response by
+    /// offering its hash and seeing a `dcz` come back (RFC 9842 §9.2). Such responses are sent
+    /// as they are, without `Use-As-Dictionary` from [`use_as_dictionary`](Self::use_as_dictionary).
+    /// Turn this on only where every such response is the same for everyone who can ask.
+    ///
+    /// ```
+    /// use tower_delta::dictionary::DictionaryLayer;
+    ///
+    /// let layer = DictionaryLayer::new().private_dictionaries(true);
+    /// # let _ = layer;
+    /// ```
+    pub fn private_dictionaries(mut self, keep: bool) -> Self {
+        self.config_mut().private_dictionaries = keep;
         self
     }
 
