@@ -172,6 +172,41 @@ fn a_progressive_mesh_of_one_huge_polygon_is_refused_instead_of_taking_minutes()
     assert!(tower_delta::lod::ProgressiveMesh::build(&polygon(300)).is_ok());
 }
 
+/// Colours, normals and texture coordinates follow a geometry's vertices: a LOD that
+/// renumbers or drops vertices would leave them on the wrong ones, so a document carrying them
+/// (or their index lists) is written back only unchanged. A Coordinate that a line set also
+/// uses is shared, as one two face sets use is.
+#[test]
+fn per_vertex_data_and_coordinates_shared_with_other_nodes_are_not_scrambled() {
+    let square = r#"<X3D><Scene><Shape><IndexedFaceSet coordIndex="0 1 2 -1 0 2 3 -1"EXTRA><Coordinate DEF="c" point="0 0 0 1 0 0 1 1 0 0 1 0"/>CHILD</IndexedFaceSet></Shape>LINES</Scene></X3D>"#;
+    let doc = |extra: &str, child: &str, lines: &str| {
+        Document::parse(
+            &square.replace("EXTRA", extra).replace("CHILD", child).replace("LINES", lines),
+            &Limits::default(),
+        )
+        .unwrap()
+    };
+    let triangle = Mesh::from_triangles(vec![[0.0; 3], [1.0, 0.0, 0.0], [1.0, 1.0, 0.0]], vec![0, 1, 2]);
+    for (extra, child, lines, what) in [
+        ("", r#"<Color color="1 0 0 0 1 0 0 0 1 1 1 1"/>"#, "", "Color"),
+        ("", r#"<TextureCoordinate point="0 0 1 0 1 1 0 1"/>"#, "", "TextureCoordinate"),
+        (r#" colorIndex="0 1 2 -1 0 2 3 -1""#, "", "", "colorIndex"),
+    ] {
+        let d = doc(extra, child, lines);
+        let same = d.meshes().unwrap();
+        assert!(d.write_with(&same, d.number_format()).is_ok(), "{what}: unchanged is fine");
+        match d.write_with(std::slice::from_ref(&triangle), d.number_format()) {
+            Err(LodError::PerVertexData { geometry: 0, what: found }) => assert_eq!(found, what),
+            other => panic!("{what}: {other:?}"),
+        }
+    }
+    let d = doc("", "", r#"<Shape><IndexedLineSet coordIndex="0 1"><Coordinate USE="c"/></IndexedLineSet></Shape>"#);
+    assert!(matches!(d.write_with(&[triangle.clone()], d.number_format()), Err(LodError::SharedCoordinate(0))));
+    // Without any of them the geometry is rewritten as before.
+    let d = doc("", "", "");
+    assert!(d.write_with(&[triangle], d.number_format()).unwrap().contains(r#"coordIndex="0 1 2 -1""#));
+}
+
 #[test]
 fn bad_files_give_errors_that_name_the_file() {
     let dir = std::env::temp_dir().join(format!("tower-delta-lod-bad-{}", std::process::id()));

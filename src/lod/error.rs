@@ -75,6 +75,18 @@ pub enum LodError {
     /// without changing the other.
     #[error("geometry {0} shares its Coordinate with another geometry; it cannot be re-laid out on its own")]
     SharedCoordinate(usize),
+    /// A geometry node carries data bound to its vertices (colours, normals, texture
+    /// coordinates, or their own index lists), which a LOD would leave pointing at the wrong
+    /// vertices once it renumbers or removes them.
+    #[error(
+        "geometry {geometry} has {what} bound to its vertices, which its LODs renumber and remove: remove it from the file, or serve the file's own LODs as they are"
+    )]
+    PerVertexData {
+        /// Which geometry node, in document order.
+        geometry: usize,
+        /// What it carries: a node or attribute name.
+        what: &'static str,
+    },
     /// The document or mesh file holds no faces.
     #[error("no geometry: no IndexedFaceSet or IndexedTriangleSet with faces")]
     NoGeometry,

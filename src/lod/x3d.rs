@@ -76,7 +76,25 @@ struct Geometry {
     index: Attribute,
     coordinate: usize,
     mesh_faces: Mesh,
+    /// A child node or attribute bound to the vertices (`Color`, `normalIndex`, ...): the
+    /// geometry can only be written back unchanged.
+    per_vertex: Option<&'static str>,
 }
+
+/// Children of a geometry node whose values follow its vertices (X3D 4 §11, §13, §18).
+const PER_VERTEX_NODES: [&str; 9] = [
+    "Color",
+    "ColorRGBA",
+    "Normal",
+    "TextureCoordinate",
+    "TextureCoordinate3D",
+    "TextureCoordinate4D",
+    "MultiTextureCoordinate",
+    "FogCoordinate",
+    "FloatVertexAttribute",
+];
+/// Index lists of an IndexedFaceSet that address those values.
+const PER_VERTEX_INDICES: [&str; 3] = ["colorIndex", "normalIndex", "texCoordIndex"];
 
 #[derive(Clone, Debug)]
 struct Coordinate {
@@ -124,6 +142,10 @@ impl Document {
         let mut format: Option<NumberFormat> = None;
         // The geometry element we are inside (its depth), waiting for its Coordinate.
         let mut open: Option<(usize, Pending)> = None;
+        // The geometry element we are inside (its depth and the slot of `geometries` it fills),
+        // and what bound to its vertices each slot's element carries.
+        let mut inside: Option<(usize, usize)> = None;
+        let mut per_vertex: HashMap<usize, &'static str> = HashMap::new();
         let mut depth = 0usize;
         loop {
             let position = reader.buffer_position();
@@ -136,6 +158,9 @@ impl Document {
                 Event::Empty(e) => (e, true),
                 Event::End(_) => {
                     depth = depth.saturating_sub(1);
+                    if inside.is_some_and(|(d, _)| d == depth) {
+                        inside = None;
+                    }
                     if open.as_ref().is_some_and(|(d, _)| *d == depth)
                         && let Some((_, pending)) = open.take()
                     {
@@ -170,6 +195,12 @@ impl Document {
                         // A geometry without a Coordinate child draws nothing.
                         continue;
                     }
+                    for key in PER_VERTEX_INDICES {
+                        if attribute(element, key, base)?.is_some_and(|a| !a.text.trim().is_empty()) {
+                            per_vertex.insert(geometries.len(), key);
+                        }
+                    }
+                    inside = Some((depth, geometries.len()));
                     open = Some((depth, pending));
                 }
                 "Coordinate" | "CoordinateDouble" if open.is_some() => {
@@ -205,13 +236,32 @@ impl Document {
                         geometries.push(pending.finish(Some((coordinate, &coordinates[coordinate].positions)))?);
                     }
                 }
-                _ => {}
+                "Coordinate" | "CoordinateDouble" => {
+                    // A Coordinate used by a geometry node we do not track (a line or point
+                    // set): the tracked one sharing it cannot be re-laid out alone.
+                    if let Some(used) = attribute(element, "USE", base)?
+                        && let Some(&id) = defs.get(used.text.as_ref())
+                    {
+                        coordinates[id].users += 1;
+                    }
+                }
+                other => {
+                    if let Some((_, slot)) = inside
+                        && let Some(&node) = PER_VERTEX_NODES.iter().find(|&&n| n == other)
+                    {
+                        per_vertex.entry(slot).or_insert(node);
+                    }
+                }
             }
             if !empty {
                 depth += 1;
             }
         }
-        let geometries: Vec<Geometry> = geometries.into_iter().flatten().collect();
+        let geometries: Vec<Geometry> = geometries
+            .into_iter()
+            .enumerate()
+            .filter_map(|(slot, g)| g.map(|g| Geometry { per_vertex: per_vertex.get(&slot).copied(), ..g }))
+            .collect();
         if geometries.iter().all(|g| g.mesh_faces.is_empty()) {
             return Err(LodError::NoGeometry);
         }
@@ -322,6 +372,12 @@ impl Document {
         let mut edits: Vec<(usize, usize, String)> = Vec::with_capacity(meshes.len() * 2);
         for (i, (geometry, mesh)) in self.geometries.iter().zip(meshes).enumerate() {
             let coordinate = &self.coordinates[geometry.coordinate];
+            if let Some(what) = geometry.per_vertex {
+                if mesh.positions() == coordinate.positions.as_slice() && same_faces(mesh, &geometry.mesh_faces) {
+                    continue;
+                }
+                return Err(LodError::PerVertexData { geometry: i, what });
+            }
             if coordinate.users > 1 {
                 let unchanged =
                     mesh.positions() == coordinate.positions.as_slice() && same_faces(mesh, &geometry.mesh_faces);
@@ -459,7 +515,7 @@ impl Pending {
         if let Some(i) = positions.iter().position(|p| p.iter().any(|c| !c.is_finite())) {
             return Err(LodError::NonFiniteCoordinate { vertex: i });
         }
-        Ok(Some(Geometry { kind: self.kind, index: self.index, coordinate: id, mesh_faces: faces }))
+        Ok(Some(Geometry { kind: self.kind, index: self.index, coordinate: id, mesh_faces: faces, per_vertex: None }))
     }
 }
 
