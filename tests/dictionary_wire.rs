@@ -489,6 +489,13 @@ async fn compressed_responses_are_private_and_tags_weak() {
     let w = next_lod(addr, "/lod/2", &[BROWSER, &inm]).await;
     assert_eq!(w.status, 304);
     assert!(vary_has_both(&w), "{:?}", w.headers);
+    // RFC 9110 §15.4.5: the 304 carries the tag and the privacy of the dcz it validates...
+    assert_eq!(w.header("etag"), Some(format!("W/{strong}").as_str()));
+    assert!(w.all("cache-control").join(",").split(',').any(|d| d.trim() == "private"), "{:?}", w.headers);
+    // ...and a 304 validating the identity variant keeps its strong tag.
+    let w = raw(addr, &get("/lod/2", &[&format!("If-None-Match: {strong}")])).await;
+    assert_eq!(w.status, 304);
+    assert_eq!(w.header("etag"), Some(strong.as_str()));
     // And RFC 3229 answers pass through the dictionary layer untouched.
     let first = raw(addr, &get("/lod/1", &[])).await;
     let w = raw(addr, &get("/lod/1", &["A-IM: vcdiff", &format!("If-None-Match: {}", first.header("etag").unwrap())]))

@@ -45,6 +45,8 @@ pub(crate) struct RequestContext {
     use_as: Option<UseAsDictionary>,
     /// The request carried `Authorization` (RFC 9111 §3.5).
     authorized: bool,
+    /// Its If-None-Match lines (references into the request, not copies), for a 304.
+    if_none_match: Vec<HeaderValue>,
 }
 
 impl RequestContext {
@@ -70,6 +72,11 @@ impl RequestContext {
             fetch: FetchMetadata::capture(&parts.headers),
             use_as: if get { config.rule.as_ref().and_then(|rule| rule(parts)) } else { None },
             authorized: parts.headers.contains_key(http::header::AUTHORIZATION),
+            if_none_match: if get {
+                parts.headers.get_all(http::header::IF_NONE_MATCH).iter().cloned().collect()
+            } else {
+                Vec::new()
+            },
         }
     }
 }
@@ -99,6 +106,32 @@ fn offer(
     Some((hash, codings))
 }
 
+/// RFC 9110 §15.4.5: a 304 carries the `ETag` (and `Cache-Control`) of the response it
+/// validates. The inner service tags the identity bytes with a strong `"x"`; a client that
+/// offered only the weak `W/"x"` holds a coded variant, which this layer had tagged `W/"x"`
+/// (and made `private`, when dictionary-coded): so does the 304, or a cache would not match it
+/// with what it stored.
+fn revalidated_coded(ctx: &RequestContext, config: &super::layer::Config, headers: &mut HeaderMap) {
+    use crate::negotiate::{EntityTag, IfNoneMatch};
+    let Some(current) = headers.get(http::header::ETAG).and_then(|v| EntityTag::parse(v.as_bytes().trim_ascii()))
+    else {
+        return;
+    };
+    if current.is_weak() {
+        return;
+    }
+    let inm = IfNoneMatch::parse(ctx.if_none_match.iter().map(HeaderValue::as_bytes), config.limits);
+    let offered_weak = inm.tags().iter().any(|t| t.is_weak() && t.weak_eq(&current));
+    let offered_strong = inm.tags().iter().any(|t| t.strong_eq(&current));
+    if !offered_weak || offered_strong {
+        return;
+    }
+    weaken_etag(headers);
+    if config.private && ctx.offer.is_some() {
+        make_private(headers);
+    }
+}
+
 pub(crate) async fn respond<B, D, C, P>(
     ctx: RequestContext,
     layer: DictionaryLayer<D, C, P>,
@@ -121,6 +154,7 @@ where
         // A 304 stands for the 200 it validates, and must carry the Vary that one would.
         if ctx.get && parts.status == StatusCode::NOT_MODIFIED {
             add_vary(&mut parts.headers, &VARY_FIELDS);
+            revalidated_coded(&ctx, config, &mut parts.headers);
         }
         return crate::delta::body::untouched(ctx.head, parts, body);
     }
