@@ -485,6 +485,28 @@ fn uploaded_x3d_that_could_run_script_in_the_viewer_is_refused() {
     assert_eq!(r.status, 201, "{}", String::from_utf8_lossy(&r.body));
 }
 
+/// Coordinates near the top of f64's range are finite, but their extent is not: the scene's
+/// Viewpoint must still be a number.
+#[test]
+fn a_model_at_the_edge_of_f64_gets_a_finite_viewpoint() {
+    use base64::Engine;
+    let data = Scratch::new("serve-huge-coordinates");
+    let server = start(&[
+        "--data".into(),
+        data.0.display().to_string(),
+        "--model".into(),
+        format!("suzanne={}", models().join("suzanne/dlod").display()),
+    ]);
+    let obj = "v -1e308 -1e308 -1e308\nv 1e308 -1e308 1e308\nv 1e308 1e308 -1e308\nf 1 2 3\n";
+    let data = base64::engine::general_purpose::STANDARD.encode(obj);
+    let upload = serde_json::json!({ "id": "huge", "lods": [{ "name": "a.obj", "data": data }] }).to_string();
+    let r = post(&server, "/author/models", upload.as_bytes());
+    assert_eq!(r.status, 201, "{}", String::from_utf8_lossy(&r.body));
+    let scene = String::from_utf8(get(&server, "/models/huge/scene.x3d", &[]).body).unwrap();
+    let viewpoint = scene.lines().find(|l| l.contains("<Viewpoint")).expect("a Viewpoint");
+    assert!(!viewpoint.to_ascii_lowercase().contains("inf") && !viewpoint.contains("NaN"), "{viewpoint}");
+}
+
 /// A model added at /author joins serve's catalog: `/models` lists it, and its LODs go through
 /// the same delta and dictionary layers as the others, so serve's flags apply to it.
 #[test]

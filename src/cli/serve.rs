@@ -706,9 +706,13 @@ fn scene_stub(model: &Model) -> String {
     });
     let (centre, radius) = match bounds {
         Some((lo, hi)) => {
-            let c = [(lo[0] + hi[0]) / 2.0, (lo[1] + hi[1]) / 2.0, (lo[2] + hi[2]) / 2.0];
-            let r = ((hi[0] - lo[0]).powi(2) + (hi[1] - lo[1]).powi(2) + (hi[2] - lo[2]).powi(2)).sqrt() / 2.0;
-            (c, r.max(1e-6))
+            // Halved before they are combined: coordinates near f64::MAX / 2 would overflow
+            // to infinity (an `inf` in the Viewpoint breaks the scene).
+            let c = [lo[0] / 2.0 + hi[0] / 2.0, lo[1] / 2.0 + hi[1] / 2.0, lo[2] / 2.0 + hi[2] / 2.0];
+            let half = [hi[0] / 2.0 - lo[0] / 2.0, hi[1] / 2.0 - lo[1] / 2.0, hi[2] / 2.0 - lo[2] / 2.0];
+            let r = half[0].hypot(half[1]).hypot(half[2]);
+            let r = if r.is_finite() { r.max(1e-6) } else { f64::MAX / 4.0 };
+            (c, r)
         }
         None => ([0.0; 3], 1.0),
     };
@@ -732,7 +736,7 @@ fn scene_stub(model: &Model) -> String {
         title = escape(model.title()),
         x = centre[0],
         y = centre[1],
-        z = centre[2] + radius * 2.5,
+        z = (centre[2] + radius * 2.5).min(f64::MAX),
         cx = centre[0],
         cy = centre[1],
         cz = centre[2],
