@@ -207,6 +207,20 @@ fn per_vertex_data_and_coordinates_shared_with_other_nodes_are_not_scrambled() {
     assert!(d.write_with(&[triangle], d.number_format()).unwrap().contains(r#"coordIndex="0 1 2 -1""#));
 }
 
+/// An empty geometry node beside real ones draws nothing and is written back as it was; it
+/// does not make the document unusable.
+#[test]
+fn an_empty_geometry_beside_real_ones_is_kept() {
+    let source = r#"<X3D><Scene><Shape><IndexedFaceSet coordIndex=""><Coordinate point=""/></IndexedFaceSet></Shape><Shape><IndexedFaceSet coordIndex="0 1 2 -1"><Coordinate point="0 0 0 1 0 0 0 1 0"/></IndexedFaceSet></Shape></Scene></X3D>"#;
+    let doc = Document::parse(source, &Limits::default()).unwrap();
+    let meshes = doc.meshes().unwrap();
+    assert_eq!(meshes.len(), 2);
+    assert_eq!(meshes[0].face_count(), 0);
+    let written = doc.write_with(&meshes, doc.number_format()).unwrap();
+    assert!(written.contains(r#"coordIndex="0 1 2 -1""#), "{written}");
+    assert!(written.contains(r#"<IndexedFaceSet coordIndex="">"#), "{written}");
+}
+
 #[test]
 fn bad_files_give_errors_that_name_the_file() {
     let dir = std::env::temp_dir().join(format!("tower-delta-lod-bad-{}", std::process::id()));

@@ -386,7 +386,11 @@ impl Document {
                 }
                 return Err(LodError::SharedCoordinate(i));
             }
-            mesh.validate()?;
+            // A geometry may have no faces (an empty node beside real ones, or a part a low LOD
+            // drops): its empty lists are written, and only a mesh with faces is checked.
+            if mesh.face_count() > 0 {
+                mesh.validate()?;
+            }
             let mut index = String::new();
             write_indices(&mut index, mesh, geometry.kind, geometry.index.trailing_space);
             edits.push(edit(
