@@ -450,6 +450,39 @@ async fn responses_for_one_user_are_not_kept_as_dictionaries() {
     assert_eq!(zstd_cli_decode_dcz(&dir, &mine.body, &w.body).unwrap(), lod(2));
 }
 
+/// A response the layer has nothing to do with (no rule for it, no offer, no plain coding)
+/// streams on as it comes: a body that has sent its first bytes and then waits reaches the
+/// client's socket, instead of being held until it ends.
+#[tokio::test]
+async fn a_response_with_nothing_to_do_streams_instead_of_being_held() {
+    use http_body_util::StreamBody;
+    let svc = ServiceBuilder::new().layer(layer()).service(tower::service_fn(|_req: Request<Incoming>| async {
+        let first = futures_lite::stream::once(Ok::<_, Infallible>(hyper::body::Frame::data(Bytes::from_static(
+            b"first bytes",
+        ))));
+        let body = StreamBody::new(futures_lite::StreamExt::chain(first, futures_lite::stream::pending()));
+        let mut response = Response::new(body);
+        response.headers_mut().insert("content-length", "100000".parse().unwrap());
+        Ok::<_, Infallible>(response)
+    }));
+    let addr = serve(svc, false).await;
+    let mut stream = TcpStream::connect(addr).await.unwrap();
+    stream.write_all(b"GET /stream HTTP/1.1\r\nHost: localhost\r\n\r\n").await.unwrap();
+    let mut seen = Vec::new();
+    let got_first = tokio::time::timeout(std::time::Duration::from_secs(10), async {
+        let mut buf = [0u8; 4096];
+        while !seen.windows(11).any(|w| w == b"first bytes") {
+            let n = stream.read(&mut buf).await.unwrap();
+            assert!(n > 0, "closed early");
+            seen.extend_from_slice(&buf[..n]);
+        }
+    })
+    .await;
+    assert!(got_first.is_ok(), "the first bytes never arrived: {}", String::from_utf8_lossy(&seen));
+    let head = String::from_utf8_lossy(&seen).to_ascii_lowercase();
+    assert!(head.contains("vary: accept-encoding, available-dictionary"), "{head}");
+}
+
 #[tokio::test]
 async fn dictionaries_over_the_cap_are_announced_but_not_kept() {
     let addr = start(layer().max_dictionary(lod(40).len() as u64 - 1)).await;

@@ -158,6 +158,16 @@ where
         }
         return crate::delta::body::untouched(ctx.head, parts, body);
     }
+    // Nothing to keep and nothing to code with: the body streams on as it comes, varied like
+    // every other variant, instead of being held whole (up to `max_body`) for nothing.
+    let needs_body = ctx.use_as.is_some()
+        || parts.headers.contains_key(&USE_AS_DICTIONARY)
+        || (ctx.offer.is_some() && ctx.secure)
+        || !ctx.plain.is_empty();
+    if !needs_body {
+        add_vary(&mut parts.headers, &VARY_FIELDS);
+        return crate::delta::body::untouched(ctx.head, parts, body);
+    }
     let collected = match Limited::new(body, config.max_body as usize).collect().await {
         Ok(c) => c,
         Err(e) => {
