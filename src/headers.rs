@@ -108,6 +108,34 @@ pub(crate) fn set_length(headers: &mut HeaderMap, len: usize) {
     headers.insert(CONTENT_LENGTH, HeaderValue::from(len));
 }
 
+/// RFC 9110 §15.4.5: a 304 carries the `ETag` of the response it validates. The inner service
+/// tags the identity bytes with a strong `"x"`; a client whose If-None-Match offers only the
+/// weak `W/"x"` holds a variant a coding layer weakened, so the 304 gets `W/"x"` too, or a
+/// cache would not match it with what it stored. True when it did.
+#[cfg(feature = "dictionary")]
+pub(crate) fn revalidates_coded(
+    if_none_match: &[HeaderValue],
+    limits: crate::negotiate::ListLimits,
+    headers: &mut HeaderMap,
+) -> bool {
+    use crate::negotiate::{EntityTag, IfNoneMatch};
+    let Some(current) = headers
+        .get(http::header::ETAG)
+        .and_then(|v| EntityTag::parse(v.as_bytes().trim_ascii()))
+        .filter(|t| !t.is_weak())
+    else {
+        return false;
+    };
+    let inm = IfNoneMatch::parse(if_none_match.iter().map(HeaderValue::as_bytes), limits);
+    let offered_weak = inm.tags().iter().any(|t| t.is_weak() && t.weak_eq(&current));
+    let offered_strong = inm.tags().iter().any(|t| t.strong_eq(&current));
+    if !offered_weak || offered_strong {
+        return false;
+    }
+    weaken_etag(headers);
+    true
+}
+
 /// Rule 13 and 20: an SDCH body only suits clients holding the dictionary, so shared caches
 /// must not store it: `private` is added and `public` dropped; the other directives stay.
 #[cfg(feature = "dictionary")]

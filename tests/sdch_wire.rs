@@ -540,4 +540,14 @@ async fn over_a_delta_layer_each_version_of_a_changing_page_is_encoded_from_its_
             assert_eq!(xdelta3_sdch(&dict_a(), &w.body), body_of(n), "version {n}");
         }
     }
+    // Revalidating the SDCH variant with its weak tag: the 304 carries that tag and the
+    // `private` of the response it stands for (RFC 9110 §15.4.5), not the identity's.
+    let w = raw(addr, &req("GET", "/m/page", "example.com", &["Accept-Encoding: sdch", &avail(&dict_a())])).await;
+    let weak = w.header("etag").unwrap().to_owned();
+    assert!(weak.starts_with("W/"), "{weak}");
+    let inm = format!("If-None-Match: {weak}");
+    let w = raw(addr, &req("GET", "/m/page", "example.com", &["Accept-Encoding: sdch", &avail(&dict_a()), &inm])).await;
+    assert_eq!(w.status, 304);
+    assert_eq!(w.header("etag"), Some(weak.as_str()));
+    assert!(w.all("cache-control").join(",").split(',').any(|d| d.trim() == "private"), "{:?}", w.headers);
 }

@@ -45,6 +45,8 @@ pub(crate) struct RequestContext {
     /// Host (as sent) and port of the request.
     authority: Option<(String, u16)>,
     path: String,
+    /// Its If-None-Match lines (references into the request, not copies), for a 304.
+    if_none_match: Vec<HeaderValue>,
 }
 
 impl RequestContext {
@@ -63,6 +65,7 @@ impl RequestContext {
             avail: AvailDictionary::parse(avail.iter().map(|v| v.as_bytes()), config.limits),
             authority: authority(parts, config.default_port),
             path: parts.uri.path().to_owned(),
+            if_none_match: parts.headers.get_all(http::header::IF_NONE_MATCH).iter().cloned().collect(),
         }
     }
 
@@ -172,6 +175,10 @@ where
         // A 304 stands for the 200 it validates, and must carry the Vary that one would.
         if ctx.get && parts.status == http::StatusCode::NOT_MODIFIED {
             add_vary(&mut parts.headers, &VARY_FIELDS);
+            // The SDCH body it validates had a weak tag and `private`: so does the 304.
+            if crate::headers::revalidates_coded(&ctx.if_none_match, config.limits, &mut parts.headers) {
+                make_private(&mut parts.headers);
+            }
         }
         not_encoded(&ctx, &mut parts);
         return crate::delta::body::untouched(ctx.head, parts, body);

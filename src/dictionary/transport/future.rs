@@ -106,28 +106,14 @@ fn offer(
     Some((hash, codings))
 }
 
-/// RFC 9110 §15.4.5: a 304 carries the `ETag` (and `Cache-Control`) of the response it
-/// validates. The inner service tags the identity bytes with a strong `"x"`; a client that
-/// offered only the weak `W/"x"` holds a coded variant, which this layer had tagged `W/"x"`
-/// (and made `private`, when dictionary-coded): so does the 304, or a cache would not match it
-/// with what it stored.
+/// A 304 validating a variant this layer coded gets that variant's weak tag (see
+/// [`crate::headers::revalidates_coded`]) and, when the request offered a dictionary, its
+/// `private`.
 fn revalidated_coded(ctx: &RequestContext, config: &super::layer::Config, headers: &mut HeaderMap) {
-    use crate::negotiate::{EntityTag, IfNoneMatch};
-    let Some(current) = headers.get(http::header::ETAG).and_then(|v| EntityTag::parse(v.as_bytes().trim_ascii()))
-    else {
-        return;
-    };
-    if current.is_weak() {
-        return;
-    }
-    let inm = IfNoneMatch::parse(ctx.if_none_match.iter().map(HeaderValue::as_bytes), config.limits);
-    let offered_weak = inm.tags().iter().any(|t| t.is_weak() && t.weak_eq(&current));
-    let offered_strong = inm.tags().iter().any(|t| t.strong_eq(&current));
-    if !offered_weak || offered_strong {
-        return;
-    }
-    weaken_etag(headers);
-    if config.private && ctx.offer.is_some() {
+    if crate::headers::revalidates_coded(&ctx.if_none_match, config.limits, headers)
+        && config.private
+        && ctx.offer.is_some()
+    {
         make_private(headers);
     }
 }
