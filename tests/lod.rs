@@ -201,7 +201,10 @@ fn per_vertex_data_and_coordinates_shared_with_other_nodes_are_not_scrambled() {
         }
     }
     let d = doc("", "", r#"<Shape><IndexedLineSet coordIndex="0 1"><Coordinate USE="c"/></IndexedLineSet></Shape>"#);
-    assert!(matches!(d.write_with(&[triangle.clone()], d.number_format()), Err(LodError::SharedCoordinate(0))));
+    assert!(matches!(
+        d.write_with(std::slice::from_ref(&triangle), d.number_format()),
+        Err(LodError::SharedCoordinate(0))
+    ));
     // Without any of them the geometry is rewritten as before.
     let d = doc("", "", "");
     assert!(d.write_with(&[triangle], d.number_format()).unwrap().contains(r#"coordIndex="0 1 2 -1""#));

@@ -474,6 +474,10 @@ fn uploaded_x3d_that_could_run_script_in_the_viewer_is_refused() {
         (inject("<Scene>", r#"<Anchor url='"javascript:alert(1)"'/>"#), "javascript:"),
         (inject("<Scene>", r#"<Anchor url='"&#106;avascript:alert(1)"'/>"#), "javascript:"),
         (clean.replacen(".dtd\">", ".dtd\" [<!ENTITY js \"javascript:\">]>", 1), "internal subset"),
+        // A default XHTML namespace on the root makes every element HTML: an iframe's srcdoc
+        // would run with the server's origin.
+        (clean.replacen("<X3D ", r#"<X3D xmlns="http://www.w3.org/1999/xhtml" "#, 1), "namespace declaration"),
+        (inject("<Scene>", r#"<iframe srcdoc="&lt;script&gt;alert(1)&lt;/script&gt;"/>"#), "srcdoc"),
     ] {
         let r = post(&server, "/author/models", upload(&document).as_bytes());
         let body = String::from_utf8_lossy(&r.body).into_owned();

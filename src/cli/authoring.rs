@@ -170,10 +170,13 @@ struct Upload {
 /// load it into their own DOM through X3DOM, which runs `on…` attributes as script and builds
 /// elements of other namespaces (an XHTML `<img onerror=…>`) as HTML: anything that could run
 /// script on this server's origin for whoever opens the model is refused. Checked: `Script`
-/// nodes, `on…` attributes (not X3D's own `on` field), namespace declarations below the root
-/// and prefixed names, `javascript:`-style URLs (after entity decoding), and DOCTYPEs with an
+/// nodes, `on…` attributes (not X3D's own `on` field), namespace declarations other than X3D's
+/// and XML Schema's on the root (a default XHTML namespace there would make every element
+/// HTML), prefixed names, `srcdoc`, `javascript:`-style URLs (after entity decoding), and DOCTYPEs with an
 /// internal subset (entities could spell any of these).
 fn refuse_active_x3d(name: &str, bytes: &[u8]) -> Result<(), Refusal> {
+    const X3D_NAMESPACE: &str = "http://www.web3d.org/specifications/x3d-namespace";
+    const XML_SCHEMA_INSTANCE: &str = "http://www.w3.org/2001/XMLSchema-instance";
     use quick_xml::events::Event;
     if !name.to_ascii_lowercase().ends_with(".x3d") {
         return Ok(());
@@ -210,12 +213,24 @@ fn refuse_active_x3d(name: &str, bytes: &[u8]) -> Result<(), Refusal> {
             if key.len() > 2 && key.starts_with("on") {
                 return Err(refuse(format!("an event handler attribute {key:?} in <{element_name}>")));
             }
-            if !is_root && (key == "xmlns" || key.starts_with("xmlns:")) {
-                return Err(refuse(format!("a namespace declaration in <{element_name}>")));
-            }
             let Ok(value) = attr.normalized_value(quick_xml::XmlVersion::Implicit1_0) else {
                 return Err(refuse(format!("an attribute of <{element_name}> with an unknown entity")));
             };
+            // The root may name X3D's own namespace and XML Schema's (Blender writes
+            // `xmlns:xsd`); any other would put the elements it covers in XHTML's, SVG's or
+            // MathML's, where `<iframe srcdoc>` or `<a href>` are live.
+            if key == "xmlns" || key.starts_with("xmlns:") {
+                let allowed = match key.as_str() {
+                    "xmlns" => value.trim() == X3D_NAMESPACE,
+                    _ => value.trim() == XML_SCHEMA_INSTANCE,
+                };
+                if !is_root || !allowed {
+                    return Err(refuse(format!("a namespace declaration {key}={value:?} in <{element_name}>")));
+                }
+            }
+            if key == "srcdoc" {
+                return Err(refuse(format!("a srcdoc attribute in <{element_name}>")));
+            }
             let squeezed: String = value
                 .chars()
                 .filter(|c| !c.is_whitespace() && !c.is_control())
