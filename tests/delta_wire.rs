@@ -935,4 +935,151 @@ mod client {
         let second = second_fetch_from(v1, t1, &v2, t2).await.expect("not an integrity error");
         assert_eq!(second, v2);
     }
+
+    /// Headers of every request a scripted server saw, in order.
+    type Seen = Arc<Mutex<Vec<http::HeaderMap>>>;
+
+    /// A scripted server: answer `n` (counting from 0) is `script(n)`; every request's
+    /// headers are recorded.
+    fn scripted(
+        script: impl Fn(usize) -> Response<Full<Bytes>> + Send + Sync + 'static,
+    ) -> (
+        impl Service<Request<Full<Bytes>>, Response = Response<Full<Bytes>>, Error = Infallible, Future: Send>
+        + Clone
+        + Send
+        + 'static,
+        Seen,
+    ) {
+        let seen = Arc::new(Mutex::new(Vec::new()));
+        let (log, script) = (seen.clone(), Arc::new(script));
+        let svc = tower::service_fn(move |req: Request<Full<Bytes>>| {
+            let n = {
+                let mut log = log.lock().unwrap();
+                log.push(req.headers().clone());
+                log.len() - 1
+            };
+            let r = script(n);
+            async move { Ok::<_, Infallible>(r) }
+        });
+        (svc, seen)
+    }
+
+    fn tagged(body: &[u8], status: u16, headers: &[(&str, String)]) -> Response<Full<Bytes>> {
+        let mut r = Response::new(Full::new(Bytes::copy_from_slice(body)));
+        *r.status_mut() = StatusCode::from_u16(status).unwrap();
+        for (k, v) in headers {
+            r.headers_mut().append(http::HeaderName::from_bytes(k.as_bytes()).unwrap(), v.parse().unwrap());
+        }
+        r
+    }
+
+    async fn get_via<S>(
+        client: &mut S,
+        headers: &[(&str, &str)],
+    ) -> Result<(u16, http::HeaderMap, Bytes), DeltaClientError<Infallible>>
+    where
+        S: Service<
+                Request<Full<Bytes>>,
+                Response = Response<tower_delta::delta::DeltaBody<Full<Bytes>>>,
+                Error = DeltaClientError<Infallible>,
+            >,
+    {
+        let mut req = Request::get("http://x/m").body(Full::new(Bytes::new())).unwrap();
+        for (k, v) in headers {
+            req.headers_mut().insert(http::HeaderName::from_bytes(k.as_bytes()).unwrap(), v.parse().unwrap());
+        }
+        let r = client.ready().await.unwrap().call(req).await?;
+        let (status, headers) = (r.status().as_u16(), r.headers().clone());
+        Ok((status, headers, r.into_body().collect().await.unwrap().to_bytes()))
+    }
+
+    #[tokio::test]
+    async fn a_226_nobody_asked_for_is_an_error_and_one_the_caller_asked_for_is_its_own() {
+        let delta = tower_delta::vcdiff::Encoder::new().encode(b"", &model(1));
+        let tag = tower_delta::store::StrongTag::of(&model(1)).header_value();
+        let (inner, _) = scripted(move |_| tagged(&delta, 226, &[("im", "vcdiff".into()), ("etag", tag.clone())]));
+        let mut client = ServiceBuilder::new().layer(DeltaClientLayer::new()).service(inner);
+        let r = get_via(&mut client, &[]).await;
+        assert!(matches!(r, Err(DeltaClientError::UnexpectedDelta)), "{:?}", r.map(|r| r.0));
+        let (status, _, _) = get_via(&mut client, &[("a-im", "vcdiff")]).await.expect("the caller's own 226");
+        assert_eq!(status, 226);
+    }
+
+    #[tokio::test]
+    async fn a_226_of_the_instance_compressed_alone_is_rebuilt() {
+        // `A-IM: vcdiff, gzip, deflate` also accepts `IM: gzip`: the instance itself, gzipped
+        // (a server holding none of the offered bases may send that).
+        use std::io::Write;
+        let (v1, v2) = (model(1), model(2));
+        let (t1, t2) = (
+            tower_delta::store::StrongTag::of(&v1).header_value(),
+            tower_delta::store::StrongTag::of(&v2).header_value(),
+        );
+        let mut gz = flate2::write::GzEncoder::new(Vec::new(), flate2::Compression::default());
+        gz.write_all(&v2).unwrap();
+        let gz = gz.finish().unwrap();
+        let (inner, _) = scripted(move |n| match n {
+            0 => tagged(&v1, 200, &[("etag", t1.clone())]),
+            _ => tagged(&gz, 226, &[("im", "gzip".into()), ("etag", t2.clone())]),
+        });
+        let mut client = ServiceBuilder::new().layer(DeltaClientLayer::new()).service(inner);
+        get_via(&mut client, &[]).await.unwrap();
+        let (status, headers, body) = get_via(&mut client, &[]).await.expect("rebuilt");
+        assert_eq!((status, body), (200, Bytes::from(model(2))));
+        assert!(headers.get("im").is_none());
+    }
+
+    #[tokio::test]
+    async fn malformed_226s_are_errors() {
+        let v1 = model(1);
+        let t1 = tower_delta::store::StrongTag::of(&v1).header_value();
+        let delta = tower_delta::vcdiff::Encoder::new().encode(&v1, &model(2));
+        let t2 = tower_delta::store::StrongTag::of(&model(2)).header_value();
+        for extra in [
+            // Delta-Base present but not an entity tag.
+            vec![("im", "vcdiff".to_owned()), ("delta-base", "garbage".to_owned()), ("etag", t2.clone())],
+            // No ETag: RFC 3229 §10.4.1 requires one on a 226.
+            vec![("im", "vcdiff".to_owned()), ("delta-base", t1.clone())],
+        ] {
+            let (v1, t1, delta) = (v1.clone(), t1.clone(), delta.clone());
+            let (inner, _) = scripted(move |n| match n {
+                0 => tagged(&v1, 200, &[("etag", t1.clone())]),
+                _ => tagged(&delta, 226, &extra),
+            });
+            let mut client = ServiceBuilder::new().layer(DeltaClientLayer::new()).service(inner);
+            get_via(&mut client, &[]).await.unwrap();
+            let r = get_via(&mut client, &[]).await;
+            assert!(matches!(r, Err(DeltaClientError::UnexpectedDelta)), "{:?}", r.map(|r| r.0));
+        }
+    }
+
+    #[tokio::test]
+    async fn cookies_are_not_replayed_no_store_is_not_kept_and_the_caller_s_conditions_stand() {
+        let v1 = model(1);
+        let t1 = tower_delta::store::StrongTag::of(&v1).header_value();
+        let (body, tag) = (v1.clone(), t1.clone());
+        let (inner, seen) = scripted(move |n| match n {
+            0 => tagged(&body, 200, &[("etag", tag.clone()), ("set-cookie", "session=alice".into())]),
+            _ => tagged(b"", 304, &[("etag", tag.clone())]),
+        });
+        let mut client = ServiceBuilder::new().layer(DeltaClientLayer::new()).service(inner);
+        let (_, first, _) = get_via(&mut client, &[]).await.unwrap();
+        assert_eq!(first["set-cookie"], "session=alice", "the response that set it carries it");
+        let (status, rebuilt, body) = get_via(&mut client, &[]).await.unwrap();
+        assert_eq!((status, body), (200, Bytes::from(model(1))));
+        assert!(rebuilt.get("set-cookie").is_none(), "{rebuilt:?}");
+        // The caller's own If-Modified-Since: no If-None-Match of ours beside it.
+        get_via(&mut client, &[("if-modified-since", "Sat, 01 Jan 2000 00:00:00 GMT")]).await.unwrap();
+        let last = seen.lock().unwrap().last().cloned().unwrap();
+        assert!(last.get("if-none-match").is_none() && last.get("a-im").is_none(), "{last:?}");
+
+        let (body, tag) = (v1.clone(), t1.clone());
+        let (inner, seen) =
+            scripted(move |_| tagged(&body, 200, &[("etag", tag.clone()), ("cache-control", "no-store".into())]));
+        let mut client = ServiceBuilder::new().layer(DeltaClientLayer::new()).service(inner);
+        get_via(&mut client, &[]).await.unwrap();
+        get_via(&mut client, &[]).await.unwrap();
+        let second = seen.lock().unwrap()[1].clone();
+        assert!(second.get("if-none-match").is_none(), "a no-store instance was kept: {second:?}");
+    }
 }

@@ -60,8 +60,9 @@ impl ClientStats {
 }
 
 /// Makes an HTTP client delta-aware: GET requests offer up to `max_offered` held instances of
-/// the same URL (`A-IM: vcdiff, gzip` and `If-None-Match`), and responses are turned back into
-/// plain 200s. Requests that already carry `A-IM` or `If-None-Match` are left alone.
+/// the same URL (`A-IM: vcdiff, gzip, deflate` and `If-None-Match`), and responses are turned
+/// back into plain 200s. Requests that already carry `A-IM`, a condition of their own or `Range`
+/// are left alone.
 ///
 /// ```
 /// use tower_delta::client::DeltaClientLayer;
@@ -99,8 +100,20 @@ pub(crate) struct Held {
     pub(crate) hashed: bool,
 }
 
-/// How many instances' headers are kept.
-const MAX_HEADS: u64 = 4096;
+/// Bytes of instance headers kept (names, values and a per-field overhead): a server can send
+/// hundreds of kilobytes of headers with every new tag.
+const MAX_HEAD_BYTES: u64 = 8 << 20;
+
+/// The store of instance headers, weighed by their bytes.
+fn heads() -> Heads {
+    moka::future::Cache::builder()
+        .max_capacity(MAX_HEAD_BYTES)
+        .weigher(|k: &(crate::store::ResourceKey, crate::store::StrongTag), held: &std::sync::Arc<Held>| {
+            let fields: usize = held.headers.iter().map(|(n, v)| n.as_str().len() + v.len() + 32).sum();
+            u32::try_from(fields + k.0.as_str().len() + k.1.as_str().len() + 64).unwrap_or(u32::MAX)
+        })
+        .build()
+}
 
 impl Default for DeltaClientLayer {
     fn default() -> Self {
@@ -109,7 +122,7 @@ impl Default for DeltaClientLayer {
             max_body: 8 << 20,
             max_offered: 4,
             stats: ClientStats::default(),
-            heads: moka::future::Cache::new(MAX_HEADS),
+            heads: heads(),
         }
     }
 }

@@ -8,7 +8,8 @@ use crate::store::{InstanceStore, ResourceKey, StrongTag};
 use crate::vcdiff::{DecoderConfig, decode_with_config};
 use bytes::Bytes;
 use http::header::{
-    CACHE_CONTROL, CONTENT_ENCODING, CONTENT_LENGTH, CONTENT_RANGE, ETAG, HeaderName, HeaderValue, IF_NONE_MATCH,
+    CACHE_CONTROL, CONTENT_ENCODING, CONTENT_LENGTH, CONTENT_RANGE, ETAG, HeaderName, HeaderValue, IF_MATCH,
+    IF_MODIFIED_SINCE, IF_NONE_MATCH, IF_RANGE, IF_UNMODIFIED_SINCE, RANGE,
 };
 use http::{HeaderMap, Method, Request, Response, StatusCode};
 use http_body::Body;
@@ -95,7 +96,15 @@ where
             inner: Box::pin(async move {
                 let resource = ResourceKey::new(req.uri().to_string());
                 let get = req.method() == Method::GET;
-                let offer = get && !req.headers().contains_key(&A_IM) && !req.headers().contains_key(IF_NONE_MATCH);
+                // The caller's own A-IM or conditions are its business: adding If-None-Match
+                // would make the server ignore an If-Modified-Since (RFC 9110 §13.1.3), and a
+                // range or precondition asks for something a held instance does not answer.
+                let caller_asked = req.headers().contains_key(&A_IM);
+                let offer = get
+                    && !caller_asked
+                    && ![IF_NONE_MATCH, IF_MODIFIED_SINCE, IF_MATCH, IF_UNMODIFIED_SINCE, IF_RANGE, RANGE]
+                        .iter()
+                        .any(|h| req.headers().contains_key(h));
                 let mut bases: Vec<(StrongTag, Bytes)> = Vec::new();
                 if offer {
                     for tag in layer.store.recent_tags(&resource).await.into_iter().take(layer.max_offered) {
@@ -113,7 +122,7 @@ where
                     }
                 }
                 let response = inner.call(req).await.map_err(DeltaClientError::Inner)?;
-                handle(response, &layer, &resource, &bases, get).await
+                handle(response, &layer, &resource, &bases, get, caller_asked).await
             }),
         }
     }
@@ -125,6 +134,7 @@ async fn handle<B, S, E>(
     resource: &ResourceKey,
     bases: &[(StrongTag, Bytes)],
     get: bool,
+    caller_asked: bool,
 ) -> Result<Response<DeltaBody<B>>, DeltaClientError<E>>
 where
     B: Body<Data = Bytes> + Send + 'static,
@@ -147,34 +157,61 @@ where
                 .filter_map(|v| v.to_str().ok())
                 .flat_map(|v| v.split(','))
                 .map(|t| t.trim().to_ascii_lowercase())
+                // RFC 9110 §5.6.1: empty list elements do not count.
+                .filter(|t| !t.is_empty())
                 .collect::<Vec<_>>()
                 .join(",");
-            let coding = match im.as_str() {
-                "vcdiff" => None,
-                "vcdiff,gzip" => Some(false),
-                "vcdiff,deflate" => Some(true),
+            // What `A-IM: vcdiff, gzip, deflate` accepts (RFC 3229 §10.5.3): a delta, a delta
+            // compressed, or (a server holding none of the offered bases) the instance compressed.
+            let (delta, coding) = match im.as_str() {
+                "vcdiff" => (true, None),
+                "vcdiff,gzip" => (true, Some(false)),
+                "vcdiff,deflate" => (true, Some(true)),
+                "gzip" => (false, Some(false)),
+                "deflate" => (false, Some(true)),
                 _ => return Err(DeltaClientError::UnexpectedDelta),
             };
-            let named = parts
-                .headers
-                .get(&DELTA_BASE)
-                .and_then(|v| EntityTag::parse(v.as_bytes()))
-                .map(|t| t.opaque().to_vec());
-            let base = match named {
-                Some(opaque) => bases.iter().find(|(t, _)| t.as_str().as_bytes() == opaque.as_slice()),
-                None if bases.len() == 1 => bases.first(),
-                None => None,
+            // §10.4.1: a 226 carries the ETag of the instance it stands for.
+            if etag.is_none() && parts.headers.get(ETAG).is_none() {
+                return Err(DeltaClientError::UnexpectedDelta);
+            }
+            let base = if delta {
+                let named = match parts.headers.get(&DELTA_BASE) {
+                    // Present but not an entity tag: not something to guess past.
+                    Some(v) => Some(
+                        EntityTag::parse(v.as_bytes())
+                            .map(|t| t.opaque().to_vec())
+                            .ok_or(DeltaClientError::UnexpectedDelta)?,
+                    ),
+                    None => None,
+                };
+                let base = match named {
+                    Some(opaque) => bases.iter().find(|(t, _)| t.as_str().as_bytes() == opaque.as_slice()),
+                    None if bases.len() == 1 => bases.first(),
+                    None => None,
+                };
+                Some(base.ok_or(DeltaClientError::UnexpectedDelta)?)
+            } else {
+                None
             };
-            let Some((base_tag, base)) = base else { return Err(DeltaClientError::UnexpectedDelta) };
             let received = collect(body, layer.max_body).await?;
             Counters::add(&stats.bytes_received, received.len() as u64);
-            let delta = match coding {
+            let payload = match coding {
                 None => received.to_vec(),
                 Some(zlib) => decompress(&received, zlib, layer.max_body)?,
             };
-            let config = DecoderConfig::default().max_output_size(layer.max_body).max_window_size(layer.max_body);
-            let out = Bytes::from(decode_with_config(base, &delta, &config)?);
-            let base_held = layer.heads.get(&(resource.clone(), base_tag.clone())).await;
+            let out = match base {
+                Some((_, base)) => {
+                    let config =
+                        DecoderConfig::default().max_output_size(layer.max_body).max_window_size(layer.max_body);
+                    Bytes::from(decode_with_config(base, &payload, &config)?)
+                }
+                None => Bytes::from(payload),
+            };
+            let base_held = match base {
+                Some((base_tag, _)) => layer.heads.get(&(resource.clone(), base_tag.clone())).await,
+                None => None,
+            };
             let hashed = etag.as_ref().is_some_and(|tag| StrongTag::of(&out) == *tag);
             // Checked when the base's own tag was its SHA-256 (the server tags by content);
             // without that record, when the tag has SHA-256's form.
@@ -228,10 +265,16 @@ where
             parts.headers.insert(CONTENT_LENGTH, HeaderValue::from(body.len()));
             Ok(Response::from_parts(parts, DeltaBody::full(body.clone(), None)))
         }
+        // A 226 this layer did not ask for (no bases offered) and the caller did not either:
+        // its body is a delta or a compressed instance, and handing it on as a response would
+        // make the caller take it for the content (RFC 3229 §10.4.1: 226 only answers A-IM).
+        226 if !caller_asked => Err(DeltaClientError::UnexpectedDelta),
         // Only a GET's 200 is the instance: a HEAD's has no body, a PUT's or POST's describes
-        // something else; and content-coded bytes are not the instance either.
+        // something else; and content-coded bytes are not the instance either. `no-store`
+        // forbids keeping it (RFC 9111 §5.2.2.5).
         200 if get
             && etag.is_some()
+            && !crate::headers::has_token(&parts.headers, &CACHE_CONTROL, "no-store")
             && !parts.headers.contains_key(CONTENT_ENCODING)
             && body.size_hint().exact().is_some_and(|n| n <= layer.max_body) =>
         {
@@ -286,7 +329,21 @@ fn looks_like_sha256_tag(tag: &StrongTag) -> bool {
 /// connection handling.
 fn kept(headers: &HeaderMap) -> HeaderMap {
     let mut out = headers.clone();
-    for name in ["connection", "keep-alive", "transfer-encoding", "content-length", "te", "trailer", "upgrade"] {
+    // Set-Cookie belongs to the response that carried it: replayed into later rebuilt 200s it
+    // would hand one user's session to whoever asks next through a shared client. Date and
+    // Age describe that message, not the next.
+    for name in [
+        "connection",
+        "keep-alive",
+        "transfer-encoding",
+        "content-length",
+        "te",
+        "trailer",
+        "upgrade",
+        "set-cookie",
+        "date",
+        "age",
+    ] {
         out.remove(name);
     }
     out
