@@ -615,6 +615,18 @@ fn an_upstream_500_passes_through() {
     assert_eq!(r.header("via"), Some("1.1 tower-delta"));
 }
 
+/// A reverse proxy opens no tunnels: CONNECT is answered here, never sent upstream.
+#[test]
+fn connect_is_refused_and_never_reaches_the_upstream() {
+    let up = upstream();
+    let p = proxy(&url(&up), &[]);
+    let r = send(&p.addr, "CONNECT 10.0.0.5:22 HTTP/1.1\r\nHost: 10.0.0.5:22\r\nConnection: close\r\n\r\n");
+    assert_eq!(r.status, 501);
+    // The proxy's own answer (a forwarded CONNECT would bring the upstream's).
+    assert!(String::from_utf8_lossy(&r.body()).contains("not forwarded by this reverse proxy"));
+    assert_eq!(get(&p.addr, "/500", &[]).status, 500, "the proxy still forwards");
+}
+
 #[test]
 fn the_admin_port_answers_health_and_readiness() {
     let up = upstream();

@@ -34,6 +34,12 @@ where
         .authority()
         .map(|a| a.as_str().to_owned())
         .or_else(|| parts.headers.get(HOST).and_then(|v| v.to_str().ok()).map(str::to_owned));
+    // A reverse proxy has no tunnels to open: CONNECT's authority-form target would otherwise
+    // be read as the path "/" and sent on as `CONNECT upstream` with the client's `Host`,
+    // which a tunnelling ingress upstream would act on (and a 2xx could not be relayed).
+    if parts.method == http::Method::CONNECT {
+        return local(StatusCode::NOT_IMPLEMENTED, "CONNECT is not forwarded by this reverse proxy\n", None);
+    }
     let Some(uri) = upstream_uri(shared, parts.uri.path_and_query()) else {
         return local(StatusCode::BAD_REQUEST, "request target cannot be forwarded\n", None);
     };
