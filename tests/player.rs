@@ -558,11 +558,16 @@ fn the_page_vcdiff_decoder_and_sha256_agree_with_the_crate() {
 import {{ readFileSync }} from "node:fs";
 import {{ decodeVcdiff, VcdiffError }} from "{vcdiff}";
 import {{ sha256Fallback, hex }} from "{geometry}";
-const out = {{ decoded: [], failures: [], hashes: [] }};
+const out = {{ decoded: [], failures: [], hashes: [], capped: [] }};
 for (const [name, s, d, t] of JSON.parse(readFileSync("{list}", "utf8"))) {{
   const source = new Uint8Array(readFileSync(s)), delta = new Uint8Array(readFileSync(d)), target = readFileSync(t);
   const got = decodeVcdiff(source, delta);
   out.decoded.push([name, Buffer.from(got).equals(target)]);
+  // A cap below the target's size refuses it before the window is allocated.
+  if (target.length > 1000) {{
+    try {{ decodeVcdiff(source, delta, 1000); out.capped.push([name, "decoded"]); }}
+    catch (e) {{ out.capped.push([name, e instanceof VcdiffError && /larger than/.test(e.message) ? "refused" : String(e)]); }}
+  }}
   for (const cut of [1, 7, Math.floor(delta.length / 2)]) {{
     if (cut >= delta.length) continue;
     try {{ const x = decodeVcdiff(source, delta.subarray(0, delta.length - cut)); out.failures.push([name, "truncated", Buffer.from(x).equals(target) ? "same" : "different"]); }}
@@ -588,6 +593,11 @@ console.log(JSON.stringify(out));
     let result: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     for case in result["decoded"].as_array().unwrap() {
         assert_eq!(case[1], true, "decoded wrongly: {case}");
+    }
+    let capped = result["capped"].as_array().unwrap();
+    assert!(capped.iter().any(|c| c[0] == "runs-from-nothing"), "{capped:?}");
+    for case in capped {
+        assert_eq!(case[1], "refused", "an output cap was not kept: {case}");
     }
     for failure in result["failures"].as_array().unwrap() {
         // A flipped byte inside the data section can decode to other bytes of the right

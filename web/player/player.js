@@ -241,8 +241,17 @@ export class AdaptiveModel extends EventTarget {
       const headers = { "A-IM": A_IM, "If-None-Match": base.etag };
       const got = await fetchBody(target.url, { headers, cache: "no-store" }, progress, null);
       if (got.status === 226) {
-        const bytes = await undelta(got, base);
+        const bytes = await undelta(got, base, target.bytes);
         return this._checked({ ...result, ...got, bytes, why, transport: "delta", encoding: got.im }, target);
+      }
+      // The target has the held LOD's very bytes (a cut that rounds to the same mesh): the
+      // server says so with a 304, and the held bytes are the answer.
+      if (got.status === 304) {
+        const etag = got.etag || base.etag;
+        return this._checked(
+          { ...result, ...got, status: 200, etag, bytes: base.bytes, why, transport: "delta", encoding: "not modified" },
+          target,
+        );
       }
       why = (why ? why + "; " : "") + `the server answered ${got.status}, not a delta`;
       return this._checked({ ...result, ...got, why, transport: transportOf(got) }, target);
@@ -437,7 +446,9 @@ async function timingOf(url, t0) {
 }
 
 /** Rebuilds the target of a 226: undoes the IM list right to left, then checks Delta-Base. */
-async function undelta(got, base) {
+/** Rebuilds a 226's instance from `base`; `expected` (the MPD's size of the target, when
+ * known) bounds what the delta may expand to. */
+async function undelta(got, base, expected) {
   const ims = (got.im || "")
     .split(",")
     .map((s) => s.trim())
@@ -456,7 +467,9 @@ async function undelta(got, base) {
     }
   }
   try {
-    return decodeVcdiff(base.bytes, body);
+    // Twice the announced size, in case an MPD's figure is older than the file.
+    const limit = Number.isFinite(expected) && expected > 0 ? 2 * expected + 65536 : undefined;
+    return decodeVcdiff(base.bytes, body, limit);
   } catch (e) {
     throw new Error(`delta: ${e.message}`);
   }

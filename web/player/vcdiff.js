@@ -74,9 +74,11 @@ class Reader {
  * Decodes `delta` against `source` (the dictionary: the LOD the page holds).
  * @param {Uint8Array} source
  * @param {Uint8Array} delta
+ * @param {number} [maxOutput] the most bytes the target may have (default 256 MiB), checked
+ *   before each window is allocated
  * @returns {Uint8Array} the target
  */
-export function decodeVcdiff(source, delta) {
+export function decodeVcdiff(source, delta, maxOutput = 1 << 28) {
   const r = new Reader(delta, 0, delta.length, "header");
   if (r.byte() !== 0xd6 || r.byte() !== 0xc3 || r.byte() !== 0xc4) throw new VcdiffError("not a VCDIFF delta (magic)");
   const version = r.byte();
@@ -90,7 +92,7 @@ export function decodeVcdiff(source, delta) {
   const windows = [];
   let total = 0;
   while (r.pos < delta.length) {
-    const window = decodeWindow(delta, r, source, windows, total);
+    const window = decodeWindow(delta, r, source, windows, total, maxOutput);
     windows.push(window);
     total += window.length;
   }
@@ -108,7 +110,7 @@ function concat(parts, total) {
   return out;
 }
 
-function decodeWindow(delta, r, source, earlier, decodedSoFar) {
+function decodeWindow(delta, r, source, earlier, decodedSoFar, maxOutput) {
   r.what = "window header";
   const winIndicator = r.byte();
   if (winIndicator & 0xf8) throw new VcdiffError("reserved window indicator bits set");
@@ -129,7 +131,9 @@ function decodeWindow(delta, r, source, earlier, decodedSoFar) {
   const encodingEnd = r.pos + encodingLength;
   if (encodingEnd > delta.length) throw new VcdiffError("window ends early");
   const targetLength = r.integer();
-  if (targetLength > 1 << 30) throw new VcdiffError("target window larger than 1 GiB");
+  // Checked before anything is allocated: a RUN turns a few bytes into any length.
+  if (decodedSoFar + targetLength > maxOutput)
+    throw new VcdiffError(`output larger than the ${maxOutput} bytes expected`);
   if (r.byte() !== 0) throw new VcdiffError("compressed sections are not supported");
   const dataLength = r.integer();
   const instLength = r.integer();
