@@ -627,6 +627,19 @@ fn connect_is_refused_and_never_reaches_the_upstream() {
     assert_eq!(get(&p.addr, "/500", &[]).status, 500, "the proxy still forwards");
 }
 
+/// Under a base path, a target with a `..` segment would reach outside it once the upstream
+/// resolves it: it is refused, however it is spelt; other targets go on under the base.
+#[test]
+fn dot_segments_cannot_climb_out_of_the_upstream_base_path() {
+    let up = upstream();
+    let p = proxy(&format!("{}/app", url(&up)), &[]);
+    for target in ["/../admin", "/%2e%2e/admin", "/a/./b"] {
+        let r = send(&p.addr, &format!("GET {target} HTTP/1.1\r\nHost: test\r\nConnection: close\r\n\r\n"));
+        assert_eq!(r.status, 400, "{target}");
+    }
+    assert_ne!(get(&p.addr, "/fine", &[]).status, 400);
+}
+
 #[test]
 fn the_admin_port_answers_health_and_readiness() {
     let up = upstream();

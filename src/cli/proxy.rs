@@ -417,7 +417,9 @@ fn host_scope(parts: &http::request::Parts) -> ResourceKey {
         .or_else(|| parts.headers.get(HOST).and_then(|v| v.to_str().ok()))
         .unwrap_or("");
     let target = parts.uri.path_and_query().map_or("/", |pq| pq.as_str());
-    ResourceKey::new(format!("{host}{target}"))
+    // A space between them: a target has none, so `Host: a.example/x` with `/y` is not the
+    // key of `a.example` with `/x/y`.
+    ResourceKey::new(format!("{host} {target}"))
 }
 
 type ClientBody = http_body_util::combinators::UnsyncBoxBody<Bytes, BoxError>;

@@ -202,6 +202,11 @@ fn upstream_uri(shared: &Shared, target: Option<&PathAndQuery>) -> Option<Uri> {
     if !target.starts_with('/') {
         return None;
     }
+    // Under a base path, a `..` segment would reach outside it once the upstream resolves it
+    // (`/app` + `/../admin`): such targets are refused rather than forwarded.
+    if !shared.base_path.is_empty() && has_dot_segment(target) {
+        return None;
+    }
     let path = format!("{}{target}", shared.base_path);
     Uri::builder()
         .scheme(shared.scheme.clone())
@@ -209,6 +214,31 @@ fn upstream_uri(shared: &Shared, target: Option<&PathAndQuery>) -> Option<Uri> {
         .path_and_query(path)
         .build()
         .ok()
+}
+
+/// Whether the path of `target` has a `.` or `..` segment, also percent-encoded (`%2e`), or
+/// with a backslash for a separator, as some servers read it.
+fn has_dot_segment(target: &str) -> bool {
+    let path = target.split(['?', '#']).next().unwrap_or("");
+    path.split(['/', '\\']).any(|segment| {
+        let decoded = segment.to_ascii_lowercase().replace("%2e", ".");
+        decoded == "." || decoded == ".."
+    })
+}
+
+#[cfg(test)]
+mod dot_segment_tests {
+    use super::has_dot_segment;
+
+    #[test]
+    fn dot_segments_are_found_however_they_are_spelt() {
+        for escaping in ["/../admin", "/a/./b", "/a/..", "/%2e%2e/x", "/%2E./x", "/a\\..\\b", "/x/..?q"] {
+            assert!(has_dot_segment(escaping), "{escaping}");
+        }
+        for fine in ["/", "/a/b", "/a..b/c", "/.well-known/x", "/a/b?x=/../", "/v1.2/.../x"] {
+            assert!(!has_dot_segment(fine), "{fine}");
+        }
+    }
 }
 
 /// A response the proxy writes itself, never cached downstream.
