@@ -226,6 +226,19 @@ fn has_dot_segment(target: &str) -> bool {
     })
 }
 
+/// A response the proxy writes itself, never cached downstream.
+fn local(status: StatusCode, text: &'static str, error: Option<UpstreamError>) -> Response<ProxyBody> {
+    let mut response = Response::new(ProxyBody::local(text));
+    *response.status_mut() = status;
+    let headers = response.headers_mut();
+    headers.insert(CONTENT_TYPE, HeaderValue::from_static("text/plain; charset=utf-8"));
+    headers.insert(CACHE_CONTROL, HeaderValue::from_static("no-store"));
+    if let Some(error) = error {
+        response.extensions_mut().insert(error);
+    }
+    response
+}
+
 #[cfg(test)]
 mod dot_segment_tests {
     use super::has_dot_segment;
@@ -239,17 +252,4 @@ mod dot_segment_tests {
             assert!(!has_dot_segment(fine), "{fine}");
         }
     }
-}
-
-/// A response the proxy writes itself, never cached downstream.
-fn local(status: StatusCode, text: &'static str, error: Option<UpstreamError>) -> Response<ProxyBody> {
-    let mut response = Response::new(ProxyBody::local(text));
-    *response.status_mut() = status;
-    let headers = response.headers_mut();
-    headers.insert(CONTENT_TYPE, HeaderValue::from_static("text/plain; charset=utf-8"));
-    headers.insert(CACHE_CONTROL, HeaderValue::from_static("no-store"));
-    if let Some(error) = error {
-        response.extensions_mut().insert(error);
-    }
-    response
 }
