@@ -323,6 +323,17 @@ fn continuous_models_cut_any_ratio_and_delta_it_against_a_listed_lod() {
     assert!(scene.contains(r#"<Inline DEF="bunny" url='"lod/lod030"'"#), "{scene}");
 }
 
+/// `serve` storing authored models in `data`, with Suzanne as its one model (so that it does
+/// not generate its defaults).
+fn start_authoring(data: &Scratch) -> Server {
+    start(&[
+        "--data".into(),
+        data.0.display().to_string(),
+        "--model".into(),
+        format!("suzanne={}", models().join("suzanne/dlod").display()),
+    ])
+}
+
 #[cfg(unix)]
 fn post(server: &Server, path: &str, body: &[u8]) -> Wire {
     post_with(server, path, &["Content-Type: application/json"], body)
@@ -352,12 +363,7 @@ fn a_stored_model_that_failed_to_load_is_not_replaced_by_an_upload() {
     std::fs::create_dir_all(&broken).unwrap();
     std::fs::write(broken.join("lods.toml"), "title = \"Broken\"\n\n[[lod]]\nfile = \"gone.x3d\"\n").unwrap();
     std::fs::write(broken.join("notes.txt"), b"the author's").unwrap();
-    let server = start(&[
-        "--data".into(),
-        data.0.display().to_string(),
-        "--model".into(),
-        format!("suzanne={}", models().join("suzanne/dlod").display()),
-    ]);
+    let server = start_authoring(&data);
     let mesh = std::fs::read(models().join("suzanne/dlod/lod030.x3d")).unwrap();
     let upload = serde_json::json!({ "id": "broken", "name": "m.x3d", "ratios": [0.5, 1],
         "data": base64::engine::general_purpose::STANDARD.encode(mesh) });
@@ -372,12 +378,7 @@ fn a_stored_model_that_failed_to_load_is_not_replaced_by_an_upload() {
 #[test]
 fn a_third_upload_waits_unread_while_two_are_in_progress() {
     let data = Scratch::new("serve-admitted-uploads");
-    let server = start(&[
-        "--data".into(),
-        data.0.display().to_string(),
-        "--model".into(),
-        format!("suzanne={}", models().join("suzanne/dlod").display()),
-    ]);
+    let server = start_authoring(&data);
     // Two uploads that have sent their head and a little of their body.
     let held: Vec<TcpStream> = (0..2)
         .map(|_| {
@@ -454,12 +455,7 @@ fn uploads_that_would_break_urls_documents_or_bounds_are_refused() {
 fn uploaded_x3d_that_could_run_script_in_the_viewer_is_refused() {
     use base64::Engine;
     let data = Scratch::new("serve-active-x3d");
-    let server = start(&[
-        "--data".into(),
-        data.0.display().to_string(),
-        "--model".into(),
-        format!("suzanne={}", models().join("suzanne/dlod").display()),
-    ]);
+    let server = start_authoring(&data);
     let clean = std::fs::read_to_string(models().join("suzanne/dlod/lod030.x3d")).unwrap();
     let upload = |document: &str| {
         let data = base64::engine::general_purpose::STANDARD.encode(document);
@@ -495,12 +491,7 @@ fn uploaded_x3d_that_could_run_script_in_the_viewer_is_refused() {
 fn a_model_at_the_edge_of_f64_gets_a_finite_viewpoint() {
     use base64::Engine;
     let data = Scratch::new("serve-huge-coordinates");
-    let server = start(&[
-        "--data".into(),
-        data.0.display().to_string(),
-        "--model".into(),
-        format!("suzanne={}", models().join("suzanne/dlod").display()),
-    ]);
+    let server = start_authoring(&data);
     let obj = "v -1e308 -1e308 -1e308\nv 1e308 -1e308 1e308\nv 1e308 1e308 -1e308\nf 1 2 3\n";
     let data = base64::engine::general_purpose::STANDARD.encode(obj);
     let upload = serde_json::json!({ "id": "huge", "lods": [{ "name": "a.obj", "data": data }] }).to_string();

@@ -172,7 +172,7 @@ where
                 _ => return Err(DeltaClientError::UnexpectedDelta),
             };
             // §10.4.1: a 226 carries the ETag of the instance it stands for.
-            if etag.is_none() && parts.headers.get(ETAG).is_none() {
+            if !parts.headers.contains_key(ETAG) {
                 return Err(DeltaClientError::UnexpectedDelta);
             }
             let base = if delta {
