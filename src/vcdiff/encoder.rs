@@ -211,7 +211,10 @@ impl Encoder {
                 }
             };
             writer.reset();
-            encode_window(&mut writer, seg, index, chunk, tuning);
+            match &index.direct {
+                Some(direct) => super::fast::encode_window(&mut writer, seg, direct, chunk),
+                None => encode_window(&mut writer, seg, index, chunk, tuning),
+            }
             writer.finish();
             let segment = if seg.is_empty() {
                 Segment::None

@@ -30,6 +30,8 @@ pub(crate) struct Tuning {
     /// Rows of the target indexes: small enough to stay in cache, it remembers recent positions,
     /// the ones whose addresses are cheap.
     pub(crate) target_rows: usize,
+    /// Level 1: one probe per position ([`super::fast`]) instead of the row indexes.
+    pub(crate) fast: bool,
 }
 
 impl Tuning {
@@ -44,6 +46,7 @@ impl Tuning {
         // as slow, so no level uses it; the knob stays for inputs where it may pay.
         let (source_depth, long_depth, target_depth, target_long_depth, nice_len, lazy, reps, target_rows) = match level
         {
+            // Level 1 parses with `fast.rs`; these only fill the struct.
             0 | 1 => (0, 4, 4, 0, 32, 0, 2, 1 << 12),
             2 => (0, 32, 4, 0, 32, 0, 4, 1 << 14),
             3 => (0, 32, 8, 0, 32, 0, 4, 1 << 14),
@@ -64,6 +67,7 @@ impl Tuning {
             insert_inside_matches: level >= 2,
             reps,
             target_rows,
+            fast: level <= 1,
         }
     }
 }
@@ -235,7 +239,7 @@ struct Best {
 /// the default table, hence counted as one), explicit size when beyond the table's sizes,
 /// and the address.
 #[inline(always)]
-fn copy_cost(len: usize, addr_cost: usize) -> i64 {
+pub(crate) fn copy_cost(len: usize, addr_cost: usize) -> i64 {
     let size_cost = if len <= 18 { 0 } else { super::varint::len(len as u64) };
     (1 + size_cost + addr_cost) as i64
 }
@@ -245,11 +249,21 @@ fn copy_cost(len: usize, addr_cost: usize) -> i64 {
 pub(crate) struct SourceIndex {
     short: RowIndex,
     long: RowIndex,
+    /// Level 1's index (the row indexes are then empty).
+    pub(crate) direct: Option<super::fast::DirectIndex>,
 }
 
 impl SourceIndex {
     pub(crate) fn build(segment: &[u8], tuning: &Tuning) -> SourceIndex {
+        if tuning.fast {
+            return SourceIndex {
+                short: RowIndex::build(&[], 4, 4),
+                long: RowIndex::build(&[], 8, 4),
+                direct: Some(super::fast::DirectIndex::build(segment)),
+            };
+        }
         SourceIndex {
+            direct: None,
             short: RowIndex::build(
                 if tuning.source_depth == 0 { &[] } else { segment },
                 4,

@@ -25,6 +25,7 @@ mod code_table;
 mod decoder;
 mod encoder;
 mod error;
+mod fast;
 mod header;
 mod matcher;
 mod varint;

@@ -43,6 +43,49 @@ fn edge_cases_round_trip() {
     roundtrip(&random, &edited);
 }
 
+/// Inputs above 256 KiB, where level 1 runs its own parse (`fast.rs`) rather than the row
+/// indexes of the other levels: every shape of input the small-input tests cover.
+#[test]
+fn level_one_round_trips_large_inputs() {
+    let mut seed = 3;
+    let random: Vec<u8> = (0..400_000).map(|_| lcg(&mut seed) as u8).collect();
+    let mut edited = random.clone();
+    for i in (0..edited.len()).step_by(1009) {
+        edited[i] ^= 0x55;
+    }
+    // Text with short repeats, runs and a block moved from the end to the front.
+    let text: Vec<u8> =
+        (0..60_000u32).flat_map(|i| format!("{} {} -1 ", i % 977, (i * 7) % 1013).into_bytes()).collect();
+    let mut moved = text[text.len() - 50_000..].to_vec();
+    moved.extend_from_slice(&[b'z'; 3000]);
+    moved.extend_from_slice(&text[..text.len() - 50_000]);
+    // The target repeats itself from its first byte, which is also the source's last: a copy
+    // of the target's start must not grow backwards into the segment (RFC 3284 §3).
+    let twice = [&random[..], &random[..]].concat();
+    let last = [random[random.len() - 1]];
+    let cases: [(&str, &[u8], &[u8]); 8] = [
+        ("target repeats from its start", &last, &twice),
+        ("empty source", b"", &random),
+        ("identical", &random, &random),
+        ("edited", &random, &edited),
+        ("unrelated", &text, &random),
+        ("moved block and a run", &text, &moved),
+        ("tiny source", b"0 1 -1 ", &text),
+        ("runs only", b"", &[0u8; 300_000]),
+    ];
+    for (name, source, target) in cases {
+        for window in [4096, 1 << 20] {
+            let delta = Encoder::new().level(1).window_size(window).encode(source, target);
+            assert_eq!(decode(source, &delta).as_deref(), Ok(target), "{name}, windows of {window}");
+        }
+    }
+    let small = |s: &[u8], t: &[u8]| Encoder::new().level(1).encode(s, t).len();
+    assert!(small(&random, &random) < 64, "identical");
+    assert!(small(&random, &edited) < edited.len() / 50, "one byte in 1009 changed");
+    assert!(small(&text, &moved) < 200, "a moved block");
+    assert!(small(b"", &[0u8; 300_000]) < 32, "a run");
+}
+
 #[test]
 fn identical_input_gives_tiny_delta() {
     let mut seed = 7;
