@@ -95,7 +95,10 @@ impl Encoder {
         Self::default()
     }
 
-    /// Compression level, 1 (fast) to 9 (small); values outside are clamped.
+    /// Compression level, 1 (fast) to 9 (small); values outside are clamped. Level 1 probes
+    /// one candidate of each index per position (on the LOD corpus about twice level 2's
+    /// speed, for deltas about 10 % larger); from level 2 up the search deepens. Inputs
+    /// under 256 KiB get level 8's search whatever the level: it costs them microseconds.
     pub fn level(mut self, level: u8) -> Self {
         self.level = level.clamp(1, 9);
         self

@@ -58,6 +58,7 @@ impl DirectIndex {
 
     /// Indexes every position of `b` in buckets of [`WAYS`], between one and two slots per
     /// position; a bucket keeps the newest positions that hash to it.
+    #[inline(never)] // called once per segment; kept apart so profiles can tell it from the parse
     pub(crate) fn build(b: &[u8]) -> DirectIndex {
         let bits = (b.len().max(1) as u64).next_power_of_two().trailing_zeros().clamp(10, 24);
         let mut index = DirectIndex::new(b.len(), bits);
@@ -65,13 +66,16 @@ impl DirectIndex {
         // A byte per bucket counts them (a table that stays in the cache), so that an
         // insertion stores to the large table without reading it.
         let mut kept = vec![0u8; index.slots.len() / WAYS];
+        // Masks the compiler cannot see through are spelled out, so that the loop carries no
+        // bounds checks: both tables have a power-of-two length.
+        let (bucket_mask, slot_mask) = (kept.len() - 1, index.slots.len() - 1);
         for i in (0..b.len().saturating_sub(KEY_LEN - 1)).rev() {
             let (slot, check) = index.hash(read8(b, i));
-            let bucket = slot / WAYS;
-            let k = usize::from(kept[bucket]);
-            if k < WAYS {
-                kept[bucket] = k as u8 + 1;
-                index.slots[bucket * WAYS + k] = check | (i as u32 + 1);
+            let bucket = (slot / WAYS) & bucket_mask;
+            let k = kept[bucket];
+            if usize::from(k) < WAYS {
+                kept[bucket] = k + 1;
+                index.slots[(bucket * WAYS + usize::from(k)) & slot_mask] = check | (i as u32 + 1);
             }
         }
         index
@@ -119,6 +123,7 @@ impl Pick {
 }
 
 /// Writes `target` as copies from `segment` (indexed by `index`) and from itself.
+#[inline(never)] // once per window; kept apart so profiles can tell it from the index build
 pub(crate) fn encode_window<'a>(
     writer: &mut SectionWriter<'a>,
     segment: &'a [u8],
