@@ -70,7 +70,36 @@ async fn origin(content: Content, req: Request<Incoming>) -> Result<Response<Ful
         "/public-auth" => {
             response.headers_mut().insert("cache-control", "public, max-age=60".parse().unwrap());
         }
+        // Pages per user, as a shared cache keeps them apart.
+        "/cookie-varied" => {
+            response.headers_mut().insert("vary", "Accept-Encoding, Cookie".parse().unwrap());
+        }
+        "/vary-star" => {
+            response.headers_mut().insert("vary", "*".parse().unwrap());
+        }
+        // Presentation only: shareable.
+        "/hinted" => {
+            response.headers_mut().insert("vary", "Accept-Language, Sec-CH-UA-Mobile".parse().unwrap());
+        }
+        "/content-digest" => {
+            response.headers_mut().insert("content-digest", "sha-256=:AAAA:".parse().unwrap());
+        }
+        "/repr-digest" => {
+            response.headers_mut().insert("repr-digest", "sha-256=:BBBB:".parse().unwrap());
+        }
         _ => {}
+    }
+    // An origin that honours Range, as static file servers and proxied upstreams do.
+    if path == "/ranged"
+        && let (Some(range), Some(full)) = (req.headers().get("range"), body.as_ref())
+        && let Some(from) =
+            range.to_str().ok().and_then(|r| r.strip_prefix("bytes=")?.strip_suffix('-')?.parse::<usize>().ok())
+        && from < full.len()
+    {
+        *response.status_mut() = StatusCode::PARTIAL_CONTENT;
+        let range = format!("bytes {from}-{}/{}", full.len() - 1, full.len());
+        response.headers_mut().insert("content-range", range.parse().unwrap());
+        *response.body_mut() = Full::new(Bytes::from(full[from..].to_vec()));
     }
     if body.is_none() {
         *response.status_mut() = StatusCode::NOT_FOUND;
@@ -313,6 +342,17 @@ async fn other_preconditions_leave_the_answer_to_the_inner_service() {
 }
 
 #[tokio::test]
+async fn the_retain_hint_goes_only_with_instances_the_layer_keeps() {
+    let s = start(DeltaLayer::new().retain(60)).await;
+    for (path, extra, kept) in [("/m", "", true), ("/private", "", false), ("/m", "Authorization: Bearer a", false)] {
+        s.set(path, &model(1));
+        let extra: Vec<&str> = if extra.is_empty() { Vec::new() } else { vec![extra] };
+        let r = raw(&s, &get(path, &extra)).await;
+        assert_eq!(r.all("cache-control").join(",").contains("retain=60"), kept, "{path} {extra:?}");
+    }
+}
+
+#[tokio::test]
 async fn no_store_resources_never_get_deltas_or_retain() {
     let s = start(DeltaLayer::new().retain(60)).await;
     s.set("/no-store", &model(1));
@@ -445,6 +485,73 @@ async fn vcdiff_range_resumes_an_interrupted_delta() {
     // A suffix range, without If-Range.
     let tail = raw(&s, &get("/m", &["A-IM: vcdiff, range", &inm, "Range: bytes=-10"])).await;
     assert_eq!(tail.body, whole.body[n - 10..]);
+}
+
+#[tokio::test]
+async fn vcdiff_range_is_cut_from_the_delta_even_when_the_inner_service_honours_range() {
+    let s = start(DeltaLayer::new()).await;
+    s.set("/ranged", &model(1));
+    let v1 = raw(&s, &get("/ranged", &[])).await;
+    let t1 = v1.header("etag").unwrap().to_owned();
+    // The origin itself answers Range: a plain ranged GET is its 206.
+    assert_eq!(raw(&s, &get("/ranged", &["Range: bytes=100-"])).await.status, 206);
+    s.set("/ranged", &model(2));
+    let inm = format!("If-None-Match: {t1}");
+    let whole = raw(&s, &get("/ranged", &["A-IM: vcdiff", &inm])).await;
+    assert_eq!(whole.status, 226);
+    let t2 = whole.header("etag").unwrap().to_owned();
+    let rest =
+        raw(&s, &get("/ranged", &["A-IM: vcdiff, range", &inm, "Range: bytes=100-", &format!("If-Range: {t2}")])).await;
+    assert_eq!(rest.status, 226);
+    assert_eq!(rest.header("im"), Some("vcdiff, range"));
+    assert_eq!(rest.body, whole.body[100..]);
+}
+
+#[tokio::test]
+async fn if_range_without_range_is_ignored() {
+    let s = start(DeltaLayer::new()).await;
+    s.set("/m", &model(1));
+    let t1 = raw(&s, &get("/m", &[])).await.header("etag").unwrap().to_owned();
+    s.set("/m", &model(2));
+    let r = raw(&s, &get("/m", &["A-IM: vcdiff", &format!("If-None-Match: {t1}"), &format!("If-Range: {t1}")])).await;
+    assert_eq!(r.status, 226);
+    assert_eq!(xdelta3_apply(&model(1), &r.body), model(2));
+}
+
+#[tokio::test]
+async fn content_digests_decline_the_delta_and_instance_digests_travel_with_it() {
+    let s = start(DeltaLayer::new()).await;
+    for (path, deltas) in [("/content-digest", false), ("/repr-digest", true)] {
+        s.set(path, &model(1));
+        let t1 = raw(&s, &get(path, &[])).await.header("etag").unwrap().to_owned();
+        s.set(path, &model(2));
+        let r = raw(&s, &get(path, &["A-IM: vcdiff", &format!("If-None-Match: {t1}")])).await;
+        assert_eq!(r.status == 226, deltas, "{path}: {}", r.status);
+        if deltas {
+            // What a client merging the 226's headers into the base's ends up with.
+            assert_eq!(r.header("repr-digest"), Some("sha-256=:BBBB:"));
+        } else {
+            assert_eq!(r.body, model(2));
+            assert_eq!(r.header("content-digest"), Some("sha-256=:AAAA:"));
+        }
+    }
+}
+
+#[tokio::test]
+async fn an_if_none_match_cut_at_the_caps_gets_no_delta() {
+    let limits = tower_delta::negotiate::ListLimits::default().elements(4);
+    let s = start(DeltaLayer::new().list_limits(limits)).await;
+    s.set("/m", &model(1));
+    let t1 = raw(&s, &get("/m", &[])).await.header("etag").unwrap().to_owned();
+    s.set("/m", &model(2));
+    let t2 = raw(&s, &get("/m", &[])).await.header("etag").unwrap().to_owned();
+    // The held base first, the current tag sixth: beyond the four elements read.
+    let inm = format!("If-None-Match: {t1}, \"a\", \"b\", \"c\", \"d\", {t2}");
+    let r = raw(&s, &get("/m", &["A-IM: vcdiff", &inm])).await;
+    assert_ne!(r.status, 226, "the client may hold the current instance");
+    // Within the caps, the same base gives a delta.
+    let r = raw(&s, &get("/m", &["A-IM: vcdiff", &format!("If-None-Match: {t1}")])).await;
+    assert_eq!(r.status, 226);
 }
 
 #[tokio::test]
@@ -643,6 +750,10 @@ async fn only_what_a_shared_cache_may_store_becomes_a_base() {
         (DeltaLayer::new(), "/public-auth", "Authorization: Bearer alice", true),
         (DeltaLayer::new(), "/m", "", true),
         (DeltaLayer::new().private_bases(true), "/private", "", true),
+        (DeltaLayer::new(), "/cookie-varied", "Cookie: user=alice", false),
+        (DeltaLayer::new(), "/vary-star", "", false),
+        (DeltaLayer::new(), "/hinted", "Accept-Language: fr", true),
+        (DeltaLayer::new().private_bases(true), "/cookie-varied", "Cookie: user=alice", true),
     ] {
         let s = start(layer).await;
         let extra: Vec<&str> = if auth.is_empty() { Vec::new() } else { vec![auth] };

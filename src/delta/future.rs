@@ -24,8 +24,6 @@ use std::task::{Context, Poll};
 static A_IM: HeaderName = HeaderName::from_static("a-im");
 static IM: HeaderName = HeaderName::from_static("im");
 static DELTA_BASE: HeaderName = HeaderName::from_static("delta-base");
-/// RFC 3229 §10.4.1.
-const IM_USED: u16 = 226;
 
 type Boxed<B, E> = Pin<Box<dyn Future<Output = Result<Response<DeltaBody<B>>, E>> + Send>>;
 
@@ -77,23 +75,32 @@ pub(crate) struct RequestContext {
     if_range: Option<HeaderValue>,
     /// The request carried `Authorization` (RFC 9111 §3.5).
     authorized: bool,
+    /// `range` follows `vcdiff` in A-IM (RFC 3229 §4.1/§5.7): Range and If-Range are about
+    /// the delta, so the inner service must not see them.
+    pub(crate) range_im: bool,
 }
 
 impl RequestContext {
     pub(crate) fn capture<S, C, P>(parts: &http::request::Parts, layer: &DeltaLayer<S, C, P>) -> Self {
         Counters::add(&layer.stats.0.requests, 1);
         let raw = |name: &HeaderName| -> Vec<HeaderValue> { parts.headers.get_all(name).iter().cloned().collect() };
+        let a_im = raw(&A_IM);
+        let range_im = parts.headers.contains_key(RANGE) && {
+            let parsed = AcceptIm::parse(a_im.iter().map(HeaderValue::as_bytes), layer.config.limits);
+            range_follows_vcdiff(&parsed)
+        };
         RequestContext {
             head: parts.method == Method::HEAD,
             get: parts.method == Method::GET || parts.method == Method::HEAD,
             delta_capable_version: parts.version >= http::Version::HTTP_11,
             resource: (layer.config.scope)(parts),
-            a_im: raw(&A_IM),
+            a_im,
             if_none_match: raw(&IF_NONE_MATCH),
             strict_conditions: parts.headers.contains_key(IF_MATCH) || parts.headers.contains_key(IF_UNMODIFIED_SINCE),
             range: parts.headers.get(RANGE).cloned(),
             if_range: parts.headers.get(IF_RANGE).cloned(),
             authorized: parts.headers.contains_key(http::header::AUTHORIZATION),
+            range_im,
         }
     }
 }
@@ -165,21 +172,29 @@ where
     if let Some(value) = tag.to_field() {
         parts.headers.insert(ETAG, value);
     }
-    add_vary(&mut parts.headers, &["A-IM", "If-None-Match"]);
     // `no-store` must stay unstorable: a 226 would say `no-store, im`, which IM-aware caches
     // read as storable (RFC 3229 §10.8.2), so such resources never get deltas or retain hints.
     let no_store = has_token(&parts.headers, &CACHE_CONTROL, "no-store");
+    // The store serves every client of the resource key, as a shared cache does: it keeps only
+    // what one may (RFC 9111 §3), unless told the scope keeps users apart. A shared cache
+    // would also keep variants apart by the fields Vary names (§4.1), which the store does
+    // not: it keeps only instances that vary by how they are encoded or presented, not by who
+    // asked (`Vary: Cookie`), or one user's page would become a base another could confirm by
+    // offering a guessed tag.
+    let cc = |directive: &str| has_token(&parts.headers, &CACHE_CONTROL, directive);
+    let shareable = !no_store
+        && !cc("private")
+        && (!ctx.authorized || cc("public") || cc("s-maxage") || cc("must-revalidate"))
+        && varies_only_by_presentation(&parts.headers);
+    let keep = shareable || layer.config.private_bases;
+    // The hint promises an instance the layer keeps: none for what it does not store.
     if let Some(secs) = layer.config.retain
+        && keep
         && !no_store
     {
         append_cache_directive(&mut parts.headers, &format!("retain={secs}"));
     }
-    // The store serves every client of the resource key, as a shared cache does: it keeps only
-    // what one may (RFC 9111 §3), unless told the scope keeps users apart.
-    let cc = |directive: &str| has_token(&parts.headers, &CACHE_CONTROL, directive);
-    let shareable =
-        !no_store && !cc("private") && (!ctx.authorized || cc("public") || cc("s-maxage") || cc("must-revalidate"));
-    let keep = shareable || layer.config.private_bases;
+    add_vary(&mut parts.headers, &["A-IM", "If-None-Match"]);
     if keep && !already_held {
         layer.store.insert(&ctx.resource, &tag, body.clone()).await;
     }
@@ -191,8 +206,9 @@ where
 
     // RFC 3229 §4.1/§5.7: `vcdiff, range` asks for a range of the delta (resuming one). Range
     // without that IM after vcdiff is about the instance, and the inner service's business.
-    let range_im = a_im.position("range").zip(a_im.position("vcdiff")).is_some_and(|(r, v)| r > v);
-    let has_range = ctx.range.is_some() || ctx.if_range.is_some();
+    let range_im = range_follows_vcdiff(&a_im);
+    // RFC 9110 §13.1.5: If-Range without Range is ignored.
+    let has_range = ctx.range.is_some();
     let deferred = ctx.strict_conditions || (has_range && !range_im);
     // RFC 9110 §13.2.2: If-None-Match is evaluated before Range and If-Range, so a match is a
     // 304 with them too; only If-Match and If-Unmodified-Since come first.
@@ -207,7 +223,11 @@ where
         && !no_store
         && ctx.delta_capable_version
         && a_im.accepts("vcdiff")
-        && !inm.is_empty();
+        && !inm.is_empty()
+        // A list cut at the parsing caps may hide the current tag further on, which would
+        // make this a 304 (RFC 3229 §10.5.2 item 3): no delta then.
+        && !inm.truncated()
+        && !digests_content(&parts.headers);
     // §5.7: If-Range naming the current instance means the client's partial delta is of it;
     // any other If-Range (an older tag, a date) asks for the whole delta.
     // And only with one strong tag offered: the range continues the delta against the base
@@ -242,7 +262,7 @@ where
         && !no_store
         && ctx.delta_capable_version
         && a_im.accepts("vcdiff")
-        && any_base_held(&ctx, &layer, &inm).await;
+        && any_base_held(&ctx, &layer, &inm, &tag, im_field(coding)).await;
     if identity_refused && !head_could_delta {
         tracing::debug!(resource = ctx.resource.as_str(), "delta: 406, identity refused and no delta possible");
         Counters::add(&stats.not_acceptable, 1);
@@ -285,11 +305,7 @@ where
     C: DeltaCache,
 {
     let stats = &layer.stats.0;
-    let im = match coding {
-        None => "vcdiff",
-        Some(Coding::Gzip) => "vcdiff, gzip",
-        Some(Coding::Deflate) => "vcdiff, deflate",
-    };
+    let im = im_field(coding);
     // The first offered strong tag that is a base: one whose delta is cached (which answers
     // without the base itself, so a popular transition costs one lookup) or whose instance the
     // store holds.
@@ -411,10 +427,6 @@ where
     };
     Counters::add(&stats.bytes_saved, body.len().saturating_sub(delta.len()) as u64);
     set_length(&mut headers, delta.len());
-    // Digests of the content describe the full body, not the delta.
-    for name in ["content-digest", "content-md5", "digest"] {
-        headers.remove(name);
-    }
     headers.insert(IM.clone(), HeaderValue::from_static(im));
     if let Some(value) = base_tag.to_field() {
         headers.insert(DELTA_BASE.clone(), value);
@@ -422,22 +434,84 @@ where
     headers.remove(ACCEPT_RANGES);
     headers.insert(CACHE_CONTROL, cache_control);
     let mut r = Response::new(DeltaBody::full(delta, None));
-    *r.status_mut() = StatusCode::from_u16(IM_USED).unwrap_or(StatusCode::OK);
+    *r.status_mut() = StatusCode::IM_USED;
     *r.version_mut() = parts.version;
     *r.headers_mut() = headers;
     *r.extensions_mut() = std::mem::take(&mut parts.extensions);
     Some(r)
 }
 
-/// Whether an offered strong tag names a base this layer could answer a delta against.
-async fn any_base_held<S, C, P>(ctx: &RequestContext, layer: &DeltaLayer<S, C, P>, inm: &IfNoneMatch<'_>) -> bool
+/// Request fields a response may vary by and still serve every client of its resource: they
+/// choose an encoding or a presentation, not a user.
+const PRESENTATION_FIELDS: [&str; 10] = [
+    "accept",
+    "accept-encoding",
+    "accept-language",
+    "a-im",
+    "if-none-match",
+    "available-dictionary",
+    "dictionary-id",
+    "avail-dictionary",
+    "origin",
+    "user-agent",
+];
+
+/// Whether every field Vary names is one of [`PRESENTATION_FIELDS`] or a client hint
+/// (`Sec-CH-…`); `Vary: *` and anything else (Cookie, a custom user header) is not.
+fn varies_only_by_presentation(headers: &HeaderMap) -> bool {
+    headers.get_all(VARY).iter().all(|value| {
+        value.to_str().is_ok_and(|v| {
+            v.split(',').map(str::trim).filter(|f| !f.is_empty()).all(|field| {
+                PRESENTATION_FIELDS.iter().any(|known| field.eq_ignore_ascii_case(known))
+                    || field.get(..7).is_some_and(|p| p.eq_ignore_ascii_case("sec-ch-"))
+            })
+        })
+    })
+}
+
+/// Whether the response carries a digest of its content (RFC 9530 Content-Digest, or
+/// Content-MD5). A 226's content is the delta; a client merging the 226's headers into the
+/// base's (RFC 3229 §10.5.2) would keep the base's digest, which no longer matches, so such
+/// responses get no delta. Digests of the instance (Repr-Digest, RFC 3230 Digest) stay valid
+/// on a 226 and are sent with it.
+fn digests_content(headers: &HeaderMap) -> bool {
+    headers.contains_key("content-digest") || headers.contains_key("content-md5")
+}
+
+/// Whether `range` comes after `vcdiff` in A-IM: a range of the delta is asked for.
+fn range_follows_vcdiff(a_im: &AcceptIm<'_>) -> bool {
+    a_im.position("range").zip(a_im.position("vcdiff")).is_some_and(|(r, v)| r > v)
+}
+
+/// The IM a delta with `coding` is sent under, and cached by.
+fn im_field(coding: Option<Coding>) -> &'static str {
+    match coding {
+        None => "vcdiff",
+        Some(Coding::Gzip) => "vcdiff, gzip",
+        Some(Coding::Deflate) => "vcdiff, deflate",
+    }
+}
+
+/// Whether an offered strong tag names a base this layer could answer a delta against: one
+/// the store holds, or one whose delta to `tag` is cached (as the GET would find it).
+async fn any_base_held<S, C, P>(
+    ctx: &RequestContext,
+    layer: &DeltaLayer<S, C, P>,
+    inm: &IfNoneMatch<'_>,
+    tag: &StrongTag,
+    im: &'static str,
+) -> bool
 where
     S: InstanceStore,
     C: DeltaCache,
 {
     for candidate in inm.strong_tags() {
-        if let Some(base_tag) = StrongTag::from_entity_tag(candidate)
-            && layer.store.get(&ctx.resource, &base_tag).await.is_some()
+        let Some(base_tag) = StrongTag::from_entity_tag(candidate) else {
+            continue;
+        };
+        let key = DeltaKey::new(ctx.resource.clone(), base_tag.clone(), tag.clone(), im);
+        if matches!(layer.cache.get(&key).await, Some(Some(_)))
+            || layer.store.get(&ctx.resource, &base_tag).await.is_some()
         {
             return true;
         }

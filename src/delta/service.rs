@@ -82,6 +82,12 @@ where
         if parts.headers.contains_key(http::header::IF_NONE_MATCH) {
             parts.headers.remove(http::header::IF_MODIFIED_SINCE);
         }
+        // A range of the delta (`A-IM: vcdiff, range`) is this layer's to cut; passed on, it
+        // would make an inner service that honours Range answer 206 with part of the instance.
+        if ctx.range_im {
+            parts.headers.remove(http::header::RANGE);
+            parts.headers.remove(http::header::IF_RANGE);
+        }
         let inner = self.inner.call(Request::from_parts(parts, body));
         let layer = self.layer.clone();
         ResponseFuture::new(async move {
