@@ -165,6 +165,11 @@ impl<S: AsRef<[u8]>> Decoder<S> {
             let used = self.run(input)?;
             self.pending.extend_from_slice(&input[used..]);
         }
+        // A large window is done: its buffer goes back rather than staying for the decoder's
+        // lifetime.
+        if self.pending.capacity() > 4 * PENDING_PIECE && self.pending.len() <= PENDING_PIECE {
+            self.pending.shrink_to(PENDING_PIECE);
+        }
         Ok(&self.output[start..])
     }
 

@@ -53,6 +53,12 @@ pub const DEFAULT_LEVEL: u8 = 2;
 /// Levels run from 1 (fastest) to 9 (smallest deltas); the default is [`DEFAULT_LEVEL`]. Output is
 /// deterministic: the same inputs and settings give the same bytes.
 ///
+/// Memory per call is bounded by the segment and window sizes (16 MiB and 8 MiB by default):
+/// the source index takes 4–8 bytes per byte of the segment (8–16 at levels 7–9), and the
+/// target's index at most 10 MiB (4–8 bytes per window byte at levels 7–9). A server that
+/// encodes large bodies concurrently bounds it with [`Encoder::max_segment_size`] and
+/// [`Encoder::window_size`].
+///
 /// ```
 /// use tower_delta::vcdiff::{decode, Encoder};
 ///
@@ -190,8 +196,6 @@ impl Encoder {
             Format::OpenVcdiff { interleaved, checksum } => (interleaved, checksum.then_some(ChecksumForm::Varint)),
         };
         let mut writer = SectionWriter::new(map, table.near_size, table.same_size, interleaved);
-        let whole_source = source.len() <= self.max_segment;
-        let shared_index = whole_source.then(|| SourceIndex::build(source, &tuning));
         // An empty target still gets one (empty, self-contained) window: xdelta3 refuses a
         // file that is a header alone ("nothing to output") and writes this form itself.
         // Otherwise windows are never empty (spec-checklists §1.2 item 21).
@@ -201,16 +205,23 @@ impl Encoder {
             parts.write(out);
             return;
         }
+        let whole_source = source.len() <= self.max_segment;
+        let shared_index = whole_source.then(|| SourceIndex::build(source, &tuning));
+        // For a larger source, the segment of the window before (its position and index): the
+        // segments start on a grid, so that neighbouring windows share one, and its index is
+        // built once rather than for every window.
+        let mut previous: Option<(usize, SourceIndex)> = None;
         for (i, chunk) in target.chunks(self.window_size).enumerate() {
             let start = i * self.window_size;
             let (seg_pos, seg) =
                 if whole_source { (0, source) } else { self.segment_for(source, target.len(), start, chunk.len()) };
-            let own_index;
             let index = match &shared_index {
                 Some(index) => index,
                 None => {
-                    own_index = SourceIndex::build(seg, &tuning);
-                    &own_index
+                    if previous.as_ref().is_some_and(|(pos, _)| *pos != seg_pos) {
+                        previous = None;
+                    }
+                    &previous.get_or_insert_with(|| (seg_pos, SourceIndex::build(seg, &tuning))).1
                 }
             };
             writer.reset();
@@ -241,11 +252,20 @@ impl Encoder {
     }
 
     /// For a source larger than the segment limit: the segment around the source position
-    /// proportional to the window's position in the target.
-    fn segment_for<'s>(&self, source: &'s [u8], target_len: usize, start: usize, len: usize) -> (usize, &'s [u8]) {
+    /// proportional to the window's position in the target, starting on a grid of a quarter
+    /// of the segment size (so that it still covers the window's part of the source, and
+    /// neighbouring windows share it).
+    pub(crate) fn segment_for<'s>(
+        &self,
+        source: &'s [u8],
+        target_len: usize,
+        start: usize,
+        len: usize,
+    ) -> (usize, &'s [u8]) {
         let centre = (start as u128 + len as u128 / 2) * source.len() as u128 / target_len.max(1) as u128;
         let half = self.max_segment / 2;
-        let begin = (centre as usize).saturating_sub(half).min(source.len() - self.max_segment);
+        let step = (self.max_segment / 4).max(1);
+        let begin = ((centre as usize).saturating_sub(half) / step * step).min(source.len() - self.max_segment);
         (begin, &source[begin..begin + self.max_segment])
     }
 }

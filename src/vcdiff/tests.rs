@@ -86,6 +86,43 @@ fn level_one_round_trips_large_inputs() {
     assert!(small(b"", &[0u8; 300_000]) < 32, "a run");
 }
 
+/// A source beyond the segment limit: each window gets a segment around its part of the
+/// source, on a grid, so that neighbouring windows share one (and its index, built once).
+#[test]
+fn windows_of_a_large_source_share_segments_on_a_grid() {
+    use super::window::{ChecksumForm, Segment, WindowHeader};
+    let mut seed = 5;
+    let source: Vec<u8> = (0..300_000).map(|_| lcg(&mut seed) as u8).collect();
+    let mut target = source.clone();
+    for i in (0..target.len()).step_by(4099) {
+        target[i] ^= 0x33;
+    }
+    for level in [1, 2] {
+        let encoder = Encoder::new().level(level).max_segment_size(64 * 1024).window_size(4096);
+        let delta = encoder.encode(&source, &target);
+        assert_eq!(decode(&source, &delta).as_deref(), Ok(&target[..]), "level {level}");
+        assert!(delta.len() < target.len() / 20, "level {level}: {} bytes", delta.len());
+        let mut positions = Vec::new();
+        let mut at = 5;
+        while at < delta.len() {
+            let header::Status::Complete(window, len) =
+                WindowHeader::parse(&delta[at..], ChecksumForm::FourBytes, u64::MAX).unwrap()
+            else {
+                panic!("partial window");
+            };
+            let Segment::Source { pos, len: seg_len } = window.segment else { panic!("no segment") };
+            assert_eq!(seg_len, 64 * 1024);
+            // On the grid, or the source's last segment.
+            assert!(pos % (16 * 1024) == 0 || pos == 300_000 - seg_len, "{pos}");
+            positions.push(pos);
+            at += len;
+        }
+        positions.dedup();
+        // 74 windows; the segment moves in quarter-segment steps across the source.
+        assert!(positions.len() <= 300_000 / (16 * 1024) + 1, "{positions:?}");
+    }
+}
+
 #[test]
 fn identical_input_gives_tiny_delta() {
     let mut seed = 7;
