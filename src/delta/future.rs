@@ -355,16 +355,31 @@ where
             // permit is taken here, before the work is detached, so that what waits for one is
             // a request (dropped with its connection), never a queue of detached tasks holding
             // bodies that a client can grow by connecting and leaving.
-            let permit = layer.config.encoders.clone().acquire_owned().await.ok();
+            // A request for a delta another request is computing waits for that one without
+            // a permit: a burst for one popular transition must not hold every permit while
+            // other transitions wait. (Two first requests may both take one; that is all.)
+            let computing = layer.config.computing.clone();
+            let in_progress = computing.lock().is_ok_and(|set| set.contains(&key));
+            // A client refusing the instance may need its own computation (of a declined
+            // delta), so it always takes one.
+            let encoders = layer.config.encoders.clone();
+            let permit =
+                if in_progress && !identity_refused { None } else { encoders.clone().acquire_owned().await.ok() };
             let fill = async move {
+                let held = permit.is_some();
                 let _permit = permit;
                 let target_len = target.len();
                 // A delta no smaller than the instance is remembered as a decline; the client
                 // that refuses the instance gets it all the same, uncached (nobody else would).
                 let larger = std::sync::Mutex::new(None);
+                let marked = key.clone();
                 let kept = cache
                     .get_or_compute(key, async {
                         flag.store(true, std::sync::atomic::Ordering::Relaxed);
+                        let _computing = Computing::mark(computing, marked);
+                        // The computation waited for has gone (evicted as it ended): this one
+                        // computes, and takes its permit after all.
+                        let _late = if held { None } else { encoders.acquire_owned().await.ok() };
                         let delta = compute_delta(base.clone(), target.clone(), level, coding).await?;
                         if delta.len() < target_len {
                             return Some(delta);
@@ -517,6 +532,30 @@ where
         }
     }
     false
+}
+
+/// Marks a delta as being computed for as long as it lives (unmarked when the computation
+/// ends, however it ends).
+struct Computing {
+    set: std::sync::Arc<std::sync::Mutex<std::collections::HashSet<DeltaKey>>>,
+    key: DeltaKey,
+}
+
+impl Computing {
+    fn mark(set: std::sync::Arc<std::sync::Mutex<std::collections::HashSet<DeltaKey>>>, key: DeltaKey) -> Computing {
+        if let Ok(mut s) = set.lock() {
+            s.insert(key.clone());
+        }
+        Computing { set, key }
+    }
+}
+
+impl Drop for Computing {
+    fn drop(&mut self) {
+        if let Ok(mut s) = self.set.lock() {
+            s.remove(&self.key);
+        }
+    }
 }
 
 /// How an offered base is usable.

@@ -22,6 +22,8 @@ pub(crate) struct Config {
     pub(crate) scope: Scope,
     /// Permits for concurrent delta computations.
     pub(crate) encoders: Arc<tokio::sync::Semaphore>,
+    /// Deltas being computed now: a request for one of them waits for it without a permit.
+    pub(crate) computing: Arc<std::sync::Mutex<std::collections::HashSet<crate::store::DeltaKey>>>,
 }
 
 impl std::fmt::Debug for Config {
@@ -93,6 +95,7 @@ impl Default for DeltaLayer {
                 encoders: Arc::new(tokio::sync::Semaphore::new(
                     std::thread::available_parallelism().map_or(2, std::num::NonZeroUsize::get),
                 )),
+                computing: Arc::default(),
             }),
             store: MemoryStore::new(),
             cache: MemoryDeltaCache::new(64 << 20),
