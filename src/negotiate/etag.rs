@@ -95,7 +95,8 @@ pub struct IfNoneMatch<'a> {
 
 impl<'a> IfNoneMatch<'a> {
     /// Parses every field line of the header, in order. Invalid elements are ignored; `*` is
-    /// honoured only as the whole field (it cannot be mixed with tags, §13.1.2).
+    /// honoured only as the whole field, and a field mixing it with tags (invalid, §13.1.2)
+    /// counts as absent.
     pub fn parse(values: impl IntoIterator<Item = &'a [u8]>, limits: ListLimits) -> IfNoneMatch<'a> {
         let mut out = IfNoneMatch::default();
         let mut stars = 0;
@@ -108,7 +109,12 @@ impl<'a> IfNoneMatch<'a> {
                 out.tags.push(tag);
             }
         });
-        out.any = stars == 1 && elements == 1;
+        // Counted only up to the cut: `*, "x"` cut after the `*` must not read as `*`.
+        out.any = stars == 1 && elements == 1 && !out.truncated;
+        // `*` among tags is no valid field: as if absent (the normal full response).
+        if stars > 0 && elements > 1 {
+            out.tags.clear();
+        }
         out
     }
 
@@ -154,6 +160,21 @@ mod tests {
     }
 
     #[test]
+    fn a_star_counts_only_as_the_whole_field() {
+        assert!(inm(&["*"]).is_any());
+        // Mixed with tags the field is invalid: nothing matches, nothing is a base.
+        let mixed = inm(&["*, \"v1\""]);
+        assert!(mixed.is_empty() && !mixed.matches(&EntityTag::strong(b"v1")));
+        assert!(inm(&["\"v1\"", "*"]).is_empty());
+        // Cut after the `*`, the field was not `*` alone.
+        let long = format!("*, \"{}\"", "x".repeat(9000));
+        let cut = IfNoneMatch::parse([long.as_bytes()], ListLimits::default());
+        assert!(cut.truncated() && !cut.is_any());
+        let one = IfNoneMatch::parse([&b"*, \"a\""[..]], ListLimits::default().elements(1));
+        assert!(!one.is_any());
+    }
+
+    #[test]
     fn comma_inside_quotes_is_part_of_the_tag() {
         let i = inm(&["\"a,b\", \"c\""]);
         assert_eq!(i.tags().iter().map(|t| t.opaque()).collect::<Vec<_>>(), [&b"a,b"[..], &b"c"[..]]);
@@ -185,7 +206,7 @@ mod tests {
         assert!(inm(&[" * "]).is_any());
         let mixed = inm(&["*, \"a\""]);
         assert!(!mixed.is_any());
-        assert_eq!(mixed.tags().len(), 1);
+        assert_eq!(mixed.tags().len(), 0);
         assert!(!inm(&["*", "*"]).is_any());
     }
 

@@ -54,7 +54,11 @@ impl<'a> AcceptIm<'a> {
     pub fn parse(values: impl IntoIterator<Item = &'a [u8]>, limits: ListLimits) -> AcceptIm<'a> {
         let mut out = AcceptIm::default();
         out.truncated = for_each_element(values, limits, Quoting::Escapes, |e| {
-            if let Some(item) = parse_element(e) {
+            // A token listed twice counts as first listed, so that every accessor agrees
+            // (`gzip;q=0, vcdiff, gzip` refuses gzip).
+            if let Some(item) = parse_element(e)
+                && !out.items.iter().any(|m| m.name.eq_ignore_ascii_case(item.name))
+            {
                 out.items.push(item);
             }
         });
@@ -116,6 +120,7 @@ pub(super) fn parse_element(e: &[u8]) -> Option<InstanceManipulation<'_>> {
     let name = std::str::from_utf8(&e[..name_len]).ok()?;
     let mut rest = trim_ows(&e[name_len..]);
     let mut q = 1000;
+    let mut seen_q = false;
     while let [b';', after @ ..] = rest {
         let after = trim_ows(after);
         let key_len = after.iter().take_while(|&&c| is_tchar(c)).count();
@@ -123,16 +128,24 @@ pub(super) fn parse_element(e: &[u8]) -> Option<InstanceManipulation<'_>> {
             return None;
         }
         let key = &after[..key_len];
+        if key.eq_ignore_ascii_case(b"q") {
+            // RFC 9110 §12.4.2: `weight = OWS ";" OWS "q=" qvalue`: no space around `=`, no
+            // quotes, and one weight per element (a second one makes the element invalid).
+            let [b'=', v @ ..] = &after[key_len..] else { return None };
+            let n = v.iter().take_while(|&&c| is_tchar(c)).count();
+            if seen_q {
+                return None;
+            }
+            seen_q = true;
+            q = parse_qvalue(&v[..n])?;
+            rest = trim_ows(&v[n..]);
+            continue;
+        }
         let mut tail = trim_ows(&after[key_len..]);
-        let mut value: &[u8] = &[];
         if let [b'=', v @ ..] = tail {
             let v = trim_ows(v);
-            let (val, consumed) = parse_value(v)?;
-            value = val;
+            let (_, consumed) = parse_value(v)?;
             tail = trim_ows(&v[consumed..]);
-        }
-        if key.eq_ignore_ascii_case(b"q") {
-            q = parse_qvalue(value)?;
         }
         rest = tail;
     }
@@ -194,6 +207,25 @@ mod tests {
         let a = aim(&["a;q=0.5, b;q=1.000, c;q=0, d;Q=0.001, e"]);
         let q: Vec<_> = a.items().iter().map(|m| (m.name(), m.quality())).collect();
         assert_eq!(q, [("a", 500), ("b", 1000), ("c", 0), ("d", 1), ("e", 1000)]);
+    }
+
+    #[test]
+    fn a_weight_is_q_equals_a_bare_value_once() {
+        // Spaces around `=`, a quoted value or a second weight make the element invalid.
+        let a = aim(&["a; q = 0, b;q=\"0\", c;q=0;q=1, d ; q=0.5, e;x = \"y\";q=0"]);
+        let q: Vec<_> = a.items().iter().map(|m| (m.name(), m.quality())).collect();
+        assert_eq!(q, [("d", 500), ("e", 0)]);
+        // So `identity; q = 0` refuses nothing.
+        assert!(aim(&["vcdiff, identity; q = 0"]).identity_acceptable());
+    }
+
+    #[test]
+    fn a_token_listed_twice_counts_as_first_listed() {
+        let a = aim(&["gzip;q=0, vcdiff, GZIP"]);
+        assert!(!a.accepts("gzip"));
+        assert_eq!(a.acceptable().map(|m| m.name()).collect::<Vec<_>>(), ["vcdiff"]);
+        let r = aim(&["vcdiff;q=0, vcdiff, range"]);
+        assert!(!r.accepts("vcdiff") && r.position("vcdiff").is_none());
     }
 
     #[test]
