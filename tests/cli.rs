@@ -141,6 +141,27 @@ fn help_documents_every_flag() {
 }
 
 #[test]
+fn serve_refuses_percentages_for_ratios_and_ids_that_are_not_a_path_segment() {
+    for args in [
+        vec!["--ratios", "30,40,100"],
+        vec!["--ratios", "0.3,0"],
+        vec!["--model", "..=/tmp"],
+        vec!["--model", ".hidden=/tmp"],
+        vec!["--model", "a/b=/tmp"],
+    ] {
+        // Refused while the arguments are parsed, before any model is loaded or port bound.
+        let run = bin().arg("serve").args(&args).arg("--listen").arg("127.0.0.1:0").output().unwrap();
+        assert!(!run.status.success(), "{args:?}");
+        let stderr = String::from_utf8(run.stderr).unwrap();
+        assert!(stderr.contains("ratio of faces in [0.001, 1]") || stderr.contains("model id"), "{args:?}: {stderr}");
+    }
+    let many: Vec<String> = (1..=33).map(|i| format!("{:.3}", f64::from(i) / 33.0)).collect();
+    let run = bin().args(["serve", "--listen", "127.0.0.1:0", "--ratios", &many.join(",")]).output().unwrap();
+    assert!(!run.status.success());
+    assert!(String::from_utf8(run.stderr).unwrap().contains("at most 32"));
+}
+
+#[test]
 fn bench_of_a_path_that_does_not_exist_fails_in_one_line() {
     for sub in ["lod", "dictionaries"] {
         let run = bin().args(["bench", sub, "/nonexistent/model"]).output().unwrap();

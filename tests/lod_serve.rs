@@ -316,8 +316,17 @@ fn continuous_models_cut_any_ratio_and_delta_it_against_a_listed_lod() {
     assert_eq!(delta.header("etag"), Some(tag.as_str()));
     // The lower LOD's points are a prefix of the higher one's, so the delta is mostly new data.
     assert!(delta.body.len() < cut.body.len() / 2);
-    assert_eq!(get(&server, "/models/bunny/lod?faces=abc", &[]).status, 400);
+    for bad in ["abc", "0", "-0", "NaN", "1e309", "1.0000000000000002", "100.5", "0.5&faces=0.6", ""] {
+        assert_eq!(get(&server, &format!("/models/bunny/lod?faces={bad}"), &[]).status, 400, "{bad}");
+    }
     assert_eq!(get(&server, "/models/suzanne/lod?faces=0.5", &[]).status, 404);
+    // More cuts than the store keeps instances of one resource (64): the listed LODs stay
+    // bases, since cuts are not kept as bases.
+    for i in 0..70 {
+        assert_eq!(get(&server, &format!("/models/bunny/lod?faces={}", 0.2 + f64::from(i) * 0.001), &[]).status, 200);
+    }
+    let listed = get(&server, "/models/bunny/lod/lod040", &["A-IM: vcdiff", &inm]);
+    assert_eq!(listed.status, 226, "the listed lod030 is still a base");
     let scene = get(&server, "/models/bunny/scene.x3d", &[]);
     let scene = String::from_utf8(scene.body).unwrap();
     assert!(scene.contains(r#"<Inline DEF="bunny" url='"lod/lod030"'"#), "{scene}");

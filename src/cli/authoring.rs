@@ -125,7 +125,7 @@ fn load_stored(models_dir: &FsPath, skip: &[String], options: &LoadOptions) -> R
     Ok(models)
 }
 
-fn valid_id(id: &str) -> bool {
+pub(crate) fn valid_id(id: &str) -> bool {
     !id.is_empty()
         && id.len() <= 64
         && !id.starts_with('.')

@@ -56,6 +56,24 @@ impl<B, E> Future for ResponseFuture<B, E> {
     }
 }
 
+/// A response extension: the layer serves the response as usual (with its ETag, and as a
+/// delta against a held base when asked) but does not keep it as a base for later deltas.
+///
+/// For responses that are many and short-lived beside a few that matter, which would otherwise
+/// push those out of the store's per-resource list: `tower-delta serve` marks the LODs it cuts
+/// at any ratio a client asks for, so that the listed ones stay bases.
+///
+/// ```
+/// use http::Response;
+/// use tower_delta::delta::NotABase;
+///
+/// let mut response = Response::new(());
+/// response.extensions_mut().insert(NotABase);
+/// assert!(response.extensions().get::<NotABase>().is_some());
+/// ```
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct NotABase;
+
 /// What the request asked for, captured before it is handed to the inner service.
 pub(crate) struct RequestContext {
     pub(crate) head: bool,
@@ -187,15 +205,16 @@ where
         && (!ctx.authorized || cc("public") || cc("s-maxage") || cc("must-revalidate"))
         && varies_only_by_presentation(&parts.headers);
     let keep = shareable || layer.config.private_bases;
+    let store_it = keep && parts.extensions.get::<NotABase>().is_none();
     // The hint promises an instance the layer keeps: none for what it does not store.
     if let Some(secs) = layer.config.retain
-        && keep
+        && store_it
         && !no_store
     {
         append_cache_directive(&mut parts.headers, &format!("retain={secs}"));
     }
     add_vary(&mut parts.headers, &["A-IM", "If-None-Match"]);
-    if keep && !already_held {
+    if store_it && !already_held {
         layer.store.insert(&ctx.resource, &tag, body.clone()).await;
     }
 

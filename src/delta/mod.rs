@@ -48,7 +48,7 @@ mod service;
 mod stats;
 
 pub use body::{BoxError, DeltaBody};
-pub use future::ResponseFuture;
+pub use future::{NotABase, ResponseFuture};
 pub use layer::DeltaLayer;
 pub use predicate::{DefaultPredicate, Predicate};
 pub use service::Delta;
