@@ -326,6 +326,12 @@ fn a_dlod_directory_loads_in_face_order_with_rankings_and_toml() {
     std::fs::write(dir.join("lods.toml"), "[[lod]]\nfile = 3\n").unwrap();
     let error = Model::discrete_dir("s", &dir, &LoadOptions::default()).unwrap_err().to_string();
     assert!(error.contains("lods.toml"), "{error}");
+    // An id must be a URL path segment and an MPD id: the error names the LOD's file.
+    for id in ["a/b", "v#2", "lod 30", ".x", ""] {
+        std::fs::write(dir.join("lods.toml"), format!("[[lod]]\nfile = \"lod100.x3d\"\nid = {id:?}\n")).unwrap();
+        let error = Model::discrete_dir("s", &dir, &LoadOptions::default()).unwrap_err().to_string();
+        assert!(error.contains("lod100.x3d") && error.contains("LOD id"), "{id:?}: {error}");
+    }
     let _ = std::fs::remove_dir_all(&dir);
 }
 

@@ -350,6 +350,16 @@ impl Model {
                 file: Some(input.file_name.clone()),
             });
         }
+        // An id is a URL path segment (`lod/{id}`) and a DASH Representation id (`xs:string`
+        // without whitespace): a file named `lod 30.x3d` or a `lods.toml` id `a/b` would give
+        // broken links and an invalid MPD.
+        if let Some(lod) = lods.iter().find(|l| !lod_id_is_a_path_segment(&l.id)) {
+            let file = lod.file.as_deref().unwrap_or("lods.toml");
+            return Err(LodError::Manifest(format!(
+                "LOD id {:?} (from {file}) must be 1 to 64 letters, digits, '-', '_' or '.', not starting with '.'",
+                lod.id
+            )));
+        }
         let mut ids: Vec<&str> = lods.iter().map(|l| l.id.as_str()).collect();
         ids.sort_unstable();
         if ids.windows(2).any(|w| w[0] == w[1]) {
@@ -534,4 +544,12 @@ fn read_lods_toml(dir: &Path) -> Result<LodsToml, LodError> {
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(LodsToml::default()),
         Err(e) => Err(LodError::from(e).in_file(&path)),
     }
+}
+
+/// Whether `id` can name a LOD in a URL path and an MPD: what model ids may be.
+fn lod_id_is_a_path_segment(id: &str) -> bool {
+    !id.is_empty()
+        && id.len() <= 64
+        && !id.starts_with('.')
+        && id.bytes().all(|b| b.is_ascii_alphanumeric() || b == b'-' || b == b'_' || b == b'.')
 }

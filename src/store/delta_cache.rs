@@ -116,7 +116,12 @@ impl MemoryDeltaCache {
         let deltas = Cache::builder()
             .max_capacity(max_bytes)
             .weigher(|k: &DeltaKey, v: &Option<Bytes>| {
-                let len = v.as_ref().map_or(0, Bytes::len) + k.resource.as_str().len();
+                // The key's strings count too: a remembered decline is mostly key.
+                let len = v.as_ref().map_or(0, Bytes::len)
+                    + k.resource.as_str().len()
+                    + k.base.as_str().len()
+                    + k.target.as_str().len()
+                    + k.manipulations.len();
                 u32::try_from(len).unwrap_or(u32::MAX).saturating_add(256)
             })
             .eviction_listener(move |_, _, cause| {
