@@ -743,6 +743,18 @@ fn a_half_sent_request_head_is_cut_off_after_the_header_timeout() {
 }
 
 #[test]
+fn lod_max_age_sets_how_long_a_lod_stays_fresh() {
+    let default = start(&model_args());
+    assert_eq!(get(&default, "/models/suzanne/lod/lod030", &[]).header("cache-control"), Some("public, max-age=60"));
+    let mut args = model_args();
+    args.extend(["--lod-max-age".into(), "86400".into()]);
+    let server = start(&args);
+    for path in ["/models/suzanne/lod/lod030", "/models/bunny/lod?faces=0.5", "/models/bunny/scene.x3d"] {
+        assert_eq!(get(&server, path, &[]).header("cache-control"), Some("public, max-age=86400"), "{path}");
+    }
+}
+
+#[test]
 fn past_max_connections_a_new_connection_waits_until_one_closes() {
     let mut args = model_args();
     args.extend(["--max-connections".into(), "1".into()]);

@@ -191,6 +191,12 @@ pub(crate) struct ServeArgs {
     /// hold connections open.
     #[arg(long, default_value_t = 30, value_parser = clap::value_parser!(u64).range(1..))]
     header_timeout: u64,
+    /// Seconds a LOD stays fresh in caches (its Cache-Control max-age). It is also how long a
+    /// browser keeps a LOD as an RFC 9842 dictionary: past it, the browser no longer offers it
+    /// (the player's RFC 3229 deltas still work, by revalidation). Longer means a replaced
+    /// model reaches browsers later.
+    #[arg(long, env = "TOWER_DELTA_LOD_MAX_AGE", default_value_t = 60)]
+    lod_max_age: u64,
     /// Most connections served at once; beyond it, new ones wait in the listen backlog until
     /// one closes (each connection may hold a request body and a response in memory).
     #[arg(long, default_value_t = 4096, value_parser = clap::value_parser!(u64).range(1..=1_000_000))]
@@ -274,6 +280,8 @@ pub(crate) struct Catalog {
     /// Where compressions to prepare go. `None` without the dictionary layer or with
     /// `--prepare off`.
     preparer: Option<tokio::sync::mpsc::UnboundedSender<Prepared>>,
+    /// `Cache-Control` of the X3D responses (`--lod-max-age`).
+    x3d_cache_control: HeaderValue,
 }
 
 impl Catalog {
@@ -454,6 +462,8 @@ async fn serve(args: ServeArgs) -> Result<(), String> {
         prepare_pairs: secure.is_some(),
         prepare_plain: compress,
         preparer,
+        x3d_cache_control: HeaderValue::from_str(&format!("public, max-age={}", args.lod_max_age))
+            .map_err(|e| e.to_string())?,
     });
     for model in models {
         catalog.add(model).await;
@@ -626,13 +636,13 @@ fn not_found(what: &str) -> Response {
         .into_response()
 }
 
-fn x3d_response(body: Bytes, etag: Option<HeaderValue>) -> Response {
+fn x3d_response(catalog: &Catalog, body: Bytes, etag: Option<HeaderValue>) -> Response {
     let mut response = Response::new(Body::from(body));
     let headers = response.headers_mut();
     headers.insert(header::CONTENT_TYPE, HeaderValue::from_static("model/x3d+xml"));
-    // Revalidate after a minute: a LOD is immutable per ETag, and revalidation is what lets
-    // a client offer what it holds as a delta base.
-    headers.insert(header::CACHE_CONTROL, HeaderValue::from_static("public, max-age=60"));
+    // Revalidate after `--lod-max-age` (a minute by default): a LOD is immutable per ETag, and
+    // revalidation is what lets a client offer what it holds as a delta base.
+    headers.insert(header::CACHE_CONTROL, catalog.x3d_cache_control.clone());
     headers.insert(header::ACCESS_CONTROL_ALLOW_ORIGIN, HeaderValue::from_static("*"));
     if let Some(etag) = etag {
         headers.insert(header::ETAG, etag);
@@ -643,7 +653,7 @@ fn x3d_response(body: Bytes, etag: Option<HeaderValue>) -> Response {
 async fn lod(State(catalog): State<Arc<Catalog>>, Path((id, representation)): Path<(String, String)>) -> Response {
     let Some(entry) = catalog.get(&id) else { return not_found("model") };
     match entry.served.iter().find(|s| s.lod.id == representation) {
-        Some(s) => x3d_response(s.body.clone(), Some(s.etag.clone())),
+        Some(s) => x3d_response(&catalog, s.body.clone(), Some(s.etag.clone())),
         None => not_found("representation"),
     }
 }
@@ -705,7 +715,7 @@ async fn cut(State(catalog): State<Arc<Catalog>>, Path(id): Path<String>, reques
     .await;
     match cut {
         Ok(Some(served)) => {
-            let mut response = x3d_response(served.body, Some(served.etag));
+            let mut response = x3d_response(&catalog, served.body, Some(served.etag));
             // Any ratio can be asked for: kept as bases, a slider's worth of cuts would push
             // the listed LODs out of the model's base list.
             response.extensions_mut().insert(tower_delta::delta::NotABase);
@@ -724,7 +734,7 @@ async fn manifest(State(catalog): State<Arc<Catalog>>, Path(id): Path<String>) -
 
 async fn scene(State(catalog): State<Arc<Catalog>>, Path(id): Path<String>) -> Response {
     let Some(entry) = catalog.get(&id) else { return not_found("model") };
-    x3d_response(entry.scene.clone(), None)
+    x3d_response(&catalog, entry.scene.clone(), None)
 }
 
 /// An X3D scene that Inlines the lowest LOD, with a viewpoint framing the model.
