@@ -162,6 +162,18 @@ fn serve_refuses_percentages_for_ratios_and_ids_that_are_not_a_path_segment() {
 }
 
 #[test]
+fn serve_reports_an_address_in_use_before_loading_models() {
+    let taken = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let addr = taken.local_addr().unwrap().to_string();
+    // The model does not exist either: the address is what is reported, so the port is bound
+    // before any model is read (a large one takes seconds to build).
+    let run = bin().args(["serve", "--listen", &addr, "--model", "m=/nonexistent/model.obj"]).output().unwrap();
+    assert!(!run.status.success());
+    let stderr = String::from_utf8(run.stderr).unwrap();
+    assert!(stderr.contains(&addr) && !stderr.contains("/nonexistent"), "{stderr}");
+}
+
+#[test]
 fn bench_of_a_path_that_does_not_exist_fails_in_one_line() {
     for sub in ["lod", "dictionaries"] {
         let run = bin().args(["bench", sub, "/nonexistent/model"]).output().unwrap();

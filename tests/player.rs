@@ -507,6 +507,15 @@ fn the_player_routes_serve_modules_x3dom_and_viewers() {
     let mut js = String::new();
     std::io::Read::read_to_string(&mut flate2::read::GzDecoder::new(&gz[..]), &mut js).unwrap();
     assert!(js.contains("X3DOM 1.8.3"), "the locked version");
+    // The gzip copy is another representation: the weak form of the identity copy's tag, which
+    // still revalidates it.
+    let gz_tag = head.lines().find_map(|l| l.strip_prefix("etag: ")).expect("an ETag").trim().to_owned();
+    let (_, plain_head, _) = curl(&server.base, "/player/x3dom/x3dom.js", &[]);
+    let plain_tag = plain_head.lines().find_map(|l| l.strip_prefix("etag: ")).expect("an ETag").trim().to_owned();
+    assert_eq!(gz_tag, format!("W/{plain_tag}"));
+    let revalidated =
+        curl(&server.base, "/player/x3dom/x3dom.js", &["Accept-Encoding: gzip", &format!("If-None-Match: {gz_tag}")]);
+    assert_eq!(revalidated.0, 304);
     let (status, _, body) = curl(&server.base, "/models/suzanne/viewer", &[]);
     assert_eq!(status, 200);
     let page = String::from_utf8(body).unwrap();

@@ -141,34 +141,38 @@ const HOW_TO_GET_X3DOM: &str = "X3DOM comes from npm (pinned in web/package-lock
      TOWER_DELTA_X3DOM_DIR at a directory holding x3dom.js and x3dom.css before building.";
 
 /// The asset, as a 304 when If-None-Match names it, gzip-coded when the client accepts it.
+/// The gzip copy is another representation, so it carries the weak form of the tag (as nginx
+/// does): equivalent for a 304, never mistaken for the identity bytes by a range or a delta.
 fn send(asset: &Asset, request: &HeaderMap) -> Response {
     let etag = asset.etag.as_bytes();
     let tag = tower_delta::negotiate::EntityTag::parse(etag);
     let matches =
         IfNoneMatch::parse(request.get_all(header::IF_NONE_MATCH).iter().map(|v| v.as_bytes()), ListLimits::default());
+    let accept = AcceptEncoding::parse(
+        request.get_all(header::ACCEPT_ENCODING).iter().map(|v| v.as_bytes()),
+        ListLimits::default(),
+    );
+    let gzip = asset.gzip.as_ref().filter(|_| accept.accepts("gzip"));
     let mut response = if !matches.is_empty() && tag.is_some_and(|t| matches.matches(&t)) {
         let mut r = Response::new(Body::empty());
         *r.status_mut() = StatusCode::NOT_MODIFIED;
         r
     } else {
-        let accept = AcceptEncoding::parse(
-            request.get_all(header::ACCEPT_ENCODING).iter().map(|v| v.as_bytes()),
-            ListLimits::default(),
-        );
-        match &asset.gzip {
-            Some(gz) if accept.accepts("gzip") => {
+        match gzip {
+            Some(gz) => {
                 let mut r = Response::new(Body::from(gz.clone()));
                 r.headers_mut().insert(header::CONTENT_ENCODING, HeaderValue::from_static("gzip"));
                 r
             }
-            _ => Response::new(Body::from(asset.body.clone())),
+            None => Response::new(Body::from(asset.body.clone())),
         }
     };
     let headers = response.headers_mut();
     headers.insert(header::CONTENT_TYPE, HeaderValue::from_static(asset.content_type));
     // Revalidated on every use: the files change with the binary, and a 304 costs little.
     headers.insert(header::CACHE_CONTROL, HeaderValue::from_static("no-cache"));
-    headers.insert(header::ETAG, asset.etag.clone());
+    let weak = gzip.and_then(|_| HeaderValue::from_bytes(&[b"W/", etag].concat()).ok());
+    headers.insert(header::ETAG, weak.unwrap_or_else(|| asset.etag.clone()));
     if asset.gzip.is_some() {
         headers.insert(header::VARY, HeaderValue::from_static("accept-encoding"));
     }

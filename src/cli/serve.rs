@@ -411,6 +411,8 @@ async fn serve(args: ServeArgs) -> Result<(), String> {
     if args.ratios.len() > MAX_RATIOS {
         return Err(format!("--ratios lists {} ratios: at most {MAX_RATIOS}", args.ratios.len()));
     }
+    // So is an address in use. Connections made while the models load wait in the backlog.
+    let listener = tokio::net::TcpListener::bind(args.listen).await.map_err(|e| format!("{}: {e}", args.listen))?;
     let options = LoadOptions {
         limits: tower_delta::lod::x3d::Limits { max_bytes: args.max_file_bytes, ..Default::default() },
         align: !args.no_align,
@@ -510,7 +512,6 @@ async fn serve(args: ServeArgs) -> Result<(), String> {
     let app = super::player::router(catalog_for_sdch.clone(), library, app)?;
     let app = app.layer(middleware::from_fn(log));
 
-    let listener = tokio::net::TcpListener::bind(args.listen).await.map_err(|e| format!("{}: {e}", args.listen))?;
     let local = listener.local_addr().map_err(|e| e.to_string())?;
     let limits = tls::Limits {
         grace: Duration::from_secs(args.shutdown_grace),

@@ -148,7 +148,9 @@ impl Default for MemoryStoreBuilder {
 }
 
 impl MemoryStoreBuilder {
-    /// Total bytes held (default 64 MiB).
+    /// Total bytes of instances held, their keys included (default 64 MiB). The per-resource
+    /// tag lists are bounded apart, by [`MemoryStoreBuilder::max_resources`]: the store's
+    /// whole ceiling is the sum (about 150 MiB at the defaults).
     pub fn max_bytes(mut self, bytes: u64) -> Self {
         self.max_bytes = bytes;
         self
@@ -161,7 +163,9 @@ impl MemoryStoreBuilder {
     }
 
     /// Resources whose instance lists are tracked (default 100,000; counted as 256 bytes
-    /// each plus 80 per instance a list may hold, so long keys leave room for fewer).
+    /// each plus 80 per instance a list may hold, so long keys leave room for fewer). This
+    /// bounds the lists' memory apart from [`MemoryStoreBuilder::max_bytes`]: at the defaults
+    /// 100,000 × (256 + 8 × 80) bytes, about 85 MiB.
     pub fn max_resources(mut self, n: u64) -> Self {
         self.max_resources = n;
         self
