@@ -742,6 +742,56 @@ fn a_half_sent_request_head_is_cut_off_after_the_header_timeout() {
     assert_eq!(get(&server, "/models", &[]).status, 200);
 }
 
+/// Sends `method path` with `extra` headers and reads the whole response.
+fn request(server: &Server, method: &str, path: &str, extra: &[&str]) -> Wire {
+    let mut stream = TcpStream::connect(&server.addr).unwrap();
+    let mut head = format!("{method} {path} HTTP/1.1\r\nHost: test\r\nConnection: close\r\n");
+    for h in extra {
+        head.push_str(h);
+        head.push_str("\r\n");
+    }
+    head.push_str("\r\n");
+    stream.write_all(head.as_bytes()).unwrap();
+    let mut bytes = Vec::new();
+    stream.read_to_end(&mut bytes).unwrap();
+    Wire::parse(&bytes)
+}
+
+#[test]
+fn a_player_on_another_origin_can_read_mpds_lods_and_226s() {
+    let server = start(&model_args());
+    let origin = "Origin: https://viewer.example";
+    // The preflight A-IM and If-None-Match need.
+    let pre = request(
+        &server,
+        "OPTIONS",
+        "/models/suzanne/lod/lod040",
+        &[origin, "Access-Control-Request-Method: GET", "Access-Control-Request-Headers: a-im, if-none-match"],
+    );
+    assert_eq!(pre.status, 204);
+    assert_eq!(pre.header("access-control-allow-origin"), Some("*"));
+    let allowed = pre.header("access-control-allow-headers").unwrap();
+    assert!(allowed.contains("a-im") && allowed.contains("if-none-match"), "{allowed}");
+    // The MPD, the listing and the LODs are readable, and so are the headers a delta needs.
+    for path in ["/models/suzanne/manifest.mpd", "/models", "/models/suzanne/lod/lod030"] {
+        assert_eq!(get(&server, path, &[origin]).header("access-control-allow-origin"), Some("*"), "{path}");
+    }
+    let low = get(&server, "/models/suzanne/lod/lod030", &[origin]);
+    let inm = format!("If-None-Match: {}", low.header("etag").unwrap());
+    let delta = get(&server, "/models/suzanne/lod/lod040", &[origin, "A-IM: vcdiff", &inm]);
+    assert_eq!(delta.status, 226);
+    assert_eq!(delta.header("access-control-allow-origin"), Some("*"));
+    let exposed = delta.header("access-control-expose-headers").unwrap();
+    for name in ["etag", "im", "delta-base"] {
+        assert!(exposed.split(", ").any(|e| e == name), "{name} in {exposed}");
+    }
+    let revalidated = get(&server, "/models/suzanne/lod/lod030", &[origin, &inm]);
+    assert_eq!((revalidated.status, revalidated.header("access-control-allow-origin")), (304, Some("*")));
+    // Uploads are not opened: their answers carry no CORS headers.
+    let upload = request(&server, "POST", "/author/models", &[origin, "Content-Length: 0"]);
+    assert!(upload.header("access-control-allow-origin").is_none(), "{}", upload.status);
+}
+
 #[test]
 fn lod_max_age_sets_how_long_a_lod_stays_fresh() {
     let default = start(&model_args());

@@ -510,7 +510,7 @@ async fn serve(args: ServeArgs) -> Result<(), String> {
     };
     // The browser side in front; the rest (layers, their fallback included) untouched behind.
     let app = super::player::router(catalog_for_sdch.clone(), library, app)?;
-    let app = app.layer(middleware::from_fn(log));
+    let app = app.layer(middleware::from_fn(cors)).layer(middleware::from_fn(log));
 
     let local = listener.local_addr().map_err(|e| e.to_string())?;
     let limits = tls::Limits {
@@ -632,6 +632,43 @@ async fn log(request: Request, next: Next) -> Response {
     response
 }
 
+/// Request headers a page on another origin may send for the models: the RFC 3229 and RFC
+/// 9842 ones and ranges (browsers send Accept-Encoding themselves).
+const CORS_REQUEST_HEADERS: &str = "a-im, if-none-match, range, if-range, available-dictionary, dictionary-id";
+/// Response headers such a page may read: what a delta client needs to rebuild a 226.
+const CORS_EXPOSED_HEADERS: &str = "etag, im, delta-base, content-range, use-as-dictionary";
+
+/// CORS for reading (GET and HEAD, from any origin, without credentials): a player on
+/// another origin can load the MPDs, the LODs and their 226s, and send `A-IM` and
+/// `If-None-Match`, which need a preflight. Nothing else is opened: a cross-origin upload to
+/// `/author` gets no CORS headers, so its page cannot read the answer.
+async fn cors(request: Request, next: Next) -> Response {
+    let reading = matches!(*request.method(), http::Method::GET | http::Method::HEAD);
+    let preflight = request.method() == http::Method::OPTIONS
+        && request.headers().contains_key(header::ORIGIN)
+        && request
+            .headers()
+            .get(header::ACCESS_CONTROL_REQUEST_METHOD)
+            .is_some_and(|m| m.as_bytes() == b"GET" || m.as_bytes() == b"HEAD");
+    if preflight {
+        let mut response = Response::new(Body::empty());
+        *response.status_mut() = StatusCode::NO_CONTENT;
+        let headers = response.headers_mut();
+        headers.insert(header::ACCESS_CONTROL_ALLOW_ORIGIN, HeaderValue::from_static("*"));
+        headers.insert(header::ACCESS_CONTROL_ALLOW_METHODS, HeaderValue::from_static("GET, HEAD"));
+        headers.insert(header::ACCESS_CONTROL_ALLOW_HEADERS, HeaderValue::from_static(CORS_REQUEST_HEADERS));
+        headers.insert(header::ACCESS_CONTROL_MAX_AGE, HeaderValue::from_static("600"));
+        return response;
+    }
+    let mut response = next.run(request).await;
+    if reading {
+        let headers = response.headers_mut();
+        headers.insert(header::ACCESS_CONTROL_ALLOW_ORIGIN, HeaderValue::from_static("*"));
+        headers.insert(header::ACCESS_CONTROL_EXPOSE_HEADERS, HeaderValue::from_static(CORS_EXPOSED_HEADERS));
+    }
+    response
+}
+
 fn not_found(what: &str) -> Response {
     (StatusCode::NOT_FOUND, [(header::CONTENT_TYPE, "text/plain; charset=utf-8")], format!("{what} not found\n"))
         .into_response()
@@ -644,6 +681,8 @@ fn x3d_response(catalog: &Catalog, body: Bytes, etag: Option<HeaderValue>) -> Re
     // Revalidate after `--lod-max-age` (a minute by default): a LOD is immutable per ETag, and
     // revalidation is what lets a client offer what it holds as a delta base.
     headers.insert(header::CACHE_CONTROL, catalog.x3d_cache_control.clone());
+    // Set here as well as by the CORS middleware outside: the dictionary layer in between
+    // reads it for RFC 9842's CORS gate (§9.3.3) on cross-origin fetches.
     headers.insert(header::ACCESS_CONTROL_ALLOW_ORIGIN, HeaderValue::from_static("*"));
     if let Some(etag) = etag {
         headers.insert(header::ETAG, etag);
