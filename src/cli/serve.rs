@@ -134,7 +134,8 @@ pub(crate) struct ServeArgs {
     level: u8,
     /// Where RFC 9842 dictionary compression may be used: `tls` (requests over HTTPS only),
     /// `loopback` (also plain HTTP to localhost / 127.0.0.1 / [::1], which browsers treat as
-    /// secure), `always` (behind a TLS terminator that accepts nothing else), or `off`.
+    /// secure), `always` (behind a TLS terminator that accepts nothing else), or `off`. `tls`
+    /// on a server without TLS is `off`, with a warning.
     #[arg(long, env = "TOWER_DELTA_DICTIONARIES", value_enum, default_value_t = Dictionaries::Loopback)]
     dictionaries: Dictionaries,
     /// Bytes of LODs kept as RFC 9842 dictionaries (every listed LOD is seeded at start-up).
@@ -430,7 +431,15 @@ async fn serve(args: ServeArgs) -> Result<(), String> {
         MemoryStore::builder().max_bytes(args.store_bytes).max_instances_per_resource(64).no_time_to_live().build();
     let dictionaries = MemoryDictionaryStore::new(args.dictionary_bytes);
     let compress = args.compress == Compress::On;
-    let secure = args.dictionaries.secure_context();
+    // `tls` on a plain-HTTP listener: no request could ever use a dictionary, so none are
+    // announced or prepared (brotli 11 and zstd 19 of every pair, for nothing).
+    let dictionaries_mode = if args.dictionaries == super::Dictionaries::Tls && tls.is_none() {
+        tracing::warn!("--dictionaries tls without --tls-cert or --tls-self-signed: dictionary compression is off");
+        super::Dictionaries::Off
+    } else {
+        args.dictionaries
+    };
+    let secure = dictionaries_mode.secure_context();
     let dictionary_layer = (secure.is_some() || compress).then(|| {
         let layer = DictionaryLayer::new()
             .with_dictionary_store(dictionaries.clone())
