@@ -184,7 +184,8 @@ pub(crate) struct ServeArgs {
     /// Largest mesh file read, in bytes.
     #[arg(long, default_value_t = 256 << 20)]
     max_file_bytes: u64,
-    /// Seconds in-flight requests get to finish after SIGTERM or ctrl-c.
+    /// Seconds in-flight requests get to finish after SIGTERM or ctrl-c (a second signal exits
+    /// at once).
     #[arg(long, default_value_t = 10)]
     shutdown_grace: u64,
     /// Seconds a client gets to send a request's head (request line and headers) once it

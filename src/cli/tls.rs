@@ -294,11 +294,15 @@ async fn serve_until(
     // Stop accepting first, then drain.
     drop(listener);
     let _ = stopping.send(true);
-    tracing::info!("shutting down: draining in-flight requests");
+    tracing::info!("shutting down: draining in-flight requests (a second signal stops at once)");
     tokio::select! {
         () = graceful.shutdown() => {}
         () = tokio::time::sleep(grace) => {
             tracing::warn!("in-flight requests still running after {}s; exiting", grace.as_secs());
+        }
+        // An operator who pressed ctrl-c twice does not want to wait out a long grace period.
+        () = shutdown_signal() => {
+            tracing::warn!("second shutdown signal: exiting without waiting for in-flight requests");
         }
     }
 }
