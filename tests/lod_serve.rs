@@ -54,8 +54,17 @@ fn get(server: &Server, path: &str, extra: &[&str]) -> Wire {
 /// A GET with `Host: host`: `localhost` makes the request a secure context for RFC 9842, as
 /// browsers see plain HTTP to loopback.
 fn get_from(server: &Server, host: &str, path: &str, extra: &[&str]) -> Wire {
+    request_from(server, "GET", host, path, extra)
+}
+
+/// Sends `method path` with `extra` headers and reads the whole response.
+fn request(server: &Server, method: &str, path: &str, extra: &[&str]) -> Wire {
+    request_from(server, method, "test", path, extra)
+}
+
+fn request_from(server: &Server, method: &str, host: &str, path: &str, extra: &[&str]) -> Wire {
     let mut stream = TcpStream::connect(&server.addr).unwrap();
-    let mut request = format!("GET {path} HTTP/1.1\r\nHost: {host}\r\nConnection: close\r\n");
+    let mut request = format!("{method} {path} HTTP/1.1\r\nHost: {host}\r\nConnection: close\r\n");
     for h in extra {
         request.push_str(h);
         request.push_str("\r\n");
@@ -740,21 +749,6 @@ fn a_half_sent_request_head_is_cut_off_after_the_header_timeout() {
     assert!(started.elapsed() < std::time::Duration::from_secs(15));
     // Whole requests are still served.
     assert_eq!(get(&server, "/models", &[]).status, 200);
-}
-
-/// Sends `method path` with `extra` headers and reads the whole response.
-fn request(server: &Server, method: &str, path: &str, extra: &[&str]) -> Wire {
-    let mut stream = TcpStream::connect(&server.addr).unwrap();
-    let mut head = format!("{method} {path} HTTP/1.1\r\nHost: test\r\nConnection: close\r\n");
-    for h in extra {
-        head.push_str(h);
-        head.push_str("\r\n");
-    }
-    head.push_str("\r\n");
-    stream.write_all(head.as_bytes()).unwrap();
-    let mut bytes = Vec::new();
-    stream.read_to_end(&mut bytes).unwrap();
-    Wire::parse(&bytes)
 }
 
 #[test]

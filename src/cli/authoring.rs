@@ -13,6 +13,7 @@
 use std::path::{Path as FsPath, PathBuf};
 use std::sync::Arc;
 use std::time::{SystemTime, UNIX_EPOCH};
+use tower_delta::lod::model::valid_id;
 
 use axum::Router;
 use axum::body::Bytes;
@@ -123,13 +124,6 @@ fn load_stored(models_dir: &FsPath, skip: &[String], options: &LoadOptions) -> R
         }
     }
     Ok(models)
-}
-
-pub(crate) fn valid_id(id: &str) -> bool {
-    !id.is_empty()
-        && id.len() <= 64
-        && !id.starts_with('.')
-        && id.bytes().all(|b| b.is_ascii_alphanumeric() || b == b'-' || b == b'_' || b == b'.')
 }
 
 /// `/author` and the upload endpoint.

@@ -9,6 +9,7 @@ use std::net::SocketAddr;
 use std::path::PathBuf;
 use std::sync::{Arc, RwLock};
 use std::time::{Duration, Instant};
+use tower_delta::lod::model::valid_id;
 
 use axum::Router;
 use axum::body::Body;
@@ -223,7 +224,7 @@ fn parse_model(text: &str) -> Result<(String, PathBuf), String> {
     let (id, path) = text.split_once('=').ok_or("expected ID=PATH")?;
     // The rule `/author` applies: an id is a URL path segment, so not `.` or `..` (which
     // browsers fold away) nor anything starting with a dot.
-    if !super::authoring::valid_id(id) {
+    if !valid_id(id) {
         return Err(format!("model id {id:?} must be 1 to 64 letters, digits, '-', '_' or '.', not starting with '.'"));
     }
     Ok((id.to_owned(), PathBuf::from(path)))

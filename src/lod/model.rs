@@ -353,7 +353,7 @@ impl Model {
         // An id is a URL path segment (`lod/{id}`) and a DASH Representation id (`xs:string`
         // without whitespace): a file named `lod 30.x3d` or a `lods.toml` id `a/b` would give
         // broken links and an invalid MPD.
-        if let Some(lod) = lods.iter().find(|l| !lod_id_is_a_path_segment(&l.id)) {
+        if let Some(lod) = lods.iter().find(|l| !valid_id(&l.id)) {
             let file = lod.file.as_deref().unwrap_or("lods.toml");
             return Err(LodError::Manifest(format!(
                 "LOD id {:?} (from {file}) must be 1 to 64 letters, digits, '-', '_' or '.', not starting with '.'",
@@ -546,8 +546,17 @@ fn read_lods_toml(dir: &Path) -> Result<LodsToml, LodError> {
     }
 }
 
-/// Whether `id` can name a LOD in a URL path and an MPD: what model ids may be.
-fn lod_id_is_a_path_segment(id: &str) -> bool {
+/// Whether `id` can name a model or a LOD: one URL path segment (`/models/{id}`,
+/// `lod/{id}`) and an MPD id, so 1 to 64 letters, digits, `-`, `_` or `.`, not starting with
+/// `.` (which would allow `.` and `..`, folded away by browsers).
+///
+/// ```
+/// use tower_delta::lod::model::valid_id;
+///
+/// assert!(valid_id("lod030") && valid_id("bunny_v2.1"));
+/// assert!(!valid_id("..") && !valid_id("a/b") && !valid_id("lod 30") && !valid_id(""));
+/// ```
+pub fn valid_id(id: &str) -> bool {
     !id.is_empty()
         && id.len() <= 64
         && !id.starts_with('.')
