@@ -70,6 +70,11 @@ fn edge_pairs() -> Vec<(String, Vec<u8>, Vec<u8>)> {
         ("runs".into(), vec![0u8; 1000], [vec![0u8; 70_000], vec![1u8; 5], vec![2u8; 33_333]].concat()),
         ("periodic".into(), Vec::new(), b"abc".repeat(40_000)),
         ("tiny".into(), b"a".to_vec(), b"b".to_vec()),
+        // Above 256 KiB, where level 1 parses with its own one-probe finder (`fast.rs`).
+        ("large runs".into(), vec![0u8; 1000], [vec![0u8; 200_000], vec![1u8; 5], vec![2u8; 100_000]].concat()),
+        // Repeats itself from its first byte, which is also the source's last: a copy of the
+        // target's start must not grow backwards into the segment.
+        ("target repeats from its start".into(), vec![random[299_999]], [&random[..], &random[..]].concat()),
     ]
 }
 

@@ -349,7 +349,7 @@ fn encode_window<'a>(
 }
 
 /// Grows a match backwards over literals that also precede its source.
-fn extend_backwards(p: &mut usize, best: &mut Match, literal_start: usize, segment: &[u8], target: &[u8]) {
+pub(crate) fn extend_backwards(p: &mut usize, best: &mut Match, literal_start: usize, segment: &[u8], target: &[u8]) {
     let seg_len = segment.len() as u64;
     while *p > literal_start && best.addr > 0 {
         let prev = best.addr - 1;

@@ -7,8 +7,9 @@
 //! miss per position: measured on the LOD corpus, twice level 2's speed for deltas about
 //! 10 % larger (README, "Figures").
 
-use super::address_cache::{AddressCache, EncodedAddress};
-use super::matcher::{MIN_MATCH, common_prefix, copy_cost};
+use super::address_cache::AddressCache;
+use super::encoder::extend_backwards;
+use super::matcher::{MIN_MATCH, Match, common_prefix, copy_cost};
 use super::writer::SectionWriter;
 
 /// Bytes hashed per position. Shorter keys find more of the short matches these texts have
@@ -81,6 +82,12 @@ impl DirectIndex {
         index
     }
 
+    /// Stores position `i` in `slot`, with its key's check bits.
+    #[inline(always)]
+    fn put(&mut self, slot: usize, check: u32, i: usize) {
+        self.slots[slot] = check | (i as u32 + 1);
+    }
+
     /// Slot number and check bits (outside `pos_mask`, top bit set) of a key.
     #[inline(always)]
     fn hash(&self, key: u64) -> (usize, u32) {
@@ -97,27 +104,15 @@ impl DirectIndex {
     }
 }
 
-/// The best copy found at one position so far.
-struct Pick {
-    len: usize,
-    addr: u64,
-    /// Bytes saved against adding the same bytes as literals (0: nothing found).
-    gain: i64,
-    /// How `addr` is written with the caches as they stand; `None` once the copy is changed.
-    encoded: Option<EncodedAddress>,
-}
-
-impl Pick {
-    /// Weighs a copy of `len` bytes from `addr`, written at `here`.
-    #[inline(always)]
-    fn offer(&mut self, len: usize, addr: u64, here: u64, cache: &AddressCache) {
-        // The address is priced only when the length could win with the cheapest one.
-        if len >= MIN_MATCH && len as i64 - 2 > self.gain {
-            let encoded = cache.encode(addr, here);
-            let gain = len as i64 - copy_cost(len, encoded.cost());
-            if gain > self.gain {
-                *self = Pick { len, addr, gain, encoded: Some(encoded) };
-            }
+/// Weighs a copy of `len` bytes from `addr`, written at `here`, against the best so far.
+#[inline(always)]
+fn offer(best: &mut Match, len: usize, addr: u64, here: u64, cache: &AddressCache) {
+    // The address is priced only when the length could win with the cheapest one.
+    if len >= MIN_MATCH && len as i64 - 2 > best.gain {
+        let encoded = cache.encode(addr, here);
+        let gain = len as i64 - copy_cost(len, encoded.cost());
+        if gain > best.gain {
+            *best = Match { len, addr, gain, encoded: Some(encoded) };
         }
     }
 }
@@ -141,11 +136,12 @@ pub(crate) fn encode_window<'a>(
     while p + KEY_LEN <= n {
         let here = seg_len + p as u64;
         let key = read8(target, p);
-        let mut pick = Pick { len: 0, addr: 0, gain: 0, encoded: None };
+        // The best copy found here so far (`gain` 0: none).
+        let mut pick = Match { len: 0, addr: 0, gain: 0, encoded: None };
         for rep in reps {
             if rep != 0 && rep <= here {
                 let addr = here - rep;
-                pick.offer(match_at(segment, target, addr, p), addr, here, &writer.cache);
+                offer(&mut pick, match_at(segment, target, addr, p), addr, here, &writer.cache);
             }
         }
         // The target index is keyed on 4 bytes: self-matches in these texts are short.
@@ -155,14 +151,14 @@ pub(crate) fn encode_window<'a>(
             let bucket = sslot & !(WAYS - 1);
             for k in 0..WAYS {
                 if let Some(q) = index.get(bucket + k, scheck) {
-                    pick.offer(common_prefix(&target[p..], &segment[q..]), q as u64, here, &writer.cache);
+                    offer(&mut pick, common_prefix(&target[p..], &segment[q..]), q as u64, here, &writer.cache);
                 }
             }
             if let Some(q) = own.get(tslot, tcheck) {
-                pick.offer(common_prefix(&target[p..], &target[q..]), seg_len + q as u64, here, &writer.cache);
+                offer(&mut pick, common_prefix(&target[p..], &target[q..]), seg_len + q as u64, here, &writer.cache);
             }
         }
-        own.slots[tslot] = tcheck | (p as u32 + 1);
+        own.put(tslot, tcheck, p);
         if key == (key & 0xff).wrapping_mul(0x0101_0101_0101_0101) {
             let byte = target[p];
             let run = target[p..].iter().take_while(|&&x| x == byte).count();
@@ -178,19 +174,7 @@ pub(crate) fn encode_window<'a>(
             p += 1;
             continue;
         }
-        // Grow backwards over literals that also precede the match's start; a copy from the
-        // segment cannot reach back into the target, nor one from the target into the segment.
-        while p > literal_start && pick.addr > 0 && pick.addr != seg_len {
-            let prev = pick.addr - 1;
-            let byte = if prev < seg_len { segment[prev as usize] } else { target[(prev - seg_len) as usize] };
-            if byte != target[p - 1] {
-                break;
-            }
-            p -= 1;
-            pick.addr = prev;
-            pick.len += 1;
-            pick.encoded = None;
-        }
+        extend_backwards(&mut p, &mut pick, literal_start, segment, target);
         writer.add(&target[literal_start..p]);
         let here = seg_len + p as u64;
         debug_assert!(pick.addr >= seg_len || pick.addr + pick.len as u64 <= seg_len, "COPY across the segment's end");
@@ -204,7 +188,7 @@ pub(crate) fn encode_window<'a>(
         for i in end.saturating_sub(3).max(p + 1)..end {
             if i + KEY_LEN <= n {
                 let (slot, check) = own.hash(read8(target, i) & 0xffff_ffff);
-                own.slots[slot] = check | (i as u32 + 1);
+                own.put(slot, check, i);
             }
         }
         p = end;
