@@ -64,18 +64,23 @@ where
     addr
 }
 
-/// Bare hyper serving `body`; with `fresh`, a new copy of it per request, as the layered
-/// services with `fresh` make, so that the copy is not counted as the layer's.
-async fn serve_bare(body: Bytes, fresh: bool) -> SocketAddr {
+/// Bare hyper serving `body` with `headers`; with `fresh`, a new copy of it per request, as the
+/// layered services with `fresh` make, so that the copy is not counted as the layer's.
+async fn serve_bare(body: Bytes, fresh: bool, headers: http::HeaderMap) -> SocketAddr {
     let listener = TcpListener::bind("127.0.0.1:0").await.expect("bind");
     let addr = listener.local_addr().expect("addr");
     tokio::spawn(async move {
         loop {
             let Ok((stream, _)) = listener.accept().await else { continue };
             let body = body.clone();
+            let headers = headers.clone();
             let svc = hyper::service::service_fn(move |_req: Request<Incoming>| {
                 let body = if fresh { Bytes::from(body.to_vec()) } else { body.clone() };
-                async move { Ok::<_, Infallible>(Response::new(Full::new(body))) }
+                let mut response = Response::new(Full::new(body));
+                if !headers.is_empty() {
+                    *response.headers_mut() = headers.clone();
+                }
+                async move { Ok::<_, Infallible>(response) }
             });
             tokio::spawn(async move {
                 let _ = hyper::server::conn::http1::Builder::new().serve_connection(TokioIo::new(stream), svc).await;
@@ -172,15 +177,15 @@ async fn main() {
         ))
     };
 
-    let bare = serve_bare(v2.clone(), false).await;
-    let bare_fresh = serve_bare(v2.clone(), true).await;
+    let bare = serve_bare(v2.clone(), false, http::HeaderMap::new()).await;
+    let bare_fresh = serve_bare(v2.clone(), true, http::HeaderMap::new()).await;
     let full = serve(layered(v2.clone(), false, false)).await;
     let full_fresh = serve(layered(v2.clone(), true, false)).await;
     let full_trusted = serve(layered(v2.clone(), true, true)).await;
     let delta = serve(delta_server(false, false)).await;
     let delta_fresh = serve(delta_server(true, false)).await;
     let delta_trusted = serve(delta_server(true, true)).await;
-    // One request by hand: returns (status, body length).
+    // One request by hand: returns (status, body length, header fields but Date and framing).
     let probe = |addr: SocketAddr, headers: &[String]| {
         tokio::task::spawn_blocking({
             let headers = headers.to_vec();
@@ -197,7 +202,17 @@ async fn main() {
                 s.read_to_end(&mut out).expect("read");
                 let split = out.windows(4).position(|w| w == b"\r\n\r\n").expect("head");
                 let status: u16 = String::from_utf8_lossy(&out[9..12]).parse().unwrap_or(0);
-                (status, out.len() - split - 4)
+                let mut fields = http::HeaderMap::new();
+                for line in String::from_utf8_lossy(&out[..split]).lines().skip(1) {
+                    let Some((name, value)) = line.split_once(':') else { continue };
+                    let name = name.trim().to_ascii_lowercase();
+                    if ["date", "content-length", "connection"].contains(&name.as_str()) {
+                        continue;
+                    }
+                    let name = http::HeaderName::from_bytes(name.as_bytes()).expect("name");
+                    fields.append(name, http::HeaderValue::from_str(value.trim()).expect("value"));
+                }
+                (status, out.len() - split - 4, fields)
             }
         })
     };
@@ -206,11 +221,14 @@ async fn main() {
     probe(delta_trusted, &[]).await.expect("probe");
     flip.store(true, std::sync::atomic::Ordering::Relaxed);
     let h = vec![String::from("A-IM: vcdiff"), format!("If-None-Match: {}", tag1.header_value())];
-    let (status, delta_len) = probe(delta, &h).await.expect("probe");
+    let (status, delta_len, delta_fields) = probe(delta, &h).await.expect("probe");
     assert_eq!(status, 226, "the delta server must answer 226");
     assert_eq!(probe(delta_fresh, &h).await.expect("probe").0, 226);
     assert_eq!(probe(delta_trusted, &h).await.expect("probe").0, 226);
-    let same_size = serve_bare(v2.slice(..delta_len), false).await;
+    let same_size = serve_bare(v2.slice(..delta_len), false, http::HeaderMap::new()).await;
+    // The 226's own fields (ETag, IM, Delta-Base, Cache-Control, Vary) cost hyper and the
+    // kernel something whoever sends them: this row shows how much of the gap that is.
+    let same_fields = serve_bare(v2.slice(..delta_len), false, delta_fields).await;
 
     let rows = [
         ("bare hyper, full body, shared buffer", bare, Vec::new()),
@@ -222,6 +240,7 @@ async fn main() {
         ("DeltaLayer, cached 226, fresh buffer per request", delta_fresh, h.clone()),
         ("DeltaLayer trusting the inner ETag, cached 226, fresh buffer", delta_trusted, h),
         ("bare hyper, body the size of the 226", same_size, Vec::new()),
+        ("bare hyper, body and header fields of the 226", same_fields, Vec::new()),
     ];
     println!(
         "Instance {} bytes, delta {} bytes; wrk -t1 -c16 -d{seconds}s on loopback, 2 cores shared with the servers.",
@@ -255,6 +274,14 @@ async fn main() {
         println!("| {name} | {rps:.0} | {mbps:.1} | {ratio} | {cpu:.1} | {cpu_ratio} |");
     }
     println!();
+    let fields = &results[9];
+    println!(
+        "The cached 226 rows against bare hyper sending the 226's body and header fields: {}.",
+        (5..=7)
+            .map(|i| format!("{:.2} × req/s, {:.2} × CPU", results[i].0 / fields.0, fields.2 / results[i].2))
+            .collect::<Vec<_>>()
+            .join("; ")
+    );
     println!(
         "Bytes to the client per request: full {} vs 226 {} ({:.1} %).",
         v2.len(),

@@ -186,13 +186,17 @@ pub(crate) fn weaken_etag(headers: &mut HeaderMap) {
     }
 }
 
-/// Adds the request fields in `names` to `Vary`, unless already listed or `Vary: *`.
-pub(crate) fn add_vary(headers: &mut HeaderMap, names: &[&str]) {
+/// Field names a layer adds to `Vary`, and the same names joined by ", " (the common case,
+/// a response without `Vary`, then costs no allocation).
+pub(crate) struct VaryFields(pub(crate) &'static [&'static str], pub(crate) &'static str);
+
+/// Adds `fields` to `Vary`, each once (case-insensitively), unless `Vary` is `*`.
+pub(crate) fn add_vary(headers: &mut HeaderMap, fields: &VaryFields) {
+    let VaryFields(names, joined) = *fields;
+    debug_assert_eq!(joined, names.join(", "));
     // The common case, on every response: no Vary to merge with.
     if !headers.contains_key(VARY) {
-        if let Ok(v) = HeaderValue::from_str(&names.join(", ")) {
-            headers.insert(VARY, v);
-        }
+        headers.insert(VARY, HeaderValue::from_static(joined));
         return;
     }
     if has_token(headers, &VARY, "*") {
@@ -218,7 +222,8 @@ mod tests {
         h
     }
 
-    const SDCH_VARY: [&str; 2] = ["Accept-Encoding", "Avail-Dictionary"];
+    const SDCH_VARY: VaryFields =
+        VaryFields(&["Accept-Encoding", "Avail-Dictionary"], "Accept-Encoding, Avail-Dictionary");
 
     #[test]
     #[cfg(feature = "dictionary")]

@@ -5,7 +5,7 @@ use super::body::{BoxError, DeltaBody};
 use super::layer::DeltaLayer;
 use super::predicate::Predicate;
 use super::stats::Counters;
-use crate::headers::{add_vary, has_token, ineligible, known_length, set, set_append, set_length};
+use crate::headers::{VaryFields, add_vary, has_token, ineligible, known_length, set, set_append, set_length};
 use crate::negotiate::{AcceptIm, EntityTag, IfNoneMatch};
 use crate::store::{DeltaCache, DeltaKey, InstanceStore, ResourceKey, StrongTag};
 use crate::vcdiff::Encoder;
@@ -24,6 +24,9 @@ use std::task::{Context, Poll};
 static A_IM: HeaderName = HeaderName::from_static("a-im");
 static IM: HeaderName = HeaderName::from_static("im");
 static DELTA_BASE: HeaderName = HeaderName::from_static("delta-base");
+static CONTENT_DIGEST: HeaderName = HeaderName::from_static("content-digest");
+static CONTENT_MD5: HeaderName = HeaderName::from_static("content-md5");
+const VARY_FIELDS: VaryFields = VaryFields(&["A-IM", "If-None-Match"], "A-IM, If-None-Match");
 
 type Boxed<B, E> = Pin<Box<dyn Future<Output = Result<Response<DeltaBody<B>>, E>> + Send>>;
 
@@ -192,14 +195,16 @@ where
     }
     // `no-store` must stay unstorable: a 226 would say `no-store, im`, which IM-aware caches
     // read as storable (RFC 3229 §10.8.2), so such resources never get deltas or retain hints.
-    let no_store = has_token(&parts.headers, &CACHE_CONTROL, "no-store");
+    // Most responses carry no Cache-Control: then none of the lookups below is made.
+    let has_cc = parts.headers.contains_key(CACHE_CONTROL);
+    let no_store = has_cc && has_token(&parts.headers, &CACHE_CONTROL, "no-store");
     // The store serves every client of the resource key, as a shared cache does: it keeps only
     // what one may (RFC 9111 §3), unless told the scope keeps users apart. A shared cache
     // would also keep variants apart by the fields Vary names (§4.1), which the store does
     // not: it keeps only instances that vary by how they are encoded or presented, not by who
     // asked (`Vary: Cookie`), or one user's page would become a base another could confirm by
     // offering a guessed tag.
-    let cc = |directive: &str| has_token(&parts.headers, &CACHE_CONTROL, directive);
+    let cc = |directive: &str| has_cc && has_token(&parts.headers, &CACHE_CONTROL, directive);
     let shareable = !no_store
         && !cc("private")
         && (!ctx.authorized || cc("public") || cc("s-maxage") || cc("must-revalidate"))
@@ -213,7 +218,7 @@ where
     {
         append_cache_directive(&mut parts.headers, &format!("retain={secs}"));
     }
-    add_vary(&mut parts.headers, &["A-IM", "If-None-Match"]);
+    add_vary(&mut parts.headers, &VARY_FIELDS);
     if store_it && !already_held {
         layer.store.insert(&ctx.resource, &tag, body.clone()).await;
     }
@@ -333,7 +338,7 @@ where
         let Some(base_tag) = StrongTag::from_entity_tag(candidate) else {
             continue;
         };
-        let key = DeltaKey::new(ctx.resource.clone(), base_tag.clone(), tag.clone(), im);
+        let key = DeltaKey::new(ctx.resource.clone(), base_tag.clone(), tag.clone(), im_key(coding));
         match layer.cache.get(&key).await {
             Some(Some(delta)) => {
                 found = Some((base_tag, Base::Cached(Some(delta))));
@@ -509,12 +514,25 @@ fn varies_only_by_presentation(headers: &HeaderMap) -> bool {
 /// responses get no delta. Digests of the instance (Repr-Digest, RFC 3230 Digest) stay valid
 /// on a 226 and are sent with it.
 fn digests_content(headers: &HeaderMap) -> bool {
-    headers.contains_key("content-digest") || headers.contains_key("content-md5")
+    headers.contains_key(&CONTENT_DIGEST) || headers.contains_key(&CONTENT_MD5)
 }
 
 /// Whether `range` comes after `vcdiff` in A-IM: a range of the delta is asked for.
 fn range_follows_vcdiff(a_im: &AcceptIm<'_>) -> bool {
     a_im.position("range").zip(a_im.position("vcdiff")).is_some_and(|(r, v)| r > v)
+}
+
+/// [`im_field`] as a delta-cache key part: shared, so that a lookup allocates no string.
+fn im_key(coding: Option<Coding>) -> std::sync::Arc<str> {
+    static KEYS: std::sync::LazyLock<[std::sync::Arc<str>; 3]> = std::sync::LazyLock::new(|| {
+        [None, Some(Coding::Gzip), Some(Coding::Deflate)].map(|c| std::sync::Arc::from(im_field(c)))
+    });
+    let i = match coding {
+        None => 0,
+        Some(Coding::Gzip) => 1,
+        Some(Coding::Deflate) => 2,
+    };
+    KEYS[i].clone()
 }
 
 /// The IM a delta with `coding` is sent under, and cached by.
@@ -681,6 +699,9 @@ fn compress(data: &[u8], coding: Coding) -> Option<Vec<u8>> {
 /// the resource's own freshness directives follow, except those that would invite shared
 /// caches (`public`) or repeat ours.
 fn delta_cache_control(headers: &HeaderMap) -> HeaderValue {
+    if !headers.contains_key(CACHE_CONTROL) {
+        return HeaderValue::from_static("no-store, im");
+    }
     let mut out = String::from("no-store, im");
     for value in headers.get_all(CACHE_CONTROL).iter().filter_map(|v| v.to_str().ok()) {
         for directive in value.split(',').map(str::trim).filter(|d| !d.is_empty()) {

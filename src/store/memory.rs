@@ -5,8 +5,8 @@ use bytes::Bytes;
 use moka::future::Cache;
 use std::collections::VecDeque;
 use std::sync::atomic::{AtomicU64, Ordering};
-use std::sync::{Arc, Mutex};
-use std::time::Duration;
+use std::sync::{Arc, Mutex, Weak};
+use std::time::{Duration, Instant};
 
 /// Bytes charged per entry on top of its body and key, for bookkeeping.
 const ENTRY_OVERHEAD: u32 = 128;
@@ -15,6 +15,25 @@ const RECENT_BYTES_PER_RESOURCE: u64 = 256;
 /// ...plus this per tag a list can hold (a 43-character tag in its `Arc`, and its slot): a
 /// list is weighed full, as it soon is.
 const TAG_BYTES: u64 = 80;
+
+/// A resource's tag list.
+#[derive(Default)]
+struct Recent {
+    /// Oldest first.
+    tags: VecDeque<StrongTag>,
+    /// The body of the last tag in `tags` while `instances` holds it, and when it was stored.
+    /// The eviction listener clears it, so it never keeps memory the byte bound gave back
+    /// (for longer than moka takes to run the listener).
+    newest: Option<(Bytes, Instant)>,
+}
+
+/// An instance as `instances` holds it: with the list that names it, for the eviction
+/// listener to clear its `newest` (weak: the list may be evicted first).
+#[derive(Clone)]
+struct Held {
+    body: Bytes,
+    list: Weak<Mutex<Recent>>,
+}
 
 /// An in-process [`InstanceStore`] bounded by total bytes, instances per resource and age.
 ///
@@ -32,9 +51,11 @@ const TAG_BYTES: u64 = 80;
 /// ```
 #[derive(Clone)]
 pub struct MemoryStore {
-    instances: Cache<(ResourceKey, StrongTag), Bytes>,
-    /// Tags held per resource, oldest first, to enforce the per-resource bound.
-    recent: Cache<ResourceKey, Arc<Mutex<VecDeque<StrongTag>>>>,
+    instances: Cache<(ResourceKey, StrongTag), Held>,
+    /// Tags held per resource, oldest first, to enforce the per-resource bound; and the newest
+    /// instance, so that the check every response makes is one lookup.
+    recent: Cache<ResourceKey, Arc<Mutex<Recent>>>,
+    time_to_live: Option<Duration>,
     per_resource: usize,
     evictions: Arc<AtomicU64>,
 }
@@ -91,7 +112,7 @@ impl MemoryStore {
 
 impl InstanceStore for MemoryStore {
     async fn get(&self, resource: &ResourceKey, tag: &StrongTag) -> Option<Bytes> {
-        self.instances.get(&(resource.clone(), tag.clone())).await
+        self.instances.get(&(resource.clone(), tag.clone())).await.map(|held| held.body)
     }
 
     async fn insert(&self, resource: &ResourceKey, tag: &StrongTag, body: Bytes) {
@@ -99,31 +120,36 @@ impl InstanceStore for MemoryStore {
         let evicted: Vec<StrongTag> = {
             // A poisoned lock only means another insert panicked mid-update; the list is still
             // a valid (if slightly stale) record of tags.
-            let mut tags = list.lock().unwrap_or_else(|e| e.into_inner());
-            tags.retain(|t| t != tag);
-            tags.push_back(tag.clone());
-            let excess = tags.len().saturating_sub(self.per_resource);
-            tags.drain(..excess).collect()
+            let mut recent = list.lock().unwrap_or_else(|e| e.into_inner());
+            recent.tags.retain(|t| t != tag);
+            recent.tags.push_back(tag.clone());
+            recent.newest = Some((body.clone(), Instant::now()));
+            let excess = recent.tags.len().saturating_sub(self.per_resource);
+            recent.tags.drain(..excess).collect()
         };
         for old in evicted {
             self.instances.invalidate(&(resource.clone(), old)).await;
         }
-        self.instances.insert((resource.clone(), tag.clone()), body).await;
+        self.instances.insert((resource.clone(), tag.clone()), Held { body, list: Arc::downgrade(&list) }).await;
     }
 
     async fn recent_tags(&self, resource: &ResourceKey) -> Vec<StrongTag> {
         match self.recent.get(resource).await {
-            Some(list) => list.lock().unwrap_or_else(|e| e.into_inner()).iter().rev().cloned().collect(),
+            Some(list) => list.lock().unwrap_or_else(|e| e.into_inner()).tags.iter().rev().cloned().collect(),
             None => Vec::new(),
         }
     }
 
     async fn newest(&self, resource: &ResourceKey) -> Option<(StrongTag, Bytes)> {
-        // The newest tag alone, not the list: this runs on every response.
+        // One lookup, not two: this runs on every response.
         let list = self.recent.get(resource).await?;
-        let tag = list.lock().unwrap_or_else(|e| e.into_inner()).back()?.clone();
-        let body = self.instances.get(&(resource.clone(), tag.clone())).await?;
-        Some((tag, body))
+        let recent = list.lock().unwrap_or_else(|e| e.into_inner());
+        let (body, stored) = recent.newest.as_ref()?;
+        // Expired in `instances` already, though its listener may not have run yet.
+        if self.time_to_live.is_some_and(|ttl| stored.elapsed() >= ttl) {
+            return None;
+        }
+        Some((recent.tags.back()?.clone(), body.clone()))
     }
 }
 
@@ -186,10 +212,10 @@ impl MemoryStoreBuilder {
     /// The store.
     pub fn build(self) -> MemoryStore {
         let mut instances =
-            Cache::builder().max_capacity(self.max_bytes).weigher(|k: &(ResourceKey, StrongTag), v: &Bytes| {
+            Cache::builder().max_capacity(self.max_bytes).weigher(|k: &(ResourceKey, StrongTag), v: &Held| {
                 // Keys count too: resource keys come from request URIs, which clients choose,
                 // and trusted inner tags can be long.
-                let len = v.len() + k.0.as_str().len() + k.1.as_str().len();
+                let len = v.body.len() + k.0.as_str().len() + k.1.as_str().len();
                 u32::try_from(len).unwrap_or(u32::MAX).saturating_add(ENTRY_OVERHEAD)
             });
         // Bounded by bytes of keys, not by count, for the same reason.
@@ -197,7 +223,7 @@ impl MemoryStoreBuilder {
         let list_weight = u32::try_from(list_bytes).unwrap_or(u32::MAX).saturating_add(ENTRY_OVERHEAD);
         let mut recent = Cache::builder()
             .max_capacity(self.max_resources.saturating_mul(RECENT_BYTES_PER_RESOURCE.saturating_add(list_bytes)))
-            .weigher(move |k: &ResourceKey, _v: &Arc<Mutex<VecDeque<StrongTag>>>| {
+            .weigher(move |k: &ResourceKey, _v: &Arc<Mutex<Recent>>| {
                 u32::try_from(k.as_str().len()).unwrap_or(u32::MAX).saturating_add(list_weight)
             });
         if let Some(ttl) = self.time_to_live {
@@ -207,12 +233,28 @@ impl MemoryStoreBuilder {
         let evictions = Arc::new(AtomicU64::new(0));
         let counted = evictions.clone();
         // `Explicit` is the per-resource bound invalidating the oldest instance: an eviction too.
-        let instances = instances.eviction_listener(move |_, _, cause| {
-            if cause != moka::notification::RemovalCause::Replaced {
-                counted.fetch_add(1, Ordering::Relaxed);
+        let instances = instances.eviction_listener(move |key: Arc<(ResourceKey, StrongTag)>, held: Held, cause| {
+            if cause == moka::notification::RemovalCause::Replaced {
+                return;
+            }
+            counted.fetch_add(1, Ordering::Relaxed);
+            // The list's newest body goes with the instance, unless the tag was stored again
+            // since (its body is then a newer one of the same bytes).
+            if let Some(list) = held.list.upgrade() {
+                let mut recent = list.lock().unwrap_or_else(|e| e.into_inner());
+                let same = recent.newest.as_ref().is_some_and(|(body, _)| body.as_ptr() == held.body.as_ptr());
+                if same && recent.tags.back() == Some(&key.1) {
+                    recent.newest = None;
+                }
             }
         });
-        MemoryStore { instances: instances.build(), recent: recent.build(), per_resource: self.per_resource, evictions }
+        MemoryStore {
+            instances: instances.build(),
+            recent: recent.build(),
+            time_to_live: self.time_to_live,
+            per_resource: self.per_resource,
+            evictions,
+        }
     }
 }
 
@@ -290,6 +332,38 @@ mod tests {
             store.insert(&r, &c, body(1, b'c')).await;
             assert!(store.get(&r, &a).await.is_some());
             assert!(store.get(&r, &b).await.is_none());
+        });
+    }
+
+    #[test]
+    fn the_newest_body_goes_with_an_instance_the_byte_bound_refused() {
+        block_on(async {
+            let store = MemoryStore::builder().max_bytes(10_000).build();
+            let r = ResourceKey::new("/r");
+            let large = body(20_000, 1);
+            let tag = StrongTag::of(&large);
+            store.insert(&r, &tag, large.clone()).await;
+            store.run_pending_tasks().await;
+            assert_eq!(store.get(&r, &tag).await.map(|b| b.len()), None);
+            assert_eq!(store.newest(&r).await.map(|(t, b)| (t, b.len())), None);
+            assert!(large.is_unique(), "nothing in the store keeps the refused body");
+        });
+    }
+
+    #[test]
+    fn the_newest_body_expires_with_its_instance() {
+        block_on(async {
+            let store = MemoryStore::builder().time_to_live(Duration::from_millis(50)).build();
+            let r = ResourceKey::new("/r");
+            let a = body(1000, b'a');
+            let tag = StrongTag::of(&a);
+            store.insert(&r, &tag, a.clone()).await;
+            assert_eq!(store.newest(&r).await.map(|(t, b)| (t, b.len())), Some((tag.clone(), 1000)));
+            std::thread::sleep(Duration::from_millis(60));
+            assert_eq!(store.get(&r, &tag).await.map(|b| b.len()), None);
+            assert_eq!(store.newest(&r).await.map(|(t, b)| (t, b.len())), None, "before the listener ran, too");
+            store.run_pending_tasks().await;
+            assert!(a.is_unique(), "nothing in the store keeps the expired body");
         });
     }
 

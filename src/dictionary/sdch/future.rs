@@ -5,7 +5,7 @@ use super::codec::SdchEncoder;
 use super::id::AvailDictionary;
 use super::layer::{Config, SdchLayer, Served};
 use crate::delta::{BoxError, DeltaBody, Predicate};
-use crate::headers::{add_vary, ineligible, known_length, make_private, set_length, weaken_etag};
+use crate::headers::{VaryFields, add_vary, ineligible, known_length, make_private, set_length, weaken_etag};
 use crate::negotiate::{AcceptEncoding, EntityTag, IfNoneMatch};
 use crate::store::{ContentHash, DeltaCache, DeltaKey, ResourceKey, StrongTag};
 use bytes::Bytes;
@@ -21,7 +21,8 @@ use std::sync::Arc;
 static AVAIL_DICTIONARY: HeaderName = HeaderName::from_static("avail-dictionary");
 static GET_DICTIONARY: HeaderName = HeaderName::from_static("get-dictionary");
 /// Rule 13, on every variant of an eligible resource.
-const VARY_FIELDS: [&str; 2] = ["Accept-Encoding", "Avail-Dictionary"];
+const VARY_FIELDS: VaryFields =
+    VaryFields(&["Accept-Encoding", "Avail-Dictionary"], "Accept-Encoding, Avail-Dictionary");
 static X_SDCH_ENCODE: HeaderName = HeaderName::from_static("x-sdch-encode");
 const DICTIONARY_TYPE: &str = "application/x-sdch-dictionary";
 

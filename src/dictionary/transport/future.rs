@@ -9,7 +9,7 @@ use super::stats::Counters;
 use crate::delta::{BoxError, DeltaBody, Predicate};
 use crate::dictionary::{DictionaryHash, UseAsDictionary, encode_dcb, encode_dcz, parse_available_dictionary};
 use crate::headers::{
-    add_vary, has_token, ineligible, known_length, make_private, set_append, set_length, weaken_etag,
+    VaryFields, add_vary, has_token, ineligible, known_length, make_private, set_append, set_length, weaken_etag,
 };
 use crate::negotiate::AcceptEncoding;
 use crate::store::{ContentHash, DeltaCache, DeltaKey, DictionaryStore, ResourceKey, StrongTag};
@@ -22,7 +22,8 @@ use http_body_util::{BodyExt, Limited};
 static USE_AS_DICTIONARY: HeaderName = HeaderName::from_static("use-as-dictionary");
 static AVAILABLE_DICTIONARY: HeaderName = HeaderName::from_static("available-dictionary");
 /// RFC 9842 §6.2, on every variant of an eligible response.
-const VARY_FIELDS: [&str; 2] = ["accept-encoding", "available-dictionary"];
+const VARY_FIELDS: VaryFields =
+    VaryFields(&["accept-encoding", "available-dictionary"], "accept-encoding, available-dictionary");
 
 /// The layers share one future type: boxed, since the response side awaits the inner
 /// future, the body, stores and possibly an encode.
