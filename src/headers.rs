@@ -210,6 +210,34 @@ pub(crate) fn add_vary(headers: &mut HeaderMap, fields: &VaryFields) {
     }
 }
 
+/// Request fields a response may vary by and still serve every client of its resource: they
+/// choose an encoding or a presentation, not a user.
+const PRESENTATION_FIELDS: [&str; 10] = [
+    "accept",
+    "accept-encoding",
+    "accept-language",
+    "a-im",
+    "if-none-match",
+    "available-dictionary",
+    "dictionary-id",
+    "avail-dictionary",
+    "origin",
+    "user-agent",
+];
+
+/// Whether every field Vary names is one of [`PRESENTATION_FIELDS`] or a client hint
+/// (`Sec-CH-…`); `Vary: *` and anything else (Cookie, a custom user header) is not.
+pub(crate) fn varies_only_by_presentation(headers: &HeaderMap) -> bool {
+    headers.get_all(VARY).iter().all(|value| {
+        value.to_str().is_ok_and(|v| {
+            v.split(',').map(str::trim).filter(|f| !f.is_empty()).all(|field| {
+                PRESENTATION_FIELDS.iter().any(|known| field.eq_ignore_ascii_case(known))
+                    || field.get(..7).is_some_and(|p| p.eq_ignore_ascii_case("sec-ch-"))
+            })
+        })
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

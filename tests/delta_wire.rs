@@ -77,6 +77,13 @@ async fn origin(content: Content, req: Request<Incoming>) -> Result<Response<Ful
         "/vary-star" => {
             response.headers_mut().insert("vary", "*".parse().unwrap());
         }
+        "/sets-cookie" => {
+            response.headers_mut().insert("set-cookie", "session=alice".parse().unwrap());
+        }
+        "/public-sets-cookie" => {
+            response.headers_mut().insert("set-cookie", "region=eu".parse().unwrap());
+            response.headers_mut().insert("cache-control", "public, max-age=60".parse().unwrap());
+        }
         // Presentation only: shareable.
         "/hinted" => {
             response.headers_mut().insert("vary", "Accept-Language, Sec-CH-UA-Mobile".parse().unwrap());
@@ -752,6 +759,8 @@ async fn only_what_a_shared_cache_may_store_becomes_a_base() {
         (DeltaLayer::new().private_bases(true), "/private", "", true),
         (DeltaLayer::new(), "/cookie-varied", "Cookie: user=alice", false),
         (DeltaLayer::new(), "/vary-star", "", false),
+        (DeltaLayer::new(), "/sets-cookie", "", false),
+        (DeltaLayer::new(), "/public-sets-cookie", "", true),
         (DeltaLayer::new(), "/hinted", "Accept-Language: fr", true),
         (DeltaLayer::new().private_bases(true), "/cookie-varied", "Cookie: user=alice", true),
     ] {

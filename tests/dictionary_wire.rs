@@ -34,6 +34,8 @@ async fn origin(req: Request<Incoming>) -> Result<Response<Full<Bytes>>, Infalli
         "/lying-etag" => Some(lod(3)),
         "/no-store" => Some([&lod(1)[..], b"<!-- not for keeping -->"].concat()),
         "/private" => Some([&lod(1)[..], b"<!-- mine -->"].concat()),
+        "/sets-cookie" => Some([&lod(1)[..], b"<!-- alice's -->"].concat()),
+        "/cookie-varied" => Some([&lod(1)[..], b"<!-- bob's -->"].concat()),
         "/qualified-private" => Some(lod(2)),
         _ => None,
     };
@@ -67,6 +69,12 @@ async fn origin(req: Request<Incoming>) -> Result<Response<Full<Bytes>>, Infalli
         }
         "/qualified-private" => {
             h.insert("cache-control", r#"max-age=600, private="set-cookie""#.parse().unwrap());
+        }
+        "/sets-cookie" => {
+            h.insert("set-cookie", "session=alice".parse().unwrap());
+        }
+        "/cookie-varied" => {
+            h.insert("vary", "Accept-Encoding, Cookie".parse().unwrap());
         }
         "/cors" => {}
         // A tag naming other bytes (lod 1's SHA-256) than the body's.
@@ -424,6 +432,14 @@ async fn responses_for_one_user_are_not_kept_as_dictionaries() {
     assert_eq!(mine.header("use-as-dictionary"), None, "{:?}", mine.headers);
     let w = raw(addr, &get("/lod/2", &[&available(&mine.body), BROWSER])).await;
     assert_identity(addr, &w, "/lod/2").await;
+    // Nor what sets a cookie, or varies by one.
+    for path in ["/sets-cookie", "/cookie-varied"] {
+        let theirs = raw(addr, &get(path, &["Cookie: user=alice"])).await;
+        assert_eq!(theirs.status, 200);
+        assert_eq!(theirs.header("use-as-dictionary"), None, "{path}: {:?}", theirs.headers);
+        let w = raw(addr, &get("/lod/2", &[&available(&theirs.body), BROWSER])).await;
+        assert_identity(addr, &w, "/lod/2").await;
+    }
     // An answer to Authorization, unless the response says a shared cache may keep it.
     let authorized = raw(addr, &get("/lod/3", &["Authorization: Bearer secret"])).await;
     assert_eq!(authorized.header("use-as-dictionary"), None);

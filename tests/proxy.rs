@@ -1047,6 +1047,10 @@ fn with_compress_uncompressed_upstream_responses_go_out_brotli_and_still_get_del
     assert_eq!(d.status, 226, "{:?}", d.headers);
     assert_eq!(d.header("content-encoding"), None);
     assert_eq!(xdelta3_apply(&direct, &d.body()), get(&up.addr.to_string(), "/feed", &[]).body());
+    // Counted as plain compression, not as sent uncompressed.
+    let text = String::from_utf8(get(&p.admin, "/metrics", &[]).body()).unwrap();
+    assert_eq!(metric(&text, "tower_delta_dictionary_responses_total{outcome=\"plain\"}"), 1, "{text}");
+    assert_eq!(metric(&text, "tower_delta_dictionary_responses_total{outcome=\"identity\"}"), 0, "{text}");
     // Off by default.
     let p = proxy(&url(&up), &[]);
     assert_eq!(get(&p.addr, "/feed", &["Accept-Encoding: gzip, br"]).header("content-encoding"), None);
@@ -1059,6 +1063,12 @@ fn a_config_file_with_an_unknown_key_or_a_bad_value_is_refused_by_name() {
         ("upstream = \"http://127.0.0.1:9\"\nstore-byte = 1\n", vec!["unknown field `store-byte`"]),
         ("upstream = \"http://127.0.0.1:9\"\nuse-as-dictionary = [\"/a/:id\"]\n", vec!["use-as-dictionary", "/a/:id"]),
         ("upstream = \"http://127.0.0.1:9\"\nupstream-timeout = \"5 fortnights\"\n", vec!["upstream-timeout"]),
+        (
+            "upstream = \"http://127.0.0.1:9\"\nupstream-read-timeout = \"200h\"\n",
+            vec!["upstream-read-timeout", "week"],
+        ),
+        ("upstream = \"http://127.0.0.1:9\"\nmax-connections = 3000000000000000000\n", vec!["max-connections"]),
+        ("upstream = \"http://user:pw@127.0.0.1:9\"\n", vec!["user information"]),
         ("upstream = \"http://127.0.0.1:9\"\ndictionaries = \"sometimes\"\n", vec!["dictionaries", "sometimes"]),
         ("listen = \"127.0.0.1:0\"\n", vec!["no upstream"]),
     ] {

@@ -264,6 +264,32 @@ fn an_https_upstream_is_verified_for_its_name_and_its_changes_still_come_as_226s
 }
 
 #[test]
+fn an_https_upstream_that_accepts_but_never_finishes_the_handshake_is_504_after_the_timeout() {
+    let keys = Scratch::new("tls-hang");
+    let (cert, _) = certificate(&keys, "localhost", &["localhost"]);
+    // Accepts (the kernel would, for a stuck process, too) and never answers the ClientHello.
+    let listener = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let port = listener.local_addr().unwrap().port();
+    std::thread::spawn(move || {
+        let mut held = Vec::new();
+        for stream in listener.incoming().flatten() {
+            held.push(stream);
+        }
+    });
+    let ca = cert.display().to_string();
+    let p = proxy(&format!("https://localhost:{port}"), &["--upstream-ca", &ca, "--upstream-timeout", "1s"]);
+    // A GET's empty body counts as sent at once, so its head deadline ran before too; an
+    // upload's starts only once the body is sent, which needs the connection.
+    let started = std::time::Instant::now();
+    let post = "POST /feed.json HTTP/1.1\r\nHost: test\r\nContent-Length: 5\r\nConnection: close\r\n\r\nhello";
+    let r = common::Wire::parse(&proxy_support::exchange(&p.addr, post));
+    let took = started.elapsed();
+    assert_eq!(r.status, 504);
+    assert!(took < std::time::Duration::from_secs(5), "took {took:?}");
+    assert_eq!(metric(&p.admin, "tower_delta_upstream_errors_total{kind=\"timeout\"}"), 1);
+}
+
+#[test]
 fn an_upstream_ca_file_without_a_certificate_is_refused_at_start_up() {
     let dir = Scratch::new("upstream-ca");
     let empty = dir.file("empty.pem", b"not a certificate\n");

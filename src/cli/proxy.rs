@@ -77,7 +77,7 @@ pub(crate) struct ProxyArgs {
     /// 67108864, 64 MiB].
     #[arg(long, env = "TOWER_DELTA_DELTA_CACHE_BYTES", value_name = "BYTES")]
     delta_cache_bytes: Option<u64>,
-    /// How long the upstream may take to accept a connection, and to send a response head
+    /// How long the upstream may take to accept a connection (TCP and TLS), and to send a response head
     /// once the request body has been sent whole, e.g. 30s, 1500ms, 2m; then the client gets
     /// 504. Bodies: --upstream-read-timeout [default: 30s].
     #[arg(long, env = "TOWER_DELTA_UPSTREAM_TIMEOUT", value_name = "DUR", value_parser = parse_duration)]
@@ -194,6 +194,11 @@ pub(super) fn parse_duration(text: &str) -> Result<Duration, String> {
     };
     if duration.is_zero() {
         return Err("the timeout must be positive".into());
+    }
+    // Far beyond any useful timeout, and keeps deadline arithmetic away from the clock's end.
+    const LONGEST: Duration = Duration::from_secs(7 * 86_400);
+    if duration > LONGEST {
+        return Err(format!("{text:?}: at most a week (604800 s)"));
     }
     Ok(duration)
 }
@@ -532,6 +537,10 @@ mod tests {
         assert_eq!(parse_duration("2m"), Ok(Duration::from_secs(120)));
         assert_eq!(parse_duration("7"), Ok(Duration::from_secs(7)));
         assert!(parse_duration("0s").is_err());
+        assert_eq!(parse_duration("168h"), Ok(Duration::from_secs(604_800)));
+        for too_long in ["169h", "9999999999999999999", "99999999999999999h"] {
+            assert!(parse_duration(too_long).is_err(), "{too_long}");
+        }
         assert!(parse_duration("5 fortnights").is_err());
         assert!(parse_duration("s").is_err());
     }

@@ -5,14 +5,16 @@ use super::body::{BoxError, DeltaBody};
 use super::layer::DeltaLayer;
 use super::predicate::Predicate;
 use super::stats::Counters;
-use crate::headers::{VaryFields, add_vary, has_token, ineligible, known_length, set, set_append, set_length};
+use crate::headers::{
+    VaryFields, add_vary, has_token, ineligible, known_length, set, set_append, set_length, varies_only_by_presentation,
+};
 use crate::negotiate::{AcceptIm, EntityTag, IfNoneMatch};
 use crate::store::{DeltaCache, DeltaKey, InstanceStore, ResourceKey, StrongTag};
 use crate::vcdiff::Encoder;
 use bytes::Bytes;
 use http::header::{
     ACCEPT_RANGES, CACHE_CONTROL, CONTENT_LOCATION, CONTENT_RANGE, DATE, ETAG, EXPIRES, HeaderName, HeaderValue,
-    IF_MATCH, IF_NONE_MATCH, IF_RANGE, IF_UNMODIFIED_SINCE, RANGE, VARY,
+    IF_MATCH, IF_NONE_MATCH, IF_RANGE, IF_UNMODIFIED_SINCE, RANGE, SET_COOKIE, VARY,
 };
 use http::{HeaderMap, Method, Response, StatusCode};
 use http_body::Body;
@@ -203,11 +205,13 @@ where
     // would also keep variants apart by the fields Vary names (§4.1), which the store does
     // not: it keeps only instances that vary by how they are encoded or presented, not by who
     // asked (`Vary: Cookie`), or one user's page would become a base another could confirm by
-    // offering a guessed tag.
+    // offering a guessed tag. A response setting a cookie is as much one user's, unless the
+    // origin says outright that shared caches may keep it.
     let cc = |directive: &str| has_cc && has_token(&parts.headers, &CACHE_CONTROL, directive);
     let shareable = !no_store
         && !cc("private")
         && (!ctx.authorized || cc("public") || cc("s-maxage") || cc("must-revalidate"))
+        && (!parts.headers.contains_key(SET_COOKIE) || cc("public") || cc("s-maxage"))
         && varies_only_by_presentation(&parts.headers);
     let keep = shareable || layer.config.private_bases;
     let store_it = keep && parts.extensions.get::<NotABase>().is_none();
@@ -478,34 +482,6 @@ where
     *r.headers_mut() = headers;
     *r.extensions_mut() = std::mem::take(&mut parts.extensions);
     Some(r)
-}
-
-/// Request fields a response may vary by and still serve every client of its resource: they
-/// choose an encoding or a presentation, not a user.
-const PRESENTATION_FIELDS: [&str; 10] = [
-    "accept",
-    "accept-encoding",
-    "accept-language",
-    "a-im",
-    "if-none-match",
-    "available-dictionary",
-    "dictionary-id",
-    "avail-dictionary",
-    "origin",
-    "user-agent",
-];
-
-/// Whether every field Vary names is one of [`PRESENTATION_FIELDS`] or a client hint
-/// (`Sec-CH-…`); `Vary: *` and anything else (Cookie, a custom user header) is not.
-fn varies_only_by_presentation(headers: &HeaderMap) -> bool {
-    headers.get_all(VARY).iter().all(|value| {
-        value.to_str().is_ok_and(|v| {
-            v.split(',').map(str::trim).filter(|f| !f.is_empty()).all(|field| {
-                PRESENTATION_FIELDS.iter().any(|known| field.eq_ignore_ascii_case(known))
-                    || field.get(..7).is_some_and(|p| p.eq_ignore_ascii_case("sec-ch-"))
-            })
-        })
-    })
 }
 
 /// Whether the response carries a digest of its content (RFC 9530 Content-Digest, or

@@ -70,7 +70,7 @@ impl Body for ProxyBody {
                     if let Some(data) = frame.data_ref() {
                         ProxyCounters::add(&counters.bytes_from_upstream, data.len() as u64);
                     }
-                    idle.as_mut().reset(tokio::time::Instant::now() + *limit);
+                    idle.as_mut().reset(deadline(*limit));
                     Poll::Ready(Some(Ok(frame)))
                 }
                 Poll::Pending => match idle.poll(cx) {
@@ -153,7 +153,7 @@ where
         let mut this = self.project();
         match this.body.as_mut().poll_frame(cx) {
             Poll::Ready(Some(Ok(frame))) => {
-                this.idle.as_mut().reset(tokio::time::Instant::now() + *this.limit);
+                this.idle.as_mut().reset(deadline(*this.limit));
                 if this.body.is_end_stream()
                     && let Some(tx) = this.sent.take()
                 {
@@ -181,5 +181,22 @@ where
 
     fn size_hint(&self) -> SizeHint {
         self.body.size_hint()
+    }
+}
+
+/// `limit` from now; a limit too large for the clock (a library caller's `Duration::MAX`)
+/// is a deadline a century away rather than an overflow.
+fn deadline(limit: std::time::Duration) -> tokio::time::Instant {
+    let now = tokio::time::Instant::now();
+    now.checked_add(limit).unwrap_or_else(|| now + std::time::Duration::from_secs(100 * 365 * 86_400))
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn a_limit_past_the_clocks_end_is_a_distant_deadline() {
+        let soon = super::deadline(std::time::Duration::from_secs(1));
+        let never = super::deadline(std::time::Duration::MAX);
+        assert!(never > soon + std::time::Duration::from_secs(365 * 86_400));
     }
 }

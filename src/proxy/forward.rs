@@ -114,6 +114,13 @@ where
             ProxyCounters::add(&counters.timeout, 1);
             local(StatusCode::GATEWAY_TIMEOUT, "upstream timed out\n", Some(UpstreamError::Timeout))
         }
+        // The connect (TCP, or the TLS handshake after it) took longer than the timeout: a
+        // slow upstream, as the head deadline's, not an unreachable one.
+        Ok(Err(error)) if error.is_connect() && timed_out(&error) => {
+            tracing::debug!(%error, "proxy: upstream connect timed out");
+            ProxyCounters::add(&counters.timeout, 1);
+            local(StatusCode::GATEWAY_TIMEOUT, "upstream timed out\n", Some(UpstreamError::Timeout))
+        }
         Ok(Err(error)) if error.is_connect() => {
             tracing::debug!(%error, "proxy: upstream connect failed");
             ProxyCounters::add(&counters.connect, 1);
@@ -182,6 +189,18 @@ fn tunnel(client: OnUpgrade, upstream: OnUpgrade, counters: std::sync::Arc<Proxy
     });
 }
 
+/// Whether `error` (or what caused it) is an I/O time-out.
+fn timed_out(error: &(dyn std::error::Error + 'static)) -> bool {
+    let mut cause = Some(error);
+    while let Some(e) = cause {
+        if e.downcast_ref::<std::io::Error>().is_some_and(|io| io.kind() == std::io::ErrorKind::TimedOut) {
+            return true;
+        }
+        cause = e.source();
+    }
+    false
+}
+
 /// Whether `error` (or what caused it) is the request body's [`UploadStalled`].
 fn stalled_upload(error: &(dyn std::error::Error + 'static)) -> bool {
     let mut cause = Some(error);
@@ -216,13 +235,16 @@ fn upstream_uri(shared: &Shared, target: Option<&PathAndQuery>) -> Option<Uri> {
         .ok()
 }
 
-/// Whether the path of `target` has a `.` or `..` segment, also percent-encoded (`%2e`), or
-/// with a backslash for a separator, as some servers read it.
+/// Whether the path of `target` has a `.` or `..` segment as any upstream might read it:
+/// percent-encoded (`%2e`), between encoded or backslash separators (`%2f`, `%5c`, `\`, which
+/// servers that decode before resolving treat as `/`), or with path parameters (`..;x`, which
+/// Java servlet containers resolve as `..`).
 fn has_dot_segment(target: &str) -> bool {
     let path = target.split(['?', '#']).next().unwrap_or("");
-    path.split(['/', '\\']).any(|segment| {
-        let decoded = segment.to_ascii_lowercase().replace("%2e", ".");
-        decoded == "." || decoded == ".."
+    let decoded = path.to_ascii_lowercase().replace("%2e", ".").replace("%2f", "/").replace("%5c", "/");
+    decoded.split(['/', '\\']).any(|segment| {
+        let name = segment.split(';').next().unwrap_or("");
+        name == "." || name == ".."
     })
 }
 
@@ -245,10 +267,25 @@ mod dot_segment_tests {
 
     #[test]
     fn dot_segments_are_found_however_they_are_spelt() {
-        for escaping in ["/../admin", "/a/./b", "/a/..", "/%2e%2e/x", "/%2E./x", "/a\\..\\b", "/x/..?q"] {
+        for escaping in [
+            "/../admin",
+            "/a/./b",
+            "/a/..",
+            "/%2e%2e/x",
+            "/%2E./x",
+            "/a\\..\\b",
+            "/x/..?q",
+            "/..;/admin",
+            "/..;jsessionid=1/admin",
+            "/.;/x",
+            "/..%2fadmin",
+            "/..%2Fadmin",
+            "/..%5cadmin",
+            "/a%2f..%2fb",
+        ] {
             assert!(has_dot_segment(escaping), "{escaping}");
         }
-        for fine in ["/", "/a/b", "/a..b/c", "/.well-known/x", "/a/b?x=/../", "/v1.2/.../x"] {
+        for fine in ["/", "/a/b", "/a..b/c", "/.well-known/x", "/a/b?x=/../", "/v1.2/.../x", "/a;v=1/b", "/..x;/y"] {
             assert!(!has_dot_segment(fine), "{fine}");
         }
     }

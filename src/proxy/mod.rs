@@ -95,6 +95,11 @@ pub enum ProxyError {
     /// The URI has a query, which has no meaning for a base URL.
     #[error("the upstream URL must not have a query")]
     HasQuery,
+    /// The URI has user information (`user:password@`): it would be sent as part of `Host`
+    /// and the readiness probe could not connect to it. Upstream credentials belong in a
+    /// header the origin checks, not in the URL.
+    #[error("the upstream URL must not have user information (user:password@)")]
+    HasUserInfo,
     /// An `https://` upstream with no CA certificate to verify it against: none given to
     /// [`ProxyBuilder::trust`], and none found on the system.
     #[error(
@@ -182,7 +187,7 @@ pub struct UpstreamLatency(pub Duration);
 type OutgoingBody = UnsyncBoxBody<Bytes, BoxError>;
 
 pub(crate) struct Shared {
-    client: Client<HttpsConnector<HttpConnector>, OutgoingBody>,
+    client: Client<TimedConnect<HttpsConnector<HttpConnector>>, OutgoingBody>,
     /// `http` or `https`, as the URL spelt it.
     scheme: Scheme,
     /// `host[:port]` of the upstream, as the URL spelt it.
@@ -260,6 +265,9 @@ impl Proxy {
         if uri.query().is_some() {
             return Err(ProxyError::HasQuery);
         }
+        if authority.as_str().contains('@') {
+            return Err(ProxyError::HasUserInfo);
+        }
         Ok(ProxyBuilder {
             scheme,
             trusted: None,
@@ -336,7 +344,7 @@ pub struct ProxyBuilder {
 }
 
 impl ProxyBuilder {
-    /// How long the upstream may take to accept the connection, and to send its response head
+    /// How long the upstream may take to accept the connection (TCP, then TLS), and to send its response head
     /// once the request body has been sent (default 30 s); then the client gets `504`. Bodies
     /// have [`read_timeout`](Self::read_timeout).
     ///
@@ -449,7 +457,7 @@ impl ProxyBuilder {
             true => connector.https_only(),
             false => connector.https_or_http(),
         };
-        let connector = connector.enable_http1().wrap_connector(http);
+        let connector = TimedConnect { inner: connector.enable_http1().wrap_connector(http), limit: self.timeout };
         let client = Client::builder(TokioExecutor::new())
             .pool_timer(TokioTimer::new())
             .pool_idle_timeout(Duration::from_secs(60))
@@ -465,6 +473,44 @@ impl ProxyBuilder {
                 rewrite_host: self.rewrite_host,
                 stats: ProxyStats::default(),
             }),
+        })
+    }
+}
+
+/// A connector whose whole connection set-up (TCP, then TLS) has the proxy's timeout: the
+/// TCP connector's own covers only the connect, and an upstream that accepts but never
+/// finishes its handshake would otherwise hold the request forever.
+#[derive(Clone)]
+pub(crate) struct TimedConnect<C> {
+    inner: C,
+    limit: Duration,
+}
+
+impl<C> tower_service::Service<Uri> for TimedConnect<C>
+where
+    C: tower_service::Service<Uri>,
+    C::Future: Send + 'static,
+    C::Error: Into<Box<dyn std::error::Error + Send + Sync>>,
+{
+    type Response = C::Response;
+    type Error = Box<dyn std::error::Error + Send + Sync>;
+    type Future = std::pin::Pin<Box<dyn std::future::Future<Output = Result<C::Response, Self::Error>> + Send>>;
+
+    fn poll_ready(&mut self, cx: &mut std::task::Context<'_>) -> std::task::Poll<Result<(), Self::Error>> {
+        self.inner.poll_ready(cx).map_err(Into::into)
+    }
+
+    fn call(&mut self, uri: Uri) -> Self::Future {
+        let connecting = self.inner.call(uri);
+        let limit = self.limit;
+        Box::pin(async move {
+            match tokio::time::timeout(limit, connecting).await {
+                Ok(result) => result.map_err(Into::into),
+                Err(_) => {
+                    Err(std::io::Error::new(std::io::ErrorKind::TimedOut, "upstream connection set-up timed out")
+                        .into())
+                }
+            }
         })
     }
 }
@@ -520,5 +566,20 @@ where
     fn call(&mut self, request: Request<B>) -> ResponseFuture {
         let shared = self.shared.clone();
         ResponseFuture { inner: Box::pin(async move { Ok(forward::forward(&shared, request).await) }) }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::{Proxy, ProxyError};
+
+    #[test]
+    fn upstream_urls_that_cannot_be_a_base_are_refused() {
+        let refused = |url: &str| Proxy::builder(url).err();
+        assert_eq!(refused("ftp://origin/"), Some(ProxyError::UnsupportedScheme));
+        assert_eq!(refused("http://origin/?a=1"), Some(ProxyError::HasQuery));
+        assert_eq!(refused("http://user:secret@origin:8000/"), Some(ProxyError::HasUserInfo));
+        assert_eq!(refused("http://user@origin/"), Some(ProxyError::HasUserInfo));
+        assert_eq!(refused("http://origin:8000/app"), None);
     }
 }

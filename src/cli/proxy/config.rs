@@ -113,8 +113,9 @@ pub(super) fn resolve(args: ProxyArgs) -> Result<Settings, String> {
         rewrite_host: args.rewrite_host.or(file.rewrite_host).unwrap_or(false),
         shutdown_grace: args.shutdown_grace.or(file.shutdown_grace).unwrap_or(10),
         max_connections: match args.max_connections.or(file.max_connections).unwrap_or(4096) {
-            0 => return Err(in_file("max-connections", "must be at least 1".into())),
-            n => usize::try_from(n).unwrap_or(usize::MAX),
+            // The flag's range, for the file too (tokio's semaphore panics past about 2^61).
+            n @ 1..=1_000_000 => usize::try_from(n).unwrap_or(1_000_000),
+            _ => return Err(in_file("max-connections", "must be between 1 and 1000000".into())),
         },
         threads: match args.threads.or(file.threads) {
             Some(0) => return Err(in_file("threads", "must be at least 1".into())),

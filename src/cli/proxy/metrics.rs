@@ -168,12 +168,13 @@ pub(super) async fn render(observed: &Observed) -> String {
         let x = dictionary.stats.snapshot();
         m.counters(
             "tower_delta_dictionary_responses_total",
-            "Responses by dictionary-layer outcome: dcz, dcb, identity (eligible, sent uncompressed), passthrough (not eligible).",
+            "Responses by dictionary-layer outcome: dcz, dcb, plain (br, zstd or gzip without a dictionary, --compress), identity (eligible, sent uncompressed), passthrough (not eligible).",
             "outcome",
             &[
                 ("dcz", x.dcz),
                 ("dcb", x.dcb),
-                ("identity", x.requests.saturating_sub(x.passthrough + x.dcz + x.dcb)),
+                ("plain", x.plain),
+                ("identity", x.requests.saturating_sub(x.passthrough + x.dcz + x.dcb + x.plain)),
                 ("passthrough", x.passthrough),
             ],
         );

@@ -243,10 +243,13 @@ async fn register<D: DictionaryStore, C, P>(
     body: &Bytes,
     known: Option<StrongTag>,
 ) -> Option<StrongTag> {
-    // One store serves every client: keep only what a shared cache may (RFC 9842 §9.2).
+    // One store serves every client: keep only what a shared cache may (RFC 9842 §9.2), and
+    // as the delta layer keeps its bases: not what varies by who asked, nor what sets a cookie.
     let cc = |directive: &str| has_token(headers, &CACHE_CONTROL, directive);
     let shareable = !crate::headers::has_bare_token(headers, &CACHE_CONTROL, "private")
-        && (!ctx.authorized || cc("public") || cc("s-maxage") || cc("must-revalidate"));
+        && (!ctx.authorized || cc("public") || cc("s-maxage") || cc("must-revalidate"))
+        && (!headers.contains_key(http::header::SET_COOKIE) || cc("public") || cc("s-maxage"))
+        && crate::headers::varies_only_by_presentation(headers);
     if !shareable && !layer.config.private_dictionaries {
         return None;
     }
