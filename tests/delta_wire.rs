@@ -786,6 +786,28 @@ async fn only_what_a_shared_cache_may_store_becomes_a_base() {
 }
 
 #[tokio::test]
+async fn an_unchanged_instance_is_sent_from_the_held_bytes_so_the_fresh_copy_goes_at_once() {
+    use tower::{Service, ServiceExt};
+    use tower_delta::store::{InstanceStore, MemoryStore, ResourceKey};
+    let store = MemoryStore::new();
+    let layer = DeltaLayer::new().with_store(store.clone());
+    // A fresh buffer per request, as a handler rendering a page makes.
+    let mut svc = ServiceBuilder::new().layer(layer).service_fn(|_req: Request<()>| async move {
+        Ok::<_, Infallible>(Response::new(Full::new(Bytes::from(model(1)))))
+    });
+    let mut bodies = Vec::new();
+    for _ in 0..2 {
+        let r = svc.ready().await.unwrap().call(Request::get("/m").body(()).unwrap()).await.unwrap();
+        bodies.push(r.into_body().collect().await.unwrap().to_bytes());
+    }
+    let (first, second) = (&bodies[0], &bodies[1]);
+    assert_eq!(second, &model(1));
+    let (_, held) = store.newest(&ResourceKey::new("/m")).await.unwrap();
+    assert_eq!(held.as_ptr(), first.as_ptr(), "the first response's bytes are the held instance");
+    assert_eq!(second.as_ptr(), held.as_ptr(), "the second is sent from them, not from its own copy");
+}
+
+#[tokio::test]
 async fn trusted_inner_tags_keep_the_store_s_recency() {
     // The inner service tags its versions itself ("v1".."v3") and the layer trusts them. The
     // store keeps two instances per resource: serving v1 again after v2 makes it the newest,

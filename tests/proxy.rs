@@ -739,12 +739,15 @@ fn metric(text: &str, name: &str) -> u64 {
 #[test]
 fn a_use_as_dictionary_pattern_makes_dictionaries_and_the_next_lod_comes_dcz_compressed_for_the_zstd_cli() {
     let up = upstream();
-    let p = proxy(&url(&up), &["--use-as-dictionary", "/lod/*", "--use-as-dictionary", "/lod/special/*"]);
+    let p = proxy(
+        &url(&up),
+        &["--use-as-dictionary", "/lod/*", "--use-as-dictionary", "/lod/special/*", "--dictionary-max-age", "120"],
+    );
     let first = get_from(&p.addr, "localhost", "/lod/1", &[]);
     assert_eq!(first.status, 200);
     assert_eq!(first.body(), lod(1));
     assert_eq!(first.header("use-as-dictionary"), Some("match=\"/lod/*\""));
-    assert!(first.all("cache-control").iter().any(|v| v.contains("max-age=")), "a dictionary needs freshness");
+    assert!(first.all("cache-control").iter().any(|v| v.contains("max-age=120")), "a dictionary needs freshness");
     assert!(first.all("vary").iter().any(|v| v.contains("available-dictionary")), "{:?}", first.headers);
     // Not matching any pattern: no announcement.
     assert_eq!(get_from(&p.addr, "localhost", "/feed", &[]).header("use-as-dictionary"), None);
@@ -980,6 +983,16 @@ fn a_graceful_shutdown_waits_for_open_tunnels_up_to_the_grace() {
     let mut buf = [0u8; 8];
     let cut = tunnel.write_all(b"x").is_err() || matches!(tunnel.read(&mut buf), Ok(0) | Err(_));
     assert!(cut, "the tunnel ends with the process");
+
+    // A second signal during the drain: exits at once, whatever the grace.
+    let mut p = proxy(&upstream, &["--shutdown-grace", "60"]);
+    let _tunnel = open_tunnel(&p);
+    let pid = p.child.id().to_string();
+    assert!(Command::new("kill").args(["-TERM", &pid]).status().unwrap().success());
+    assert_eq!(exited_within(&mut p, Duration::from_millis(500)), None, "draining");
+    assert!(Command::new("kill").args(["-TERM", &pid]).status().unwrap().success());
+    let status = exited_within(&mut p, Duration::from_secs(5)).expect("the second signal stops it");
+    assert!(status.success(), "{status:?}");
 }
 
 #[test]

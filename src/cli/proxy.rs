@@ -91,7 +91,8 @@ pub(crate) struct ProxyArgs {
     #[arg(long, env = "TOWER_DELTA_REWRITE_HOST", num_args = 0..=1, default_missing_value = "true",
           value_parser = clap::builder::BoolishValueParser::new())]
     rewrite_host: Option<bool>,
-    /// Seconds in-flight requests get to finish after SIGTERM or ctrl-c [default: 10].
+    /// Seconds in-flight requests get to finish after SIGTERM or ctrl-c; a second signal exits
+    /// at once [default: 10].
     #[arg(long, env = "TOWER_DELTA_SHUTDOWN_GRACE", value_name = "SECONDS")]
     shutdown_grace: Option<u64>,
     /// Client connections served at once; beyond it new ones wait in the listen backlog until
@@ -121,6 +122,13 @@ pub(crate) struct ProxyArgs {
     /// Bytes of responses kept as RFC 9842 dictionaries [default: 134217728, 128 MiB].
     #[arg(long, env = "TOWER_DELTA_DICTIONARY_BYTES", value_name = "BYTES")]
     dictionary_bytes: Option<u64>,
+    /// Freshness given to a --use-as-dictionary response whose upstream sent none (no max-age,
+    /// s-maxage or Expires): RFC 9842 lets a browser use only a fresh dictionary, and the
+    /// `Cache-Control: max-age=SECONDS` added also lets browsers and caches serve that response
+    /// without asking for as long, so keep it as short as the resource's changes need
+    /// [default: 3600].
+    #[arg(long, env = "TOWER_DELTA_DICTIONARY_MAX_AGE", value_name = "SECONDS")]
+    dictionary_max_age: Option<u64>,
     /// Compress upstream responses that get no delta and no dictionary coding with br, zstd or
     /// gzip, whichever the client accepts, cached by their SHA-256 [default: false]. For an
     /// upstream that does not compress: one that does gets no deltas either, since the layer
@@ -270,7 +278,8 @@ async fn serve(args: Settings) -> Result<(), String> {
                 .secure_context(secure.unwrap_or(tower_delta::dictionary::SecureContext::Never))
                 .plain_compression(compress)
                 .max_body(args.max_body)
-                .max_dictionary(args.max_body);
+                .max_dictionary(args.max_body)
+                .dictionary_max_age(args.dictionary_max_age);
             if secure.is_some() && !args.use_as_dictionary.is_empty() {
                 let patterns = args.use_as_dictionary.clone();
                 layer = layer
@@ -328,7 +337,11 @@ where
         .http2()
         .timer(hyper_util::rt::TokioTimer::new())
         .keep_alive_interval(std::time::Duration::from_secs(30))
-        .keep_alive_timeout(std::time::Duration::from_secs(20));
+        .keep_alive_timeout(std::time::Duration::from_secs(20))
+        // hyper's default is 200 streams per connection, each of which may hold a buffered
+        // body of up to --max-body: 32 keeps one connection's share closer to an HTTP/1.1
+        // client's with a few connections (browsers open about as many h2 streams at once).
+        .max_concurrent_streams(32);
     let graceful = GracefulShutdown::new();
     let mut signal = pin!(shutdown_signal());
     let open = Arc::new(tokio::sync::Semaphore::new(args.max_connections));
@@ -379,7 +392,10 @@ where
     drop(public);
     drop(admin);
     let grace = Duration::from_secs(args.shutdown_grace);
-    tracing::info!("shutting down: draining in-flight requests for up to {}s", grace.as_secs());
+    tracing::info!(
+        "shutting down: draining in-flight requests for up to {}s (a second signal stops at once)",
+        grace.as_secs()
+    );
     // Tunnels (WebSocket and other upgrades) left their HTTP connections behind, so the
     // connection tracking does not see them: they get the same grace to finish on their own.
     let drained = async { tokio::join!(graceful.shutdown(), observed.proxy.tunnels_closed()) };
@@ -388,6 +404,10 @@ where
         () = tokio::time::sleep(grace) => {
             let open = observed.proxy.snapshot().open_tunnels;
             tracing::warn!(open_tunnels = open, "requests or tunnels still open after {}s; exiting", grace.as_secs());
+        }
+        // As `serve`: an operator who signals twice does not want to wait out the grace period.
+        () = shutdown_signal() => {
+            tracing::warn!("second shutdown signal: exiting without waiting for in-flight requests");
         }
     }
     Ok(())

@@ -176,6 +176,12 @@ where
         Some(_) => None,
         None => newest_if_same(&layer.store, &ctx.resource, &body).await,
     };
+    // The same bytes as the held instance: send those, and let the inner service's copy go
+    // now rather than when the client has read it (a slow client would otherwise hold two).
+    let (unchanged, body) = match unchanged {
+        Some((tag, held)) => (Some(tag), held),
+        None => (None, body),
+    };
     let mut already_held = unchanged.is_some();
     let tag = match (trusted, unchanged) {
         (Some(tag), _) => {
@@ -715,12 +721,17 @@ fn inner_strong_tag(headers: &HeaderMap, trust: bool) -> Option<StrongTag> {
     StrongTag::from_entity_tag(&EntityTag::parse(headers.get(ETAG)?.as_bytes())?)
 }
 
-/// The tag of the newest instance held for `resource`, if its bytes are `body`'s.
-async fn newest_if_same<S: InstanceStore>(store: &S, resource: &ResourceKey, body: &Bytes) -> Option<StrongTag> {
+/// The tag of the newest instance held for `resource` and its held bytes, if they are
+/// `body`'s.
+async fn newest_if_same<S: InstanceStore>(
+    store: &S,
+    resource: &ResourceKey,
+    body: &Bytes,
+) -> Option<(StrongTag, Bytes)> {
     let (newest, held) = store.newest(resource).await?;
     // Services that serve a shared buffer hand back the very bytes we hold: no need to compare.
     let same_buffer = held.as_ptr() == body.as_ptr() && held.len() == body.len();
-    (same_buffer || held == *body).then_some(newest)
+    (same_buffer || held == *body).then_some((newest, held))
 }
 
 fn append_cache_directive(headers: &mut HeaderMap, directive: &str) {

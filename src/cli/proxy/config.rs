@@ -30,6 +30,7 @@ struct File {
     dictionaries: Option<String>,
     use_as_dictionary: Option<Vec<String>>,
     dictionary_bytes: Option<u64>,
+    dictionary_max_age: Option<u64>,
     compress: Option<bool>,
 }
 
@@ -53,6 +54,7 @@ pub(super) struct Settings {
     pub(super) dictionaries: Dictionaries,
     pub(super) use_as_dictionary: Vec<DictionaryPattern>,
     pub(super) dictionary_bytes: u64,
+    pub(super) dictionary_max_age: u64,
     pub(super) compress: bool,
 }
 
@@ -124,6 +126,7 @@ pub(super) fn resolve(args: ProxyArgs) -> Result<Settings, String> {
         dictionaries,
         use_as_dictionary,
         dictionary_bytes: args.dictionary_bytes.or(file.dictionary_bytes).unwrap_or(128 << 20),
+        dictionary_max_age: args.dictionary_max_age.or(file.dictionary_max_age).unwrap_or(3600),
         compress: args.compress.or(file.compress).unwrap_or(false),
     })
 }
@@ -150,10 +153,11 @@ mod tests {
             dictionaries = "always"
             use-as-dictionary = ["/a/*"]
             dictionary-bytes = 5
+            dictionary-max-age = 6
             compress = true
         "#;
         let file: File = toml::from_str(all).unwrap();
-        assert_eq!(file.dictionary_bytes, Some(5));
+        assert_eq!((file.dictionary_bytes, file.dictionary_max_age), (Some(5), Some(6)));
         assert_eq!((file.upstream_read_timeout.as_deref(), file.compress), (Some("3s"), Some(true)));
         let error = toml::from_str::<File>("store-byte = 3\n").unwrap_err().to_string();
         assert!(error.contains("unknown field `store-byte`"), "{error}");
