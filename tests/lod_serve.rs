@@ -776,9 +776,10 @@ fn a_player_on_another_origin_can_read_mpds_lods_and_226s() {
     assert_eq!(delta.status, 226);
     assert_eq!(delta.header("access-control-allow-origin"), Some("*"));
     let exposed = delta.header("access-control-expose-headers").unwrap();
-    for name in ["etag", "im", "delta-base"] {
+    for name in ["etag", "im", "delta-base", "content-encoding"] {
         assert!(exposed.split(", ").any(|e| e == name), "{name} in {exposed}");
     }
+    assert_eq!(delta.header("timing-allow-origin"), Some("*"), "the player reads transfer sizes");
     let revalidated = get(&server, "/models/suzanne/lod/lod030", &[origin, &inm]);
     assert_eq!((revalidated.status, revalidated.header("access-control-allow-origin")), (304, Some("*")));
     // Uploads are not opened: their answers carry no CORS headers.

@@ -567,6 +567,8 @@ fn the_page_vcdiff_decoder_and_sha256_agree_with_the_crate() {
 import {{ readFileSync }} from "node:fs";
 import {{ decodeVcdiff, VcdiffError }} from "{vcdiff}";
 import {{ sha256Fallback, hex }} from "{geometry}";
+import {{ inflate }} from "{player}";
+import {{ gzipSync }} from "node:zlib";
 const out = {{ decoded: [], failures: [], hashes: [], capped: [] }};
 for (const [name, s, d, t] of JSON.parse(readFileSync("{list}", "utf8"))) {{
   const source = new Uint8Array(readFileSync(s)), delta = new Uint8Array(readFileSync(d)), target = readFileSync(t);
@@ -586,6 +588,21 @@ for (const [name, s, d, t] of JSON.parse(readFileSync("{list}", "utf8"))) {{
   try {{ const x = decodeVcdiff(source, flipped); out.failures.push([name, "flipped", Buffer.from(x).equals(target) ? "same" : "different"]); }}
   catch (e) {{ out.failures.push([name, "flipped", e instanceof VcdiffError ? "VcdiffError" : String(e)]); }}
 }}
+// Windows copying from earlier output (VCD_TARGET), built by hand: our encoder writes none.
+const hello = [...new TextEncoder().encode("hello world")];
+const targetWindows = new Uint8Array([0xd6, 0xc3, 0xc4, 0, 0,
+  0x00, 17, 11, 0, 11, 1, 0, ...hello, 12,
+  0x02, 11, 0, 7, 11, 0, 0, 1, 1, 27, 0,
+  0x02, 5, 6, 7, 5, 0, 0, 1, 1, 21, 0]);
+out.targetWindows = new TextDecoder().decode(decodeVcdiff(new Uint8Array(0), targetWindows));
+const outside = targetWindows.slice(); outside[26] = 20;
+try {{ decodeVcdiff(new Uint8Array(0), outside); out.outside = "decoded"; }} catch (e) {{ out.outside = e.message; }}
+const interleaved = new Uint8Array([0xd6, 0xc3, 0xc4, 0x53, 0]);
+try {{ decodeVcdiff(new Uint8Array(0), interleaved); out.interleaved = "decoded"; }} catch (e) {{ out.interleaved = e.message; }}
+// A 226's gzip layer: a megabyte of zeros from a kilobyte, refused past the bound.
+const bomb = new Uint8Array(gzipSync(new Uint8Array(1 << 20)));
+out.inflated = (await inflate(bomb, "gzip", 2 << 20)).length;
+try {{ await inflate(bomb, "gzip", 100000); out.bomb = "inflated"; }} catch (e) {{ out.bomb = e.message; }}
 for (const n of [0, 1, 55, 56, 63, 64, 65, 1000, 1 << 20]) {{
   const bytes = new Uint8Array(n).map((_, i) => (i * 31 + 7) & 0xff);
   out.hashes.push([n, hex(sha256Fallback(bytes))]);
@@ -594,6 +611,7 @@ console.log(JSON.stringify(out));
 "#,
         vcdiff = web.join("vcdiff.js").display(),
         geometry = web.join("geometry.js").display(),
+        player = web.join("player.js").display(),
         list = list.display(),
     );
     let file = dir.file("check.mjs", script.as_bytes());
@@ -603,6 +621,11 @@ console.log(JSON.stringify(out));
     for case in result["decoded"].as_array().unwrap() {
         assert_eq!(case[1], true, "decoded wrongly: {case}");
     }
+    assert_eq!(result["targetWindows"], "hello worldhello worldworld");
+    assert_eq!(result["inflated"], 1 << 20);
+    assert!(result["bomb"].as_str().unwrap().contains("inflates past 100000"), "{}", result["bomb"]);
+    assert!(result["outside"].as_str().unwrap().contains("target segment outside"), "{}", result["outside"]);
+    assert!(result["interleaved"].as_str().unwrap().contains("not supported"), "{}", result["interleaved"]);
     let capped = result["capped"].as_array().unwrap();
     assert!(capped.iter().any(|c| c[0] == "runs-from-nothing"), "{capped:?}");
     for case in capped {

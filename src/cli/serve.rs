@@ -646,8 +646,10 @@ async fn log(request: Request, next: Next) -> Response {
 /// Request headers a page on another origin may send for the models: the RFC 3229 and RFC
 /// 9842 ones and ranges (browsers send Accept-Encoding themselves).
 const CORS_REQUEST_HEADERS: &str = "a-im, if-none-match, range, if-range, available-dictionary, dictionary-id";
-/// Response headers such a page may read: what a delta client needs to rebuild a 226.
-const CORS_EXPOSED_HEADERS: &str = "etag, im, delta-base, content-range, use-as-dictionary";
+/// Response headers such a page may read: what a delta client needs to rebuild a 226, and
+/// Content-Encoding, by which the player tells a dictionary-compressed answer (not on the
+/// CORS safelist, so hidden otherwise).
+const CORS_EXPOSED_HEADERS: &str = "etag, im, delta-base, content-range, content-encoding, use-as-dictionary";
 
 /// CORS for reading (GET and HEAD, from any origin, without credentials): a player on
 /// another origin can load the MPDs, the LODs and their 226s, and send `A-IM` and
@@ -676,6 +678,9 @@ async fn cors(request: Request, next: Next) -> Response {
         let headers = response.headers_mut();
         headers.insert(header::ACCESS_CONTROL_ALLOW_ORIGIN, HeaderValue::from_static("*"));
         headers.insert(header::ACCESS_CONTROL_EXPOSE_HEADERS, HeaderValue::from_static(CORS_EXPOSED_HEADERS));
+        // Resource Timing's transfer and body sizes, which the player reports as the bytes a
+        // step cost, are zero cross-origin without it.
+        headers.insert(http::HeaderName::from_static("timing-allow-origin"), HeaderValue::from_static("*"));
     }
     response
 }

@@ -238,6 +238,13 @@ export class AdaptiveModel extends EventTarget {
     if (allowed("delta") && this._current) {
       const base = await this._base();
       result.baseBytes = base.moved;
+      // A held LOD without a strong tag cannot be named as a base (and must not be offered
+      // as the string "null"): the plain file then.
+      if (!base.etag || base.etag.startsWith("W/")) {
+        why = (why ? why + "; " : "") + "the held LOD has no strong ETag to offer as a delta base";
+        const got = await fetchBody(target.url, {}, progress, target.bytes);
+        return this._checked({ ...result, ...got, why, transport: transportOf(got) }, target);
+      }
       const headers = { "A-IM": A_IM, "If-None-Match": base.etag };
       const got = await fetchBody(target.url, { headers, cache: "no-store" }, progress, null);
       if (got.status === 226) {
@@ -456,23 +463,56 @@ async function undelta(got, base, expected) {
   if (ims[0] !== "vcdiff") throw new Error(`delta: unsupported IM "${got.im}"`);
   if (got.deltaBase && got.deltaBase.replace(/^W\//, "") !== base.etag)
     throw new Error("delta: the server used a base the page does not hold");
+  // Twice the announced size, in case an MPD's figure is older than the file.
+  const limit = Number.isFinite(expected) && expected > 0 ? 2 * expected + 65536 : undefined;
+  // A delta is never much larger than its target: what a gzip or deflate layer inflates to is
+  // bounded as the Rust decoder bounds a window's sections, before the VCDIFF cap applies.
+  const inflated = 4 * (limit ?? 1 << 28) + 65536;
   let body = got.bytes;
   for (const coding of ims.slice(1).reverse()) {
     if (coding !== "gzip" && coding !== "deflate") throw new Error(`delta: unsupported IM "${coding}"`);
-    try {
-      const stream = new Blob([body]).stream().pipeThrough(new DecompressionStream(coding));
-      body = new Uint8Array(await new Response(stream).arrayBuffer());
-    } catch (e) {
-      throw new Error(`delta: the ${coding} layer does not decompress (${e.message})`);
-    }
+    body = await inflate(body, coding, inflated);
   }
   try {
-    // Twice the announced size, in case an MPD's figure is older than the file.
-    const limit = Number.isFinite(expected) && expected > 0 ? 2 * expected + 65536 : undefined;
     return decodeVcdiff(base.bytes, body, limit);
   } catch (e) {
     throw new Error(`delta: ${e.message}`);
   }
+}
+
+/** `body` decompressed with `coding` (a DecompressionStream format), refused once it passes
+ * `limit` bytes: a few kilobytes of gzip can claim gigabytes. */
+export async function inflate(body, coding, limit) {
+  let reader;
+  try {
+    reader = new Blob([body]).stream().pipeThrough(new DecompressionStream(coding)).getReader();
+  } catch (e) {
+    throw new Error(`delta: the ${coding} layer does not decompress (${e.message})`);
+  }
+  const chunks = [];
+  let total = 0;
+  for (;;) {
+    let step;
+    try {
+      step = await reader.read();
+    } catch (e) {
+      throw new Error(`delta: the ${coding} layer does not decompress (${e.message})`);
+    }
+    if (step.done) break;
+    total += step.value.length;
+    if (total > limit) {
+      await reader.cancel();
+      throw new Error(`delta: the ${coding} layer inflates past ${limit} bytes`);
+    }
+    chunks.push(step.value);
+  }
+  const out = new Uint8Array(total);
+  let at = 0;
+  for (const c of chunks) {
+    out.set(c, at);
+    at += c.length;
+  }
+  return out;
 }
 
 /** Does Use-As-Dictionary's `match` (a URL pattern, RFC 9842 §2.1.1) cover `url`? The
@@ -507,7 +547,12 @@ function base64url(bytes) {
 
 /** An element by id, or by DEF (X3D's name; HTML attribute names are case-insensitive). */
 function findElement(key) {
-  return document.getElementById(key) || document.querySelector(`[DEF="${CSS.escape(key)}"]`);
+  // DEF first, and an id only on a node of the scene: a page element that shares the name
+  // (a button "up", a span "status") is not the model.
+  const byDef = document.querySelector(`[DEF="${CSS.escape(key)}"]`);
+  if (byDef) return byDef;
+  const byId = document.getElementById(key);
+  return byId && byId.closest("x3d, scene") ? byId : null;
 }
 
 /** The first URL of an Inline's MFString `url` field. */

@@ -82,35 +82,34 @@ export function decodeVcdiff(source, delta, maxOutput = 1 << 28) {
   const r = new Reader(delta, 0, delta.length, "header");
   if (r.byte() !== 0xd6 || r.byte() !== 0xc3 || r.byte() !== 0xc4) throw new VcdiffError("not a VCDIFF delta (magic)");
   const version = r.byte();
-  if (version !== 0 && version !== 0x53) throw new VcdiffError(`unknown version ${version}`);
+  // 0x53 is open-vcdiff's 'S' format (interleaved sections, a varint checksum), which this
+  // decoder does not read: refused by name rather than misread.
+  if (version === 0x53) throw new VcdiffError("open-vcdiff's interleaved format (version 'S') is not supported");
+  if (version !== 0) throw new VcdiffError(`unknown version ${version}`);
   const indicator = r.byte();
   if (indicator & 0x01) throw new VcdiffError("secondary compression is not supported");
   if (indicator & 0x02) throw new VcdiffError("application-defined code tables are not supported");
   if (indicator & 0xf8) throw new VcdiffError("reserved header indicator bits set");
   if (indicator & 0x04) r.take(r.integer());
 
-  const windows = [];
-  let total = 0;
+  // One buffer for the whole output, grown by doubling: a window's target segment is a view
+  // of it, so many VCD_TARGET windows cost linear time, not a copy of everything each.
+  const out = { bytes: new Uint8Array(0), length: 0 };
   while (r.pos < delta.length) {
-    const window = decodeWindow(delta, r, source, windows, total, maxOutput);
-    windows.push(window);
-    total += window.length;
+    const window = decodeWindow(delta, r, source, out.bytes.subarray(0, out.length), out.length, maxOutput);
+    if (out.length === 0 && r.pos >= delta.length) return window;
+    if (out.length + window.length > out.bytes.length) {
+      const grown = new Uint8Array(Math.min(maxOutput, Math.max(out.length + window.length, 2 * out.bytes.length)));
+      grown.set(out.bytes.subarray(0, out.length));
+      out.bytes = grown;
+    }
+    out.bytes.set(window, out.length);
+    out.length += window.length;
   }
-  return concat(windows, total);
+  return out.bytes.subarray(0, out.length);
 }
 
-function concat(parts, total) {
-  if (parts.length === 1) return parts[0];
-  const out = new Uint8Array(total);
-  let at = 0;
-  for (const p of parts) {
-    out.set(p, at);
-    at += p.length;
-  }
-  return out;
-}
-
-function decodeWindow(delta, r, source, earlier, decodedSoFar, maxOutput) {
+function decodeWindow(delta, r, source, decoded, decodedSoFar, maxOutput) {
   r.what = "window header";
   const winIndicator = r.byte();
   if (winIndicator & 0xf8) throw new VcdiffError("reserved window indicator bits set");
@@ -124,7 +123,7 @@ function decodeWindow(delta, r, source, earlier, decodedSoFar, maxOutput) {
       segment = source.subarray(position, position + length);
     } else {
       if (position + length > decodedSoFar) throw new VcdiffError("target segment outside the output so far");
-      segment = concat(earlier, decodedSoFar).subarray(position, position + length);
+      segment = decoded.subarray(position, position + length);
     }
   }
   const encodingLength = r.integer();
