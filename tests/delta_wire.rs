@@ -108,6 +108,30 @@ async fn origin(content: Content, req: Request<Incoming>) -> Result<Response<Ful
         response.headers_mut().insert("content-range", range.parse().unwrap());
         *response.body_mut() = Full::new(Bytes::from(full[from..].to_vec()));
     }
+    // An origin with tags of its own that honours If-Match (on PUT) and If-Range.
+    if path == "/versioned"
+        && let Some(full) = body.as_ref()
+    {
+        let own = format!("\"v-{}\"", full.len());
+        response.headers_mut().insert("etag", own.parse().unwrap());
+        let header = |name: &str| req.headers().get(name).and_then(|v| v.to_str().ok()).map(str::to_owned);
+        if req.method() == http::Method::PUT {
+            let matched = header("if-match").is_some_and(|m| m.split(',').any(|t| t.trim() == own || t.trim() == "*"));
+            *response.status_mut() = if matched { StatusCode::NO_CONTENT } else { StatusCode::PRECONDITION_FAILED };
+            *response.body_mut() = Full::new(Bytes::new());
+            return Ok(response);
+        }
+        if let Some(from) =
+            header("range").and_then(|r| r.strip_prefix("bytes=")?.strip_suffix('-')?.parse::<usize>().ok())
+            && header("if-range").is_none_or(|t| t == own)
+            && from < full.len()
+        {
+            *response.status_mut() = StatusCode::PARTIAL_CONTENT;
+            let range = format!("bytes {from}-{}/{}", full.len() - 1, full.len());
+            response.headers_mut().insert("content-range", range.parse().unwrap());
+            *response.body_mut() = Full::new(Bytes::from(full[from..].to_vec()));
+        }
+    }
     if body.is_none() {
         *response.status_mut() = StatusCode::NOT_FOUND;
     }
@@ -783,6 +807,29 @@ async fn only_what_a_shared_cache_may_store_becomes_a_base() {
         headers.extend(&extra);
         assert_eq!(raw(&s, &get(path, &headers)).await.status, 304, "{path}");
     }
+}
+
+#[tokio::test]
+async fn if_match_and_if_range_naming_the_layers_tags_reach_the_origin_as_its_own() {
+    let s = start(DeltaLayer::new()).await;
+    s.set("/versioned", &model(1));
+    let first = raw(&s, &get("/versioned", &[])).await;
+    let ours = first.header("etag").unwrap().to_owned();
+    assert_ne!(ours, format!("\"v-{}\"", model(1).len()), "the layer's own tag replaced the origin's");
+    // Optimistic concurrency: the client's If-Match names the tag it was given.
+    let put = |tag: &str| format!("PUT /versioned HTTP/1.1\r\nIf-Match: {tag}\r\nContent-Length: 0");
+    assert_eq!(raw(&s, &put(&ours)).await.status, 204);
+    assert_eq!(raw(&s, &put(&format!("\"nope\", {ours}"))).await.status, 204, "in a list too");
+    assert_eq!(raw(&s, &put("\"nope\"")).await.status, 412);
+    // Resuming a download: the origin's 206, passed through.
+    let r = raw(&s, &get("/versioned", &["Range: bytes=100-", &format!("If-Range: {ours}")])).await;
+    assert_eq!(r.status, 206);
+    assert_eq!(r.body, &model(1)[100..]);
+    // Once the content changed, the old tag is the old instance's: the whole new one.
+    s.set("/versioned", &model(2));
+    assert_eq!(raw(&s, &put(&ours)).await.status, 412);
+    let r = raw(&s, &get("/versioned", &["Range: bytes=100-", &format!("If-Range: {ours}")])).await;
+    assert_eq!((r.status, r.body.as_slice()), (200, model(2).as_slice()));
 }
 
 #[tokio::test]

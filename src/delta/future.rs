@@ -86,7 +86,7 @@ pub(crate) struct RequestContext {
     /// 226 only to HTTP/1.1 and later: an HTTP/1.0 cache ignores Cache-Control and would take
     /// an unknown 2xx for a 200, storing the delta as the body.
     delta_capable_version: bool,
-    resource: ResourceKey,
+    pub(crate) resource: ResourceKey,
     // HeaderValues: a server's parsed request holds them as slices of its read buffer, so
     // keeping them is a reference count, not a copy.
     a_im: Vec<HeaderValue>,
@@ -197,6 +197,9 @@ where
     if !layer.config.trust_inner_etag {
         // Untrusted, every tag this layer sets or holds is the SHA-256 of its instance.
         parts.extensions.insert(crate::store::ContentHash(tag.clone()));
+        if let Some(theirs) = parts.headers.get(ETAG) {
+            layer.config.inner_tags.remember(&ctx.resource, &tag, theirs);
+        }
     }
     if let Some(value) = tag.to_field() {
         parts.headers.insert(ETAG, value);

@@ -24,6 +24,8 @@ pub(crate) struct Config {
     pub(crate) encoders: Arc<tokio::sync::Semaphore>,
     /// Deltas being computed now: a request for one of them waits for it without a permit.
     pub(crate) computing: Arc<std::sync::Mutex<std::collections::HashSet<crate::store::DeltaKey>>>,
+    /// The inner service's tags that the layer's replaced, for If-Match and If-Range.
+    pub(crate) inner_tags: super::validators::InnerTags,
 }
 
 impl std::fmt::Debug for Config {
@@ -96,6 +98,7 @@ impl Default for DeltaLayer {
                     std::thread::available_parallelism().map_or(2, std::num::NonZeroUsize::get),
                 )),
                 computing: Arc::default(),
+                inner_tags: super::validators::InnerTags::new(),
             }),
             store: MemoryStore::new(),
             cache: MemoryDeltaCache::new(64 << 20),
@@ -145,6 +148,10 @@ impl<S, C, P> DeltaLayer<S, C, P> {
     /// Use a strong `ETag` set by the inner service instead of computing SHA-256 of the body
     /// (default false). Only for services whose strong tags change with every byte and are
     /// unique across all URIs of a scope (instances are stored by resource key and tag).
+    ///
+    /// Untrusted, the inner service's tags are replaced by the layer's; the layer remembers
+    /// which tag each of its own replaced and puts it back into `If-Match` and `If-Range`, so
+    /// that the inner service's preconditions keep working.
     pub fn trust_inner_etag(mut self, trust: bool) -> Self {
         self.config_mut().trust_inner_etag = trust;
         self

@@ -46,6 +46,7 @@ mod layer;
 mod predicate;
 mod service;
 mod stats;
+mod validators;
 
 pub use body::{BoxError, DeltaBody};
 pub use future::{NotABase, ResponseFuture};

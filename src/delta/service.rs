@@ -82,6 +82,15 @@ where
         if parts.headers.contains_key(http::header::IF_NONE_MATCH) {
             parts.headers.remove(http::header::IF_MODIFIED_SINCE);
         }
+        // Tags of ours in If-Match or If-Range mean nothing to the inner service, which sent
+        // its own: those go back in.
+        let config = &self.layer.config;
+        if !config.trust_inner_etag
+            && (parts.headers.contains_key(http::header::IF_MATCH)
+                || parts.headers.contains_key(http::header::IF_RANGE))
+        {
+            config.inner_tags.restore(&mut parts.headers, &ctx.resource, config.limits);
+        }
         // A range of the delta (`A-IM: vcdiff, range`) is this layer's to cut; passed on, it
         // would make an inner service that honours Range answer 206 with part of the instance.
         if ctx.range_im {

@@ -23,7 +23,7 @@
 mod accept_encoding;
 mod etag;
 mod im;
-mod list;
+pub(crate) mod list;
 
 pub use accept_encoding::AcceptEncoding;
 pub use etag::{EntityTag, IfNoneMatch};
