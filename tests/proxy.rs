@@ -606,6 +606,25 @@ fn a_long_upload_is_not_a_slow_upstream_and_a_stalled_one_is_cut_off() {
 }
 
 #[test]
+fn a_chunked_get_body_reaches_the_upstream_and_a_broken_upload_is_the_clients_400() {
+    let up = upstream();
+    let p = proxy(&url(&up), &[]);
+    let r = send(
+        &p.addr,
+        "GET /upload HTTP/1.1\r\nHost: test\r\nConnection: close\r\nTransfer-Encoding: chunked\r\n\r\n5\r\nhello\r\n0\r\n\r\n",
+    );
+    assert_eq!((r.status, r.body()), (200, b"received 5\n".to_vec()));
+    // Chunked framing that breaks off: the client's fault, not an upstream failure.
+    let r = send(
+        &p.addr,
+        "POST /upload HTTP/1.1\r\nHost: test\r\nConnection: close\r\nTransfer-Encoding: chunked\r\n\r\n5\r\nhelloXX",
+    );
+    assert_eq!(r.status, 400, "{:?}", String::from_utf8_lossy(&r.raw));
+    let text = String::from_utf8(get(&p.admin, "/metrics", &[]).body()).unwrap();
+    assert!(!text.contains("tower_delta_upstream_errors_total{kind=\"other\"} 1"), "{text}");
+}
+
+#[test]
 fn an_upstream_500_passes_through() {
     let up = upstream();
     let p = proxy(&url(&up), &[]);

@@ -117,6 +117,9 @@ pin_project! {
         #[pin]
         idle: tokio::time::Sleep,
         limit: Duration,
+        // The silence is counted from the first poll: until the upstream connection is up,
+        // nobody reads the body, and that wait is the connection's, not the client's.
+        polled: bool,
         sent: Option<tokio::sync::oneshot::Sender<()>>,
     }
 }
@@ -125,6 +128,12 @@ pin_project! {
 #[derive(Debug, thiserror::Error)]
 #[error("the client's request body stalled")]
 pub(crate) struct UploadStalled;
+
+/// The client's request body broke off (an aborted upload, bad chunked framing): the client's
+/// fault, not the upstream's.
+#[derive(Debug, thiserror::Error)]
+#[error("the client's request body failed: {0}")]
+pub(crate) struct UploadBroken(#[source] pub(crate) crate::delta::BoxError);
 
 impl<B: Body> Upload<B> {
     /// `body`, and what resolves once it has been sent (or dropped unsent).
@@ -137,7 +146,7 @@ impl<B: Body> Upload<B> {
         } else {
             Some(tx)
         };
-        (Upload { body, idle: tokio::time::sleep(limit), limit, sent }, rx)
+        (Upload { body, idle: tokio::time::sleep(limit), limit, polled: false, sent }, rx)
     }
 }
 
@@ -151,6 +160,10 @@ where
 
     fn poll_frame(self: Pin<&mut Self>, cx: &mut Context<'_>) -> Poll<Option<Result<Frame<B::Data>, Self::Error>>> {
         let mut this = self.project();
+        if !*this.polled {
+            *this.polled = true;
+            this.idle.as_mut().reset(deadline(*this.limit));
+        }
         match this.body.as_mut().poll_frame(cx) {
             Poll::Ready(Some(Ok(frame))) => {
                 this.idle.as_mut().reset(deadline(*this.limit));
@@ -167,7 +180,7 @@ where
                 }
                 Poll::Ready(None)
             }
-            Poll::Ready(Some(Err(e))) => Poll::Ready(Some(Err(e.into()))),
+            Poll::Ready(Some(Err(e))) => Poll::Ready(Some(Err(Box::new(UploadBroken(e.into()))))),
             Poll::Pending => match this.idle.poll(cx) {
                 Poll::Ready(()) => Poll::Ready(Some(Err(Box::new(UploadStalled)))),
                 Poll::Pending => Poll::Pending,

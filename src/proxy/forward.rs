@@ -52,6 +52,25 @@ where
     // HTTP/2 clients always take trailers (RFC 9113 §8.1); HTTP/1.1 ones say so in `TE`.
     let trailers = received == Version::HTTP_2 || accepts_trailers(&parts.headers);
     strip_hop_by_hop(&mut parts.headers);
+    // hyper's client sends no body with a GET or HEAD of unknown length unless the framing is
+    // set: a chunked GET body (or an HTTP/2 one without Content-Length) would arrive empty.
+    if matches!(parts.method, http::Method::GET | http::Method::HEAD)
+        && !body.is_end_stream()
+        && body.size_hint().exact().is_none()
+        && !parts.headers.contains_key(http::header::CONTENT_LENGTH)
+    {
+        parts.headers.insert(http::header::TRANSFER_ENCODING, HeaderValue::from_static("chunked"));
+    }
+    // RFC 9113 §8.2.3: an HTTP/2 client may split Cookie into several fields, which must be
+    // joined with "; " before they go on over HTTP/1.1 (where a server may join repeats with
+    // ", ", which is not cookie syntax).
+    if received == Version::HTTP_2 && parts.headers.get_all(http::header::COOKIE).iter().nth(1).is_some() {
+        let joined: Vec<&[u8]> =
+            parts.headers.get_all(http::header::COOKIE).iter().map(HeaderValue::as_bytes).collect();
+        if let Ok(value) = HeaderValue::from_bytes(&joined.join(&b"; "[..])) {
+            parts.headers.insert(http::header::COOKIE, value);
+        }
+    }
     // Credentials for a proxy (RFC 9110 §11.7.2) are this hop's: the sidecar asks for none, and
     // relaying them would hand a client's proxy password to the origin.
     parts.headers.remove(PROXY_AUTHORIZATION);
@@ -131,6 +150,10 @@ where
             tracing::debug!(%error, "proxy: request body stalled");
             local(StatusCode::REQUEST_TIMEOUT, "request body stalled\n", None)
         }
+        Ok(Err(error)) if caused_by::<super::body::UploadBroken>(&error) => {
+            tracing::debug!(%error, "proxy: request body failed");
+            local(StatusCode::BAD_REQUEST, "request body failed\n", None)
+        }
         Ok(Err(error)) => {
             tracing::debug!(%error, "proxy: upstream request failed");
             ProxyCounters::add(&counters.other, 1);
@@ -203,9 +226,14 @@ fn timed_out(error: &(dyn std::error::Error + 'static)) -> bool {
 
 /// Whether `error` (or what caused it) is the request body's [`UploadStalled`].
 fn stalled_upload(error: &(dyn std::error::Error + 'static)) -> bool {
+    caused_by::<super::body::UploadStalled>(error)
+}
+
+/// Whether `error`, or what caused it, is an `E`.
+fn caused_by<E: std::error::Error + 'static>(error: &(dyn std::error::Error + 'static)) -> bool {
     let mut cause = Some(error);
     while let Some(e) = cause {
-        if e.is::<super::body::UploadStalled>() {
+        if e.is::<E>() {
             return true;
         }
         cause = e.source();
