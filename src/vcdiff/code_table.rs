@@ -147,6 +147,10 @@ pub(crate) struct InstructionMap {
     /// For each single opcode, the compound opcodes that start with the same instruction:
     /// `(inst2, mode2, size2, opcode)`. Short lists (at most 12 for the default table).
     compound: Vec<Vec<(u8, u8, u8, u8)>>,
+    /// For each single opcode, the largest second size of its compound opcodes: most
+    /// instructions are longer (a COPY after an ADD rarely fits the default table's 4 to 6),
+    /// and one comparison turns them away without walking the list.
+    compound_max: Vec<u8>,
 }
 
 const NONE: u16 = u16::MAX;
@@ -182,7 +186,9 @@ impl InstructionMap {
                 compound[usize::from(first)].push((e.inst2, mode2, e.size2, op as u8));
             }
         }
-        InstructionMap { single, modes, sizes, compound }
+        let compound_max =
+            compound.iter().map(|list| list.iter().map(|&(_, _, size, _)| size).max().unwrap_or(0)).collect();
+        InstructionMap { single, modes, sizes, compound, compound_max }
     }
 
     /// The opcode writing `inst` of `size` alone, and whether the size must follow it
@@ -204,6 +210,9 @@ impl InstructionMap {
     /// `inst` of `size`, when the table has one with an implicit second size.
     #[inline]
     pub(crate) fn compound(&self, first: u8, inst: u8, size: u64, mode: u8) -> Option<u8> {
+        if size > u64::from(self.compound_max[usize::from(first)]) {
+            return None;
+        }
         self.compound[usize::from(first)]
             .iter()
             .find(|&&(i, m, s, _)| i == inst && m == mode && u64::from(s) == size && s != 0)
