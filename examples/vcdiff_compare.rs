@@ -94,22 +94,20 @@ fn open_vcdiff_exe() -> Option<PathBuf> {
     exe.exists().then_some(exe)
 }
 
-/// open-vcdiff's delta (its default: RFC 3284, target matches on) and its best-of-3 time as a
-/// process, like xdelta3's.
-fn open_vcdiff(exe: &Path, dir: &Path, pair: &Pair) -> (usize, Duration) {
+/// open-vcdiff's delta and its best-of-3 time as a process, like xdelta3's: with its defaults
+/// (RFC 3284, no matches within the target: `target_matches` is off unless asked for), or
+/// with `-target_matches`, which finds more and runs slower.
+fn open_vcdiff(exe: &Path, dir: &Path, pair: &Pair, target_matches: bool) -> (usize, Duration) {
     let (s, t, d) = (dir.join("s"), dir.join("t"), dir.join("ov"));
     std::fs::write(&s, &pair.source).expect("write");
     std::fs::write(&t, &pair.target).expect("write");
     let (status, took) = time(3, || {
-        Command::new(exe)
-            .args(["encode", "-dictionary"])
-            .arg(&s)
-            .arg("-target")
-            .arg(&t)
-            .arg("-delta")
-            .arg(&d)
-            .status()
-            .expect("open-vcdiff runs")
+        let mut command = Command::new(exe);
+        command.args(["encode", "-dictionary"]).arg(&s).arg("-target").arg(&t).arg("-delta").arg(&d);
+        if target_matches {
+            command.arg("-target_matches");
+        }
+        command.status().expect("open-vcdiff runs")
     });
     assert!(status.success());
     let delta = std::fs::read(&d).expect("read");
@@ -130,7 +128,9 @@ fn mbps(bytes: usize, d: Duration) -> f64 {
     bytes as f64 / d.as_secs_f64() / 1e6
 }
 
-/// Our command line as a whole process, timed like xdelta3's.
+/// Our command line as a whole process, timed like the peers': it reads both files and writes
+/// the delta. To standard output, redirected to a file: with `-o FILE` the CLI also syncs the
+/// file to disk (so that a crash never leaves half a delta), which neither peer does.
 fn ours_process(dir: &Path, pair: &Pair, level: u8) -> Duration {
     let exe = std::env::current_exe().expect("own path");
     let cli = exe.parent().and_then(|p| p.parent()).map(|p| p.join("tower-delta")).expect("target dir");
@@ -138,16 +138,19 @@ fn ours_process(dir: &Path, pair: &Pair, level: u8) -> Duration {
     std::fs::write(&s, &pair.source).expect("write");
     std::fs::write(&t, &pair.target).expect("write");
     let (status, took) = time(3, || {
+        let out = std::fs::File::create(&d).expect("delta file");
         Command::new(&cli)
             .args(["vcdiff", "encode", "-l", &level.to_string(), "-s"])
             .arg(&s)
             .arg("-t")
             .arg(&t)
-            .arg("-o")
-            .arg(&d)
+            .args(["-o", "-"])
+            .stdout(out)
             .status()
     });
     assert!(status.is_ok_and(|s| s.success()), "build the CLI first: cargo build --release");
+    let delta = std::fs::read(&d).expect("read");
+    assert_eq!(decode(&pair.source, &delta).expect("we decode our CLI's delta"), pair.target);
     took
 }
 
@@ -168,10 +171,12 @@ struct Totals {
     ours: Vec<usize>,
     ox: usize,
     ov: usize,
+    ovt: usize,
     t_ov: Duration,
+    t_ovt: Duration,
     t_x9: Duration,
     t_ours: Vec<Duration>,
-    t_cli: Duration,
+    t_cli: Vec<Duration>,
     t_dec: Duration,
     t_xdec: Duration,
 }
@@ -205,10 +210,15 @@ fn main() {
         println!("(open-vcdiff not built: bash tests/peers/open-vcdiff.sh; its column is left out)");
         println!();
     }
-    let ov_head = if ov_exe.is_some() { " open-vcdiff |" } else { "" };
+    let ov_head = if ov_exe.is_some() { " open-vcdiff | open-vcdiff -target_matches |" } else { "" };
     println!("| pair | target | xdelta3 -9 |{heads} oxidelta -9 |{ov_head}");
-    println!("|---|---|---|{}---|{}", "---|".repeat(levels.len()), if ov_exe.is_some() { "---|" } else { "" });
-    let mut t = Totals { ours: vec![0; levels.len()], t_ours: vec![Duration::ZERO; levels.len()], ..Totals::default() };
+    println!("|---|---|---|{}---|{}", "---|".repeat(levels.len()), if ov_exe.is_some() { "---|---|" } else { "" });
+    let mut t = Totals {
+        ours: vec![0; levels.len()],
+        t_ours: vec![Duration::ZERO; levels.len()],
+        t_cli: vec![Duration::ZERO; levels.len()],
+        ..Totals::default()
+    };
     let mut worst = vec![0f64; levels.len()];
     for pair in pairs(&models, quick) {
         let (x9, x9_time) = xdelta3(&dir, &pair, &["-9", "-S", "none", "-A", "-n"]);
@@ -221,6 +231,7 @@ fn main() {
             worst[i] = worst[i].max(r);
             t.ours[i] += d.len();
             t.t_ours[i] += took;
+            t.t_cli[i] += ours_process(&dir, &pair, level);
             cells.push(format!("{} ({r:.3})", d.len()));
             if level == main_level {
                 main_delta = d;
@@ -230,7 +241,6 @@ fn main() {
         assert_eq!(decoded, pair.target);
         t.t_dec += td;
         t.t_xdec += xdelta3_decode_time(&dir, &pair, &main_delta);
-        t.t_cli += ours_process(&dir, &pair, main_level);
         let mut ox = Vec::new();
         let opts = oxidelta::engine::EncodeOptions { level: 9, checksum: false, ..Default::default() };
         oxidelta::engine::encode_with_options(&pair.source, &pair.target, &mut ox, &opts).expect("oxidelta encodes");
@@ -241,10 +251,13 @@ fn main() {
         t.t_x9 += x9_time;
         let ov_cell = match &ov_exe {
             Some(exe) => {
-                let (ov, took) = open_vcdiff(exe, &dir, &pair);
+                let (ov, took) = open_vcdiff(exe, &dir, &pair, false);
                 t.ov += ov;
                 t.t_ov += took;
-                format!(" {ov} ({:.3}) |", ov as f64 / x9 as f64)
+                let (ovt, took) = open_vcdiff(exe, &dir, &pair, true);
+                t.ovt += ovt;
+                t.t_ovt += took;
+                format!(" {ov} ({:.3}) | {ovt} ({:.3}) |", ov as f64 / x9 as f64, ovt as f64 / x9 as f64)
             }
             None => String::new(),
         };
@@ -260,13 +273,19 @@ fn main() {
     }
     let r = |n: usize| n as f64 / t.x9 as f64;
     let all: Vec<String> = t.ours.iter().map(|&n| format!("{n} ({:.3})", r(n))).collect();
-    let ov_all = if ov_exe.is_some() { format!(" {} ({:.3}) |", t.ov, r(t.ov)) } else { String::new() };
+    let ov_all = if ov_exe.is_some() {
+        format!(" {} ({:.3}) | {} ({:.3}) |", t.ov, r(t.ov), t.ovt, r(t.ovt))
+    } else {
+        String::new()
+    };
     println!("| **all** | {} | {} | {} | {} ({:.3}) |{ov_all}", t.target, t.x9, all.join(" | "), t.ox, r(t.ox));
     println!();
     let worst: Vec<String> = levels.iter().zip(&worst).map(|(l, w)| format!("level {l} {w:.3}")).collect();
     println!("Worst pair against xdelta3 -9: {}.", worst.join(", "));
     println!();
-    println!("Throughput over all pairs, MB of target per second (best of 3 runs each):");
+    println!("Throughput over all pairs, MB of target per second (best of 3 runs each). \"process\": the");
+    println!("command line run whole (start, read both files, encode, write the delta), as the peers are;");
+    println!("\"in process\": the encoder alone, on inputs in memory.");
     println!();
     let ov_rate = ov_exe.is_some().then(|| mbps(t.target, t.t_ov));
     let vs_ov = |rate: f64| ov_rate.map_or(String::new(), |ov| format!(" {:.2} |", rate / ov));
@@ -277,17 +296,19 @@ fn main() {
     println!("| xdelta3 -9 encode (process) | {x9_rate:.1} | 1.0 |{}", vs_ov(x9_rate));
     if let Some(ov) = ov_rate {
         println!("| open-vcdiff encode (process) | {ov:.1} | {:.1} | 1.00 |", ov / x9_rate);
+        let ovt = mbps(t.target, t.t_ovt);
+        println!("| open-vcdiff -target_matches encode (process) | {ovt:.1} | {:.1} |{}", ovt / x9_rate, vs_ov(ovt));
     }
     for (i, &level) in levels.iter().enumerate() {
+        let cli = mbps(t.target, t.t_cli[i]);
+        println!(
+            "| ours level {level} encode (`tower-delta vcdiff encode`, process) | {cli:.1} | {:.1} |{}",
+            cli / x9_rate,
+            vs_ov(cli)
+        );
         let rate = mbps(t.target, t.t_ours[i]);
         println!("| ours level {level} encode (in process) | {rate:.1} | {:.1} |{}", rate / x9_rate, vs_ov(rate));
     }
-    let cli = mbps(t.target, t.t_cli);
-    println!(
-        "| ours level {main_level} encode (`tower-delta vcdiff encode`, process) | {cli:.1} | {:.1} |{}",
-        cli / x9_rate,
-        vs_ov(cli)
-    );
     let xdec = mbps(t.target, t.t_xdec);
     let dec = mbps(t.target, t.t_dec);
     println!("| xdelta3 -d of our level-{main_level} deltas (process) | {xdec:.0} | |");

@@ -453,7 +453,22 @@ fn a_continuous_model_walks_its_listed_ratios_and_the_automatic_policy_refines_i
   // A cut not listed in the MPD: the LODs' match pattern covers it, so the browser offers a
   // dictionary for it too.
   const cut = await model.changeLOD({ url: "/models/monkey/lod?faces=0.4" });
-  return { start, top, reached, hash, steps, queued, cut: { transport: cut.transport, hash: await model.geometryHash() } };
+  const cutHash = await model.geometryHash();
+  // From a cut, a step goes to the listed LOD next to it, and the automatic policy, which
+  // refines along the listed ones, stops and says why.
+  const upFromCut = await model.step(1);
+  await model.changeLOD({ url: "/models/monkey/lod?faces=0.4" });
+  const downFromCut = await model.step(-1);
+  await model.changeLOD({ url: "/models/monkey/lod?faces=0.4" });
+  const stopped = await new Promise((resolve) => {
+    model.addEventListener("autostop", (e) => resolve(e.detail.reason), { once: true });
+    model.auto({ interval: 100 });
+  });
+  return {
+    start, top, reached, hash, steps, queued,
+    cut: { transport: cut.transport, hash: cutHash },
+    fromCut: [upFromCut.to, downFromCut.to, stopped],
+  };
 })()"#;
     let report = run_chromium(&format!("{}/models/monkey/viewer", server.base), script, &flags(&[]));
     let result = &report["result"];
@@ -472,6 +487,36 @@ fn a_continuous_model_walks_its_listed_ratios_and_the_automatic_policy_refines_i
     assert_eq!(result["cut"]["transport"], "dictionary", "{result}");
     let wire = wire_response(&report, "/models/monkey/lod?faces=0.4");
     assert!(matches!(wire["content-encoding"].as_str(), Some("dcb" | "dcz")), "{wire:?}");
+    let from_cut = result["fromCut"].as_array().unwrap();
+    assert_eq!(from_cut[0].as_str(), Some(reps[1].as_str()), "one step up from 0.4 is 0.5: {result}");
+    assert_eq!(from_cut[1].as_str(), Some(reps[0].as_str()), "one step down is 0.25: {result}");
+    assert!(from_cut[2].as_str().unwrap().contains("does not list"), "{result}");
+}
+
+/// The LOD the page was loaded with cannot be fetched again (a model replaced, a network
+/// error): the step gets the plain file instead of failing, and says why.
+#[test]
+fn without_its_delta_base_the_player_falls_back_to_the_plain_file() {
+    let server = start(&[("suzanne", shared_models().join("suzanne/dlod"))], &["--dictionaries", "off"]);
+    let script = r#"(async () => {
+  const model = await window.viewer.ready;
+  const held = model.currentLOD.url;
+  const real = window.fetch;
+  window.fetch = async (url, init) => {
+    if (String(url) === held) throw new TypeError("Failed to fetch");
+    return real(url, init);
+  };
+  const report = await model.changeLOD("lod060");
+  window.fetch = real;
+  return { transport: report.transport, why: report.why, hash: await model.geometryHash(), current: model.currentLOD.id };
+})()"#;
+    let report = run_chromium(&format!("{}/models/suzanne/viewer", server.base), script, &flags(&[]));
+    let result = &report["result"];
+    assert_eq!(result["current"], "lod060", "{result}");
+    assert_eq!(result["transport"], "identity", "{result}");
+    assert!(result["why"].as_str().unwrap().contains("no delta base"), "{result}");
+    let lod060 = geometry(&get(&server.base, "/models/suzanne/lod/lod060"));
+    assert_eq!(result["hash"].as_str(), Some(lod060.sha256.as_str()));
 }
 
 /// Status, header block (as sent) and body of a curl request with `headers`.

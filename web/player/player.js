@@ -138,9 +138,19 @@ export class AdaptiveModel extends EventTarget {
     return this.representations.find((r) => r.id === which) || null;
   }
 
-  /** Steps `by` representations up (positive) or down from the current one. */
+  /** Steps `by` representations up (positive) or down from the current one. From a LOD the
+   * MPD does not list (a cut), the nearest listed one in that direction by face count. */
   step(by, observer) {
-    const at = this._current ? this.representations.indexOf(this._current) : -1;
+    let at = this._current ? this.representations.indexOf(this._current) : -1;
+    if (at < 0 && this._current && Number.isFinite(this._current.faces)) {
+      const faces = this._current.faces;
+      const above = this.representations.findIndex((r) => r.faces > faces);
+      const below = this.representations.findLastIndex((r) => r.faces < faces);
+      // One step from a cut is the listed LOD next to it; further steps go on from there.
+      at = by > 0 ? (above < 0 ? this.representations.length : above) - 1 : (below < 0 ? -1 : below) + 1;
+    } else if (at < 0 && this._current) {
+      return this.changeLOD({ refuse: "the model shows a LOD its MPD does not list, of unknown size" }, observer);
+    }
     const to = Math.max(0, Math.min(this.representations.length - 1, at + by));
     return this.changeLOD(this.representations[to].id, observer);
   }
@@ -168,6 +178,7 @@ export class AdaptiveModel extends EventTarget {
       this.dispatchEvent(new CustomEvent("progress", { detail: event }));
     };
     try {
+      if (which && which.refuse) throw new Error(which.refuse);
       const target = this.find(which);
       if (!target) throw new Error(`no representation ${JSON.stringify(which)} in the MPD`);
       const from = this._current;
@@ -185,6 +196,9 @@ export class AdaptiveModel extends EventTarget {
       progress("apply");
       applyLod(elements, lod, (element, name, value) => this.adapter.set(element, name, value));
       await this.adapter.settle(root);
+      // A cut the MPD does not list gets its size from what arrived, so that steps from it
+      // know where it lies among the listed LODs.
+      if (target.faces == null) target.faces = faceCount(lod);
       this._current = target;
       this._held = { url: target.url, etag: fetched.etag, bytes: fetched.bytes };
       const report = {
@@ -235,16 +249,25 @@ export class AdaptiveModel extends EventTarget {
         return this._checked({ ...result, ...got, why, transport: transportOf(got) }, target);
       }
     }
+    const identity = async (reason) => {
+      why = (why ? why + "; " : "") + reason;
+      const got = await fetchBody(target.url, {}, progress, target.bytes);
+      return this._checked({ ...result, ...got, why, transport: transportOf(got) }, target);
+    };
     if (allowed("delta") && this._current) {
-      const base = await this._base();
+      let base;
+      try {
+        base = await this._base();
+      } catch (e) {
+        // The LOD the page was loaded with may be gone (a model replaced, a network error):
+        // the step still has the plain file.
+        if (!allowed("identity")) throw e;
+        return identity(`no delta base: ${e.message}`);
+      }
       result.baseBytes = base.moved;
       // A held LOD without a strong tag cannot be named as a base (and must not be offered
       // as the string "null"): the plain file then.
-      if (!base.etag || base.etag.startsWith("W/")) {
-        why = (why ? why + "; " : "") + "the held LOD has no strong ETag to offer as a delta base";
-        const got = await fetchBody(target.url, {}, progress, target.bytes);
-        return this._checked({ ...result, ...got, why, transport: transportOf(got) }, target);
-      }
+      if (!base.etag || base.etag.startsWith("W/")) return identity("the held LOD has no strong ETag to offer as a delta base");
       const headers = { "A-IM": A_IM, "If-None-Match": base.etag };
       const got = await fetchBody(target.url, { headers, cache: "no-store" }, progress, null);
       if (got.status === 226) {
@@ -260,6 +283,9 @@ export class AdaptiveModel extends EventTarget {
           target,
         );
       }
+      // A 200 is the instance itself (the server declined); anything else (406, a 5xx from
+      // something in between) gets one plain request.
+      if (got.status !== 200 && allowed("identity")) return identity(`the delta request was answered ${got.status}`);
       why = (why ? why + "; " : "") + `the server answered ${got.status}, not a delta`;
       return this._checked({ ...result, ...got, why, transport: transportOf(got) }, target);
     }
@@ -273,6 +299,16 @@ export class AdaptiveModel extends EventTarget {
    * Available-Dictionary, so the plain GET of the next LOD will be dictionary-compressed too.
    */
   async _probeDictionary(target) {
+    try {
+      return await this._probe(target);
+    } catch (e) {
+      // A probe that fails (the held LOD gone, the network down) only means no dictionary
+      // this time; the step goes on with the other transports.
+      return { ok: false, bytes: 0, why: `the dictionary probe failed (${e.message})` };
+    }
+  }
+
+  async _probe(target) {
     if (this._dictionary === "unsupported") return { ok: false, bytes: 0, why: "no dictionary offered earlier" };
     if (!globalThis.isSecureContext)
       return { ok: false, bytes: 0, why: "not a secure context: browsers use RFC 9842 only over https or on localhost" };
@@ -349,19 +385,24 @@ export class AdaptiveModel extends EventTarget {
       observer.observe(canvas);
     }
     let busy = false;
+    let failures = 0;
     const tick = async () => {
       if (busy || document.visibilityState === "hidden" || !onScreen) return;
       const at = this._current ? this.representations.indexOf(this._current) : -1;
+      // A LOD the MPD does not list (a cut): there is no "next" to refine to from it.
+      if (at < 0) return this.stopAuto("the model shows a LOD its MPD does not list");
       const top = max ? this.representations.indexOf(max) : this.representations.length - 1;
-      if (at >= top) return this.stopAuto();
+      if (at >= top) return this.stopAuto("reached the top");
       const next = this.representations[at + 1];
       const last = this.history[this.history.length - 1];
-      if (last && !last.error && last.ms > fastMs) return;
+      if (last && !last.error && last.ms > fastMs) return this.stopAuto(`the last step took ${last.ms} ms`);
       busy = true;
       try {
         await this.changeLOD(next.id, { error: () => {} });
+        failures = 0;
       } catch {
-        // Reported through the "error" event; the policy tries again on the next tick.
+        // Reported through the "error" event; tried again on the next tick, three times.
+        if (++failures >= 3) this.stopAuto("three steps in a row failed");
       } finally {
         busy = false;
       }
@@ -372,15 +413,19 @@ export class AdaptiveModel extends EventTarget {
       if (observer) observer.disconnect();
     };
     tick();
-    return this._auto;
+    // Through stopAuto, so that the policy is known to have stopped (and says so) however
+    // it was stopped.
+    return () => this.stopAuto();
   }
 
-  stopAuto() {
+  /** Stops the automatic policy; its "autostop" event's `detail.reason` says why ("stopped"
+   * when asked to). */
+  stopAuto(reason = "stopped") {
     if (this._auto) {
       const stop = this._auto;
       this._auto = null;
       stop();
-      this.dispatchEvent(new CustomEvent("autostop"));
+      this.dispatchEvent(new CustomEvent("autostop", { detail: { reason } }));
     }
   }
 
@@ -389,6 +434,18 @@ export class AdaptiveModel extends EventTarget {
     const root = await this.adapter.ready(this.element);
     return geometryHash(this.adapter.geometry(root));
   }
+}
+
+/** Faces of a parsed LOD: polygons of its IndexedFaceSets, triangles of its
+ * IndexedTriangleSets. */
+function faceCount(lod) {
+  let faces = 0;
+  for (const node of lod) {
+    const tokens = node.index.trim().split(/[\s,]+/).filter(Boolean);
+    if (node.kind === "indexedtriangleset") faces += Math.floor(tokens.length / 3);
+    else faces += tokens.filter((t) => t === "-1").length + (tokens.length && tokens[tokens.length - 1] !== "-1" ? 1 : 0);
+  }
+  return faces;
 }
 
 function transportOf(got) {
