@@ -99,7 +99,8 @@ fn own_cpu_seconds() -> f64 {
     (field(11) + field(12)) / 100.0
 }
 
-/// Runs wrk; returns (requests/s, MB/s transferred, server CPU µs per request).
+/// Runs wrk; returns (requests/s, MiB/s transferred (wrk's units are binary), server CPU µs
+/// per request).
 fn wrk(addr: SocketAddr, seconds: u32, headers: &[String]) -> (f64, f64, f64) {
     let cpu_before = own_cpu_seconds();
     let mut cmd = Command::new("wrk");
@@ -110,6 +111,10 @@ fn wrk(addr: SocketAddr, seconds: u32, headers: &[String]) -> (f64, f64, f64) {
     let out = cmd.arg(format!("http://{addr}/model")).output().expect("wrk is installed (apt-get install -y wrk)");
     let cpu = own_cpu_seconds() - cpu_before;
     let text = String::from_utf8_lossy(&out.stdout);
+    // A row whose requests failed or were refused must not become a figure.
+    for failure in ["Non-2xx or 3xx responses", "Socket errors"] {
+        assert!(!text.contains(failure), "wrk against {addr} reported failures:\n{text}");
+    }
     // "  123456 requests in 5.00s, 1.23GB read"
     let requests: f64 = text
         .lines()
@@ -251,7 +256,7 @@ async fn main() {
     // Server CPU per request does not depend on how wrk and the servers shared the cores,
     // which decides req/s on a small machine; its ratio is the req/s ratio of a server that has
     // cores of its own.
-    println!("| server | req/s | MB/s | ratio | server CPU µs/request | bare CPU ÷ this CPU |");
+    println!("| server | req/s | MiB/s | ratio | server CPU µs/request | bare CPU ÷ this CPU |");
     println!("|---|---|---|---|---|---|");
     let only = std::env::args().nth(2);
     let results: Vec<(f64, f64, f64)> = rows
@@ -261,6 +266,17 @@ async fn main() {
             _ => wrk(*addr, seconds, headers),
         })
         .collect();
+    // The cached-226 rows must have been answered with 226s all along, not full 200s: bytes per
+    // request far below the instance's.
+    for i in 5..=7 {
+        let (rps, mibps, _) = results[i];
+        let per_request = mibps * 1024.0 * 1024.0 / rps;
+        assert!(
+            rps.is_nan() || per_request < v2.len() as f64 / 10.0,
+            "{}: {per_request:.0} bytes per request",
+            rows[i].0
+        );
+    }
     for (i, ((name, _, _), (rps, mbps, cpu))) in rows.iter().zip(&results).enumerate() {
         let against = |bare: usize, what: &str| {
             (format!("{:.2} × bare, {what}", rps / results[bare].0), format!("{:.2}", results[bare].2 / cpu))

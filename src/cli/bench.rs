@@ -129,6 +129,7 @@ struct Variant {
     /// The slowest quality-11 `dcb` encode of the consecutive steps, ms.
     dcb_ms_max: f64,
     build_ms: Option<u128>,
+    /// The slowest of five cuts at unlisted ratios, X3D text included, ms.
     extract_ms: Option<f64>,
 }
 
@@ -168,8 +169,8 @@ fn bench_model(path: &Path, args: &LodArgs) -> Result<Report, String> {
         let raw = Model::discrete_dir(&name, dir, &LoadOptions { align: false, ..LoadOptions::default() })
             .map_err(|e| e.to_string())?;
         let aligned = Model::discrete_dir(&name, dir, &LoadOptions::default()).map_err(|e| e.to_string())?;
-        variants.push(variant("DLOD as made", &raw, args, None));
-        variants.push(variant("DLOD aligned", &aligned, args, None));
+        variants.push(variant("DLOD as made", &raw, args, None)?);
+        variants.push(variant("DLOD aligned", &aligned, args, None)?);
         if let Some(highest) = raw.lods().last() {
             let full = highest.faces as f64;
             ratios = raw.lods().iter().map(|l| l.faces as f64 / full).collect();
@@ -182,20 +183,21 @@ fn bench_model(path: &Path, args: &LodArgs) -> Result<Report, String> {
         let model = Model::load(&name, &source, &options).map_err(|e| e.to_string())?;
         let build_ms = started.elapsed().as_millis();
         // Cutting a fresh ratio (not one of the listed LODs, which are already cut).
-        let started = Instant::now();
-        let cuts = 5;
-        for k in 0..cuts {
+        // The target is for any ratio: the slowest of the cuts is what is reported.
+        let mut slowest: f64 = 0.0;
+        for k in 0..5 {
+            let started = Instant::now();
             let _ = model.at_ratio(0.31 + 0.13 * f64::from(k));
+            slowest = slowest.max(started.elapsed().as_secs_f64() * 1000.0);
         }
-        let extract_ms = started.elapsed().as_secs_f64() * 1000.0 / f64::from(cuts);
-        let mut v = variant("CLOD (progressive mesh)", &model, args, Some(build_ms));
-        v.extract_ms = Some(extract_ms);
+        let mut v = variant("CLOD (progressive mesh)", &model, args, Some(build_ms))?;
+        v.extract_ms = Some(slowest);
         variants.push(v);
     }
     Ok(Report { model: name, variants })
 }
 
-fn variant(name: &str, model: &Model, args: &LodArgs, build_ms: Option<u128>) -> Variant {
+fn variant(name: &str, model: &Model, args: &LodArgs, build_ms: Option<u128>) -> Result<Variant, String> {
     let lods = model.lods();
     let encoder = Encoder::new().level(args.level);
     let highest = lods.last();
@@ -222,13 +224,13 @@ fn variant(name: &str, model: &Model, args: &LodArgs, build_ms: Option<u128>) ->
         .collect();
     let mut steps = Vec::new();
     if let Some(first) = lods.first() {
-        steps.push(step(None, first, &encoder, false));
+        steps.push(step(None, first, &encoder, false)?);
     }
     for pair in lods.windows(2) {
-        steps.push(step(Some(&pair[0]), &pair[1], &encoder, true));
+        steps.push(step(Some(&pair[0]), &pair[1], &encoder, true)?);
     }
     if lods.len() > 2 {
-        steps.push(step(lods.first(), &lods[lods.len() - 1], &encoder, false));
+        steps.push(step(lods.first(), &lods[lods.len() - 1], &encoder, false)?);
     }
     let chain: Vec<&Step> = steps.iter().skip(1).take(lods.len().saturating_sub(1)).collect();
     let target_bytes: usize = chain.iter().map(|s| s.full).sum();
@@ -241,7 +243,7 @@ fn variant(name: &str, model: &Model, args: &LodArgs, build_ms: Option<u128>) ->
     let overhead = |f: &dyn Fn(&Step) -> Option<usize>| {
         (first + chain.iter().map(|s| f(s).unwrap_or(s.brotli)).sum::<usize>()) as f64 / highest_brotli
     };
-    Variant {
+    Ok(Variant {
         name: name.to_owned(),
         progressive_overhead_dcb: overhead(&|s: &Step| s.dcb),
         chain_dcb_percent: percent(&|s: &Step| s.dcb.unwrap_or(s.brotli)),
@@ -260,7 +262,7 @@ fn variant(name: &str, model: &Model, args: &LodArgs, build_ms: Option<u128>) ->
         steps,
         build_ms,
         extract_ms: None,
-    }
+    })
 }
 
 fn concat(lod: &Lod) -> tower_delta::lod::Mesh {
@@ -278,14 +280,23 @@ fn concat(lod: &Lod) -> tower_delta::lod::Mesh {
     all
 }
 
-fn step(from: Option<&std::sync::Arc<Lod>>, to: &Lod, encoder: &Encoder, prepared: bool) -> Step {
+fn step(from: Option<&std::sync::Arc<Lod>>, to: &Lod, encoder: &Encoder, prepared: bool) -> Result<Step, String> {
     let target = to.x3d.as_bytes();
+    // A coding that fails its round trip is an error of the bench, never a figure: counted
+    // as brotli (what the chain falls back to where there is no dictionary) it would pass
+    // unnoticed.
+    let coded = |what: &str, result: Option<usize>| {
+        let from = from.map_or("-", |f| f.id.as_str());
+        result.ok_or_else(|| format!("{what} of {from} → {} failed its round trip", to.id))
+    };
     let started = Instant::now();
-    let dcb_best = from.and_then(|from| dcb(from.x3d.as_bytes(), target, 11));
+    let dcb_best = from.map(|from| coded("dcb q11", dcb(from.x3d.as_bytes(), target, 11))).transpose()?;
     let dcb_ms = from.map(|_| started.elapsed().as_secs_f64() * 1000.0);
-    let dcb_default = from.and_then(|from| dcb(from.x3d.as_bytes(), target, dictionary::DEFAULT_DCB_QUALITY));
-    let dcz_default = from.and_then(|from| dcz(from.x3d.as_bytes(), target, SERVE_DCZ_LEVEL));
-    let dcz_prepared = from.and_then(|from| dcz(from.x3d.as_bytes(), target, dictionary::PREPARED_DCZ_LEVEL));
+    let dcb_default =
+        from.map(|from| coded("dcb", dcb(from.x3d.as_bytes(), target, dictionary::DEFAULT_DCB_QUALITY))).transpose()?;
+    let dcz_default = from.map(|from| coded("dcz", dcz(from.x3d.as_bytes(), target, SERVE_DCZ_LEVEL))).transpose()?;
+    let dcz_prepared =
+        from.map(|from| coded("dcz", dcz(from.x3d.as_bytes(), target, dictionary::PREPARED_DCZ_LEVEL))).transpose()?;
     let served = if prepared { [dcb_best, dcz_prepared].into_iter().flatten().min() } else { dcz_default };
     let (vcdiff, vcdiff_gzip, attributes) = match from {
         Some(from) => {
@@ -299,7 +310,7 @@ fn step(from: Option<&std::sync::Arc<Lod>>, to: &Lod, encoder: &Encoder, prepare
         }
         None => (None, None, None),
     };
-    Step {
+    Ok(Step {
         from: from.map(|f| f.id.clone()),
         to: to.id.clone(),
         full: target.len(),
@@ -314,7 +325,7 @@ fn step(from: Option<&std::sync::Arc<Lod>>, to: &Lod, encoder: &Encoder, prepare
         dcz_prepared,
         served,
         dcb_ms,
-    }
+    })
 }
 
 /// The `point` and `coordIndex` texts of a LOD, as its X3D carries them.
@@ -366,7 +377,9 @@ fn print_markdown(report: &Report) {
     for v in &report.variants {
         outln!("### {}\n", v.name);
         if let (Some(b), Some(e)) = (v.build_ms, v.extract_ms) {
-            outln!("Progressive mesh built in {b} ms; a LOD cut on request in {e:.1} ms.\n");
+            outln!(
+                "Progressive mesh built in {b} ms; a LOD cut on request (X3D text included) in at most {e:.1} ms (the slowest of five ratios).\n"
+            );
         }
         outln!("| LOD | faces | vertices | X3D bytes | Hausdorff max / mean (% of diagonal) |");
         outln!("|---|---:|---:|---:|---:|");
@@ -379,7 +392,7 @@ fn print_markdown(report: &Report) {
         }
         outln!();
         outln!(
-            "| step | full X3D | gzip | brotli | vcdiff | vcdiff+gzip | attributes vcdiff+gzip | saved vs full | dcb q11 (previous LOD as dictionary) | dcb q5 (on the fly) | dcz 9 (on the fly) | dcz 19 | serve's default (prepared) |"
+            "| step | full X3D | gzip | brotli | vcdiff | vcdiff+gzip | attributes vcdiff+gzip | vcdiff+gzip saved vs full | dcb q11 (previous LOD as dictionary) | dcb q5 (on the fly) | dcz 9 (on the fly) | dcz 19 | serve's default (prepared) |"
         );
         outln!("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
         for s in &v.steps {
