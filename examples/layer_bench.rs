@@ -32,14 +32,9 @@ use tokio::net::TcpListener;
 use tower::ServiceBuilder;
 use tower_delta::delta::DeltaLayer;
 
-fn instance(version: u32) -> Bytes {
-    let mut s = String::from("<X3D><Scene><Shape><IndexedFaceSet coordIndex=\"");
-    for i in 0..6000 {
-        s.push_str(&format!("{} {} {} -1 ", i, i + 1, (i * 7 + version * (i % 50 == 0) as u32) % 6000));
-    }
-    s.push_str("\"/></Shape></Scene></X3D>");
-    Bytes::from(s)
-}
+#[path = "support/instance.rs"]
+mod support;
+use support::instance;
 
 async fn serve<S>(svc: S) -> SocketAddr
 where

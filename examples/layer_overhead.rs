@@ -13,16 +13,11 @@ use std::convert::Infallible;
 use std::time::Instant;
 use tower::{Service, ServiceBuilder, ServiceExt};
 use tower_delta::delta::DeltaLayer;
-use tower_delta::store::StrongTag;
 
-fn instance(version: u32) -> Bytes {
-    let mut s = String::from("<X3D><Scene><Shape><IndexedFaceSet coordIndex=\"");
-    for i in 0..6000 {
-        s.push_str(&format!("{} {} {} -1 ", i, i + 1, (i * 7 + version * (i % 50 == 0) as u32) % 6000));
-    }
-    s.push_str("\"/></Shape></Scene></X3D>");
-    Bytes::from(s)
-}
+#[path = "support/instance.rs"]
+mod support;
+use support::instance;
+use tower_delta::store::StrongTag;
 
 fn request(headers: &[(&str, String)]) -> Request<Full<Bytes>> {
     let mut b = Request::get("/model").header("host", "bench").header("user-agent", "wrk");
