@@ -625,6 +625,47 @@ fn a_chunked_get_body_reaches_the_upstream_and_a_broken_upload_is_the_clients_40
 }
 
 #[test]
+fn an_upstream_that_stops_reading_an_upload_is_504_after_the_read_timeout() {
+    // Accepts, reads the request head, then never reads again: the upload fills the socket
+    // buffers and stops.
+    let listener = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let upstream = format!("http://{}", listener.local_addr().unwrap());
+    std::thread::spawn(move || {
+        let mut held = Vec::new();
+        for mut stream in listener.incoming().flatten() {
+            let mut head = [0u8; 1024];
+            let _ = stream.read(&mut head);
+            held.push(stream);
+        }
+    });
+    let p = proxy(&upstream, &["--upstream-timeout", "1s", "--upstream-read-timeout", "1s"]);
+    let mut client = TcpStream::connect(&p.addr).unwrap();
+    client.set_read_timeout(Some(Duration::from_secs(15))).unwrap();
+    let size = 64 << 20;
+    let head = format!("POST /upload HTTP/1.1\r\nHost: test\r\nContent-Length: {size}\r\nConnection: close\r\n\r\n");
+    client.write_all(head.as_bytes()).unwrap();
+    let mut writer = client.try_clone().unwrap();
+    // The body, from another thread: it blocks once every buffer on the way is full.
+    std::thread::spawn(move || {
+        let chunk = vec![b'u'; 1 << 16];
+        for _ in 0..size / chunk.len() {
+            if writer.write_all(&chunk).is_err() {
+                return;
+            }
+        }
+    });
+    let mut bytes = Vec::new();
+    let mut buf = [0u8; 4096];
+    while !bytes.windows(4).any(|w| w == b"\r\n\r\n") {
+        match client.read(&mut buf) {
+            Ok(0) | Err(_) => break,
+            Ok(n) => bytes.extend_from_slice(&buf[..n]),
+        }
+    }
+    assert!(bytes.starts_with(b"HTTP/1.1 504"), "{:?}", String::from_utf8_lossy(&bytes));
+}
+
+#[test]
 fn an_upstream_500_passes_through() {
     let up = upstream();
     let p = proxy(&url(&up), &[]);

@@ -84,7 +84,8 @@ pub(crate) struct ProxyArgs {
     upstream_timeout: Option<Duration>,
     /// How long an upstream response body may send nothing before it is cut off (the client
     /// sees the response end early), e.g. 60s, 5m; nginx's proxy_read_timeout. A client's
-    /// upload that sends nothing for as long gets 408 [default: 60s].
+    /// upload that sends nothing for as long gets 408, and one the upstream stops reading for
+    /// as long 504 [default: 60s].
     #[arg(long, env = "TOWER_DELTA_UPSTREAM_READ_TIMEOUT", value_name = "DUR", value_parser = parse_duration)]
     upstream_read_timeout: Option<Duration>,
     /// Send the upstream's host:port as Host instead of the client's [default: false].

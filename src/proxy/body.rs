@@ -9,6 +9,7 @@ use hyper::body::Incoming;
 use pin_project_lite::pin_project;
 use std::pin::Pin;
 use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::task::{Context, Poll};
 use std::time::Duration;
 
@@ -120,7 +121,39 @@ pin_project! {
         // The silence is counted from the first poll: until the upstream connection is up,
         // nobody reads the body, and that wait is the connection's, not the client's.
         polled: bool,
+        // When the upstream connection last asked for more of the body: an upstream that
+        // stops reading an upload is as stuck as one that sends no head.
+        reading: Arc<ReadClock>,
         sent: Option<tokio::sync::oneshot::Sender<()>>,
+    }
+}
+
+/// When a request body was last polled, in milliseconds since the request began, and whether
+/// the poll is waiting for the client (whose silences the body's own timer answers, with 408).
+#[derive(Debug)]
+pub(crate) struct ReadClock {
+    began: tokio::time::Instant,
+    last: AtomicU64,
+    waiting_for_client: AtomicBool,
+}
+
+impl ReadClock {
+    fn touch(&self, waiting_for_client: bool) {
+        let now = u64::try_from(self.began.elapsed().as_millis()).unwrap_or(u64::MAX);
+        self.last.store(now, Ordering::Relaxed);
+        self.waiting_for_client.store(waiting_for_client, Ordering::Relaxed);
+    }
+
+    /// Resolves once the upstream has not asked for more of the body for `limit`.
+    pub(crate) async fn unread_for(&self, limit: Duration) {
+        loop {
+            let last = Duration::from_millis(self.last.load(Ordering::Relaxed));
+            let idle = self.began.elapsed().saturating_sub(last);
+            if idle >= limit && !self.waiting_for_client.load(Ordering::Relaxed) {
+                return;
+            }
+            tokio::time::sleep(limit.saturating_sub(idle).max(Duration::from_millis(50))).await;
+        }
     }
 }
 
@@ -136,8 +169,9 @@ pub(crate) struct UploadStalled;
 pub(crate) struct UploadBroken(#[source] pub(crate) crate::delta::BoxError);
 
 impl<B: Body> Upload<B> {
-    /// `body`, and what resolves once it has been sent (or dropped unsent).
-    pub(crate) fn new(body: B, limit: Duration) -> (Self, tokio::sync::oneshot::Receiver<()>) {
+    /// `body`, what resolves once it has been sent (or dropped unsent), and when it was last
+    /// read.
+    pub(crate) fn new(body: B, limit: Duration) -> (Self, tokio::sync::oneshot::Receiver<()>, Arc<ReadClock>) {
         let (tx, rx) = tokio::sync::oneshot::channel();
         // An empty body may never be polled: it counts as sent from the start.
         let sent = if body.is_end_stream() {
@@ -146,7 +180,16 @@ impl<B: Body> Upload<B> {
         } else {
             Some(tx)
         };
-        (Upload { body, idle: tokio::time::sleep(limit), limit, polled: false, sent }, rx)
+        let reading = Arc::new(ReadClock {
+            began: tokio::time::Instant::now(),
+            last: AtomicU64::new(0),
+            waiting_for_client: AtomicBool::new(false),
+        });
+        (
+            Upload { body, idle: tokio::time::sleep(limit), limit, polled: false, reading: reading.clone(), sent },
+            rx,
+            reading,
+        )
     }
 }
 
@@ -164,7 +207,7 @@ where
             *this.polled = true;
             this.idle.as_mut().reset(deadline(*this.limit));
         }
-        match this.body.as_mut().poll_frame(cx) {
+        let result: Poll<Option<Result<Frame<B::Data>, Self::Error>>> = match this.body.as_mut().poll_frame(cx) {
             Poll::Ready(Some(Ok(frame))) => {
                 this.idle.as_mut().reset(deadline(*this.limit));
                 if this.body.is_end_stream()
@@ -180,12 +223,17 @@ where
                 }
                 Poll::Ready(None)
             }
-            Poll::Ready(Some(Err(e))) => Poll::Ready(Some(Err(Box::new(UploadBroken(e.into()))))),
+            Poll::Ready(Some(Err(e))) => Poll::Ready(Some(Err(Box::new(UploadBroken(e.into())) as Self::Error))),
             Poll::Pending => match this.idle.poll(cx) {
-                Poll::Ready(()) => Poll::Ready(Some(Err(Box::new(UploadStalled)))),
-                Poll::Pending => Poll::Pending,
+                Poll::Ready(()) => Poll::Ready(Some(Err(Box::new(UploadStalled) as Self::Error))),
+                Poll::Pending => {
+                    this.reading.touch(true);
+                    return Poll::Pending;
+                }
             },
-        }
+        };
+        this.reading.touch(false);
+        result
     }
 
     fn is_end_stream(&self) -> bool {

@@ -108,7 +108,7 @@ where
     // The upstream connection is HTTP/1.1 whatever the client spoke; the pooled client refuses
     // an HTTP/2 request on an HTTP/1 connection.
     parts.version = Version::HTTP_11;
-    let (body, sent) = Upload::new(body, shared.read_timeout);
+    let (body, sent, reading) = Upload::new(body, shared.read_timeout);
     let request = Request::from_parts(parts, body.boxed_unsync());
 
     ProxyCounters::add(&counters.forwarded, 1);
@@ -118,9 +118,13 @@ where
     // timeout) and the connection (its own connect timeout). The response body may
     // legitimately take long (an SSE stream, a large file), and once the head is sent a 504 is
     // impossible.
+    // Until the body is sent, an upstream that stops reading it (its receive buffer full, and
+    // nobody draining it) counts as timed out once it has read nothing for the read timeout.
     let head_deadline = async {
-        let _ = sent.await;
-        tokio::time::sleep(shared.timeout).await;
+        tokio::select! {
+            _ = sent => tokio::time::sleep(shared.timeout).await,
+            () = reading.unread_for(shared.read_timeout) => {}
+        }
     };
     let result = tokio::select! {
         result = shared.client.request(request) => Ok(result),
