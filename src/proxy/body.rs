@@ -128,6 +128,9 @@ pin_project! {
     }
 }
 
+/// What a body's `poll_frame` returns.
+type Polled<D> = Poll<Option<Result<Frame<D>, crate::delta::BoxError>>>;
+
 /// When a request body was last polled, in milliseconds since the request began, and whether
 /// the poll is waiting for the client (whose silences the body's own timer answers, with 408).
 #[derive(Debug)]
@@ -207,7 +210,7 @@ where
             *this.polled = true;
             this.idle.as_mut().reset(deadline(*this.limit));
         }
-        let result: Poll<Option<Result<Frame<B::Data>, Self::Error>>> = match this.body.as_mut().poll_frame(cx) {
+        let result: Polled<B::Data> = match this.body.as_mut().poll_frame(cx) {
             Poll::Ready(Some(Ok(frame))) => {
                 this.idle.as_mut().reset(deadline(*this.limit));
                 if this.body.is_end_stream()
