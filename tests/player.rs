@@ -493,6 +493,30 @@ fn a_continuous_model_walks_its_listed_ratios_and_the_automatic_policy_refines_i
     assert!(from_cut[2].as_str().unwrap().contains("does not list"), "{result}");
 }
 
+/// Cuts made on request are no delta bases on the server (it keeps the listed LODs as its
+/// bases), so from a cut the player offers the last listed LOD it holds as well: a step from
+/// one cut to another is a delta against that one.
+#[test]
+fn from_a_cut_the_next_cut_comes_as_a_delta_against_the_listed_lod_held() {
+    let server = start(
+        &[("monkey", shared_models().join("suzanne/subdiv1.obj"))],
+        &["--ratios", "0.25,0.5,1.0", "--dictionaries", "off"],
+    );
+    let script = r#"(async () => {
+  const model = await window.viewer.ready;
+  const first = await model.changeLOD({ url: "/models/monkey/lod?faces=0.4" });
+  const second = await model.changeLOD({ url: "/models/monkey/lod?faces=0.45" });
+  return { first: first.transport, second: second.transport, why: second.why, hash: await model.geometryHash() };
+})()"#;
+    let report = run_chromium(&format!("{}/models/monkey/viewer", server.base), script, &flags(&[]));
+    let result = &report["result"];
+    assert_eq!(result["first"], "delta", "{result}");
+    assert_eq!(result["second"], "delta", "{result}");
+    assert!(result["why"].as_str().unwrap().contains("against the listed LOD"), "{result}");
+    let cut = geometry(&get(&server.base, "/models/monkey/lod?faces=0.45"));
+    assert_eq!(result["hash"].as_str(), Some(cut.sha256.as_str()), "{result}");
+}
+
 /// The LOD the page was loaded with cannot be fetched again (a model replaced, a network
 /// error): the step gets the plain file instead of failing, and says why.
 #[test]

@@ -107,6 +107,10 @@ export class AdaptiveModel extends EventTarget {
     this.history = [];
     this._queue = Promise.resolve();
     this._held = null; // { url, etag, bytes } of the LOD shown, once the player has its bytes
+    // The last listed LOD held, kept beside a cut the page shows: a server keeps cuts made on
+    // request out of its bases (tower-delta's `serve` does), so from a cut the next step's
+    // delta base is the listed LOD.
+    this._listed = null;
     this._dictionary = "unknown"; // or "unsupported" once a probe said the browser never offers one
     let current = spec.current ? representations.find((r) => r.id === spec.current) : null;
     if (!current && spec.inline) {
@@ -201,6 +205,7 @@ export class AdaptiveModel extends EventTarget {
       if (target.faces == null) target.faces = faceCount(lod);
       this._current = target;
       this._held = { url: target.url, etag: fetched.etag, bytes: fetched.bytes };
+      if (this.representations.includes(target)) this._listed = this._held;
       const report = {
         from: from ? from.id : null,
         to: target.id,
@@ -268,18 +273,30 @@ export class AdaptiveModel extends EventTarget {
       // A held LOD without a strong tag cannot be named as a base (and must not be offered
       // as the string "null"): the plain file then.
       if (!base.etag || base.etag.startsWith("W/")) return identity("the held LOD has no strong ETag to offer as a delta base");
-      const headers = { "A-IM": A_IM, "If-None-Match": base.etag };
+      // The LOD shown first, then the last listed one when the shown one is a cut.
+      const bases = [base];
+      const listed = this._listed;
+      if (listed && listed.etag && listed.etag !== base.etag && !listed.etag.startsWith("W/"))
+        bases.push({ ...listed, moved: 0 });
+      const headers = { "A-IM": A_IM, "If-None-Match": bases.map((b) => b.etag).join(", ") };
       const got = await fetchBody(target.url, { headers, cache: "no-store" }, progress, null);
       if (got.status === 226) {
-        const bytes = await undelta(got, base, target.bytes);
-        return this._checked({ ...result, ...got, bytes, why, transport: "delta", encoding: got.im }, target);
+        // With two offered, Delta-Base says which the delta is against (RFC 3229 §10.5.1).
+        const named = got.deltaBase ? got.deltaBase.replace(/^W\//, "") : null;
+        const against = bases.find((b) => b.etag === named) || (bases.length === 1 && !named ? base : null);
+        if (!against) throw new Error("delta: the server used a base the page does not hold");
+        const bytes = await undelta(got, against, target.bytes);
+        const via = against === base ? "" : `the delta is against the listed LOD ${against.url}`;
+        const said = [why, via].filter(Boolean).join("; ");
+        return this._checked({ ...result, ...got, bytes, why: said, transport: "delta", encoding: got.im }, target);
       }
-      // The target has the held LOD's very bytes (a cut that rounds to the same mesh): the
-      // server says so with a 304, and the held bytes are the answer.
+      // The target has an offered LOD's very bytes (a cut that rounds to the same mesh): the
+      // server says so with a 304 naming it, and those bytes are the answer.
       if (got.status === 304) {
-        const etag = got.etag || base.etag;
+        const etag = (got.etag || base.etag).replace(/^W\//, "");
+        const same = bases.find((b) => b.etag === etag) || base;
         return this._checked(
-          { ...result, ...got, status: 200, etag, bytes: base.bytes, why, transport: "delta", encoding: "not modified" },
+          { ...result, ...got, status: 200, etag, bytes: same.bytes, why, transport: "delta", encoding: "not modified" },
           target,
         );
       }
@@ -348,6 +365,7 @@ export class AdaptiveModel extends EventTarget {
     if (got.status !== 200) throw new Error(`fetching the held LOD ${this._current.url}: HTTP ${got.status}`);
     const checked = await this._checked({ ...got }, this._current);
     this._held = { url: this._current.url, etag: checked.etag, bytes: checked.bytes };
+    if (this.representations.includes(this._current)) this._listed = this._held;
     return { ...this._held, moved: got.transferSize || 0 };
   }
 
