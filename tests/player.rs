@@ -506,7 +506,14 @@ fn from_a_cut_the_next_cut_comes_as_a_delta_against_the_listed_lod_held() {
   const model = await window.viewer.ready;
   const first = await model.changeLOD({ url: "/models/monkey/lod?faces=0.4" });
   const second = await model.changeLOD({ url: "/models/monkey/lod?faces=0.45" });
-  return { first: first.transport, second: second.transport, why: second.why, hash: await model.geometryHash() };
+  const hash = await model.geometryHash();
+  // A slider's positions given faster than steps run: only the last one is fetched.
+  const before = model.history.length;
+  const followed = await Promise.all([0.3, 0.35, 0.5].map((r) => model.follow({ url: `/models/monkey/lod?faces=${r}` })));
+  return {
+    first: first.transport, second: second.transport, why: second.why, hash,
+    followed: followed.map((r) => (r ? r.to : null)), steps: model.history.length - before,
+  };
 })()"#;
     let report = run_chromium(&format!("{}/models/monkey/viewer", server.base), script, &flags(&[]));
     let result = &report["result"];
@@ -515,6 +522,10 @@ fn from_a_cut_the_next_cut_comes_as_a_delta_against_the_listed_lod_held() {
     assert!(result["why"].as_str().unwrap().contains("against the listed LOD"), "{result}");
     let cut = geometry(&get(&server.base, "/models/monkey/lod?faces=0.45"));
     assert_eq!(result["hash"].as_str(), Some(cut.sha256.as_str()), "{result}");
+    let followed = result["followed"].as_array().unwrap();
+    assert_eq!((&followed[0], &followed[1]), (&serde_json::Value::Null, &serde_json::Value::Null), "{result}");
+    assert!(followed[2].as_str().unwrap().ends_with("faces=0.5"), "{result}");
+    assert_eq!(result["steps"], 1, "{result}");
 }
 
 /// The LOD the page was loaded with cannot be fetched again (a model replaced, a network

@@ -174,6 +174,20 @@ export class AdaptiveModel extends EventTarget {
     return result;
   }
 
+  /**
+   * For a slider: changes to `which` as changeLOD does, unless another follow() call comes
+   * before this one has started, which then replaces it: this one resolves to null without
+   * fetching anything. A step already running finishes first, as with changeLOD.
+   */
+  follow(which, observer = {}) {
+    const ticket = (this._followed = (this._followed || 0) + 1);
+    const run = () => (ticket === this._followed ? this._change(which, observer) : null);
+    const result = this._queue.then(run, run);
+    this._queue = result.catch(() => {});
+    if (observer.error) result.catch(() => {});
+    return result;
+  }
+
   async _change(which, observer) {
     const started = performance.now();
     const progress = (phase, detail = {}) => {
