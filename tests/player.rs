@@ -510,9 +510,19 @@ fn from_a_cut_the_next_cut_comes_as_a_delta_against_the_listed_lod_held() {
   // A slider's positions given faster than steps run: only the last one is fetched.
   const before = model.history.length;
   const followed = await Promise.all([0.3, 0.35, 0.5].map((r) => model.follow({ url: `/models/monkey/lod?faces=${r}` })));
+  // The MPD parser: prefixed elements, spaces around keys, a Representation without a file.
+  const { parseMpd } = await import("/player/player.js");
+  const prefixed = `<?xml version="1.0"?>
+<d:MPD xmlns:d="urn:mpeg:dash:schema:mpd:2011"><d:Period><d:AdaptationSet>
+  <d:Representation id="a" bandwidth="10"><d:BaseURL>lod/a</d:BaseURL>
+    <d:SupplementalProperty schemeIdUri="urn:tower-delta:lod:2026" value=" faces=12, vertices = 8"/></d:Representation>
+  <d:Representation id="nofile" bandwidth="20"/>
+</d:AdaptationSet></d:Period></d:MPD>`;
+  const parsed = parseMpd(prefixed, "http://example.test/models/x/manifest.mpd");
   return {
     first: first.transport, second: second.transport, why: second.why, hash,
     followed: followed.map((r) => (r ? r.to : null)), steps: model.history.length - before,
+    parsed: parsed.map((r) => [r.id, r.url, r.faces, r.vertices]),
   };
 })()"#;
     let report = run_chromium(&format!("{}/models/monkey/viewer", server.base), script, &flags(&[]));
@@ -526,6 +536,11 @@ fn from_a_cut_the_next_cut_comes_as_a_delta_against_the_listed_lod_held() {
     assert_eq!((&followed[0], &followed[1]), (&serde_json::Value::Null, &serde_json::Value::Null), "{result}");
     assert!(followed[2].as_str().unwrap().ends_with("faces=0.5"), "{result}");
     assert_eq!(result["steps"], 1, "{result}");
+    assert_eq!(
+        result["parsed"],
+        serde_json::json!([["a", "http://example.test/models/x/lod/a", 12, 8]]),
+        "prefixed MPD elements are read, keys trimmed, a Representation without a file left out"
+    );
 }
 
 /// The LOD the page was loaded with cannot be fetched again (a model replaced, a network

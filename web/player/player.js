@@ -664,14 +664,16 @@ export function parseMpd(text, mpdUrl) {
       if (c.localName === "BaseURL") return new URL(c.textContent.trim(), base).href;
     return base;
   };
+  // By local name in any namespace: an MPD may spell its elements with a prefix (`<d:Period>`).
+  const all = (element, name) => element.getElementsByTagNameNS("*", name);
   const out = [];
   const mpd = doc.documentElement;
   const mpdBase = childBase(mpd, mpdUrl);
-  for (const period of mpd.getElementsByTagName("Period")) {
+  for (const period of all(mpd, "Period")) {
     const periodBase = childBase(period, mpdBase);
-    for (const set of period.getElementsByTagName("AdaptationSet")) {
+    for (const set of all(period, "AdaptationSet")) {
       const setBase = childBase(set, periodBase);
-      for (const rep of set.getElementsByTagName("Representation")) {
+      for (const rep of all(set, "Representation")) {
         const r = {
           id: rep.getAttribute("id"),
           url: childBase(rep, setBase),
@@ -681,11 +683,13 @@ export function parseMpd(text, mpdUrl) {
           vertices: null,
           bytes: null,
         };
-        for (const p of rep.getElementsByTagName("SupplementalProperty")) {
+        // A Representation with no BaseURL of its own or above it names no file of its own.
+        if (r.url === new URL(mpdUrl).href) continue;
+        for (const p of all(rep, "SupplementalProperty")) {
           if (!(p.getAttribute("schemeIdUri") || "").startsWith("urn:tower-delta:lod:")) continue;
           for (const kv of (p.getAttribute("value") || "").split(",")) {
-            const [k, v] = kv.split("=");
-            if (k in r && r[k] === null) r[k] = Number(v);
+            const [k, v] = kv.split("=").map((x) => (x || "").trim());
+            if (k in r && r[k] === null && v !== "") r[k] = Number(v);
           }
         }
         out.push(r);
