@@ -5,6 +5,9 @@
 //! ```text
 //! cargo run --release --example layer_overhead [ITERATIONS] [ROW]
 //! ```
+//!
+//! With ROW, only the rows whose name contains it run; with `THREADS=N` in the environment,
+//! N threads call one shared service at once.
 
 use bytes::Bytes;
 use http::{Request, Response};
@@ -19,7 +22,7 @@ mod support;
 use support::instance;
 use tower_delta::store::StrongTag;
 
-fn request(headers: &[(&str, String)]) -> Request<Full<Bytes>> {
+fn request(headers: &[(&'static str, String)]) -> Request<Full<Bytes>> {
     let mut b = Request::get("/model").header("host", "bench").header("user-agent", "wrk");
     for (k, v) in headers {
         b = b.header(*k, v.as_str());
@@ -27,7 +30,7 @@ fn request(headers: &[(&str, String)]) -> Request<Full<Bytes>> {
     b.body(Full::new(Bytes::new())).expect("request")
 }
 
-async fn run<S, B>(name: &str, svc: S, headers: &[(&str, String)], n: u32, status: u16)
+async fn run<S, B>(name: &str, svc: S, headers: &[(&'static str, String)], n: u32, status: u16)
 where
     S: Service<Request<Full<Bytes>>, Response = Response<B>> + Clone + Send + 'static,
     S::Error: std::fmt::Debug,
@@ -39,8 +42,7 @@ where
     if threads > 1 {
         // Each thread its own single-threaded runtime, all calling clones of one service: what
         // the layer's shared state costs when cores contend for it.
-        let headers: Vec<(&'static str, String)> =
-            headers.iter().map(|(k, v)| (if *k == "a-im" { "a-im" } else { "if-none-match" }, v.clone())).collect();
+        let headers = headers.to_vec();
         let start = Instant::now();
         let handles: Vec<_> = (0..threads)
             .map(|_| {
@@ -63,7 +65,9 @@ where
             h.join().expect("thread");
         }
         let ns = start.elapsed().as_nanos() as f64 / f64::from(n);
-        println!("| {name} ({threads} threads) | {status} | | {ns:.0} |");
+        // Each thread made `n` requests in this time: nanoseconds of wall clock per request of
+        // one thread.
+        println!("| {name} ({threads} threads, each) | {status} | | {ns:.0} |");
         return;
     }
     let mut svc = svc;
@@ -92,7 +96,7 @@ async fn main() {
     let small = v2.slice(..972);
     println!("| service | status | body bytes | ns/request |");
     println!("|---|---|---|---|");
-    if "bare".contains(&only) || only.is_empty() {
+    if "bare service_fn, 972-byte body".contains(only.as_str()) {
         let bare = tower::service_fn(move |_r: Request<Full<Bytes>>| {
             let b = small.clone();
             async move { Ok::<_, Infallible>(Response::new(Full::new(b))) }
@@ -110,10 +114,10 @@ async fn main() {
     let _ = warm.ready().await.expect("ready").call(request(&[])).await;
     flip.store(true, std::sync::atomic::Ordering::Relaxed);
     let h = vec![("a-im", String::from("vcdiff")), ("if-none-match", tag1.header_value())];
-    if "200".contains(&only) || only.is_empty() {
+    if "DeltaLayer, 200, shared buffer".contains(only.as_str()) {
         run("DeltaLayer, 200, shared buffer", layered.clone(), &[], n, 200).await;
     }
-    if "226".contains(&only) || only.is_empty() {
+    if "DeltaLayer, cached 226, shared buffer".contains(only.as_str()) {
         run("DeltaLayer, cached 226, shared buffer", layered, &h, n, 226).await;
     }
 }

@@ -42,8 +42,10 @@ impl InnerTags {
     /// Remembers that `ours` replaced the inner service's `theirs`: only a strong tag, which
     /// is all `If-Match` and `If-Range` compare.
     pub(crate) fn remember(&self, resource: &ResourceKey, ours: &StrongTag, theirs: &HeaderValue) {
-        let strong = EntityTag::parse(theirs.as_bytes().trim_ascii()).is_some_and(|t| !t.is_weak());
-        if !strong || theirs.as_bytes().trim_ascii() == ours.header_value().as_bytes() {
+        // Compared by opaque part: this runs on every tagged response, so without allocating.
+        let strong_and_other = EntityTag::parse(theirs.as_bytes().trim_ascii())
+            .is_some_and(|t| !t.is_weak() && t.opaque() != ours.as_str().as_bytes());
+        if !strong_and_other {
             return;
         }
         // Looked up first: most responses repeat what is remembered, and a lookup costs less

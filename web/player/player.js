@@ -259,21 +259,20 @@ export class AdaptiveModel extends EventTarget {
     const allowed = (t) => this.transports.includes(t);
     const result = { probeBytes: 0, baseBytes: 0 };
     let why = "";
+    // A plain GET (which the browser may answer dictionary-compressed), checked; `reason`
+    // adds to why nothing better was used.
+    const plain = async (reason) => {
+      if (reason) why = (why ? why + "; " : "") + reason;
+      const got = await fetchBody(target.url, {}, progress, target.bytes);
+      return this._checked({ ...result, ...got, why, transport: transportOf(got) }, target);
+    };
     if (allowed("dictionary") && this._current) {
       const probe = await this._probeDictionary(target);
       result.probeBytes = probe.bytes;
       why = probe.why;
-      if (probe.ok) {
-        const got = await fetchBody(target.url, {}, progress, target.bytes);
-        return this._checked({ ...result, ...got, why, transport: transportOf(got) }, target);
-      }
+      if (probe.ok) return plain();
     }
-    const identity = async (reason) => {
-      why = (why ? why + "; " : "") + reason;
-      const got = await fetchBody(target.url, {}, progress, target.bytes);
-      return this._checked({ ...result, ...got, why, transport: transportOf(got) }, target);
-    };
-    if (allowed("delta") && this._current) {
+        if (allowed("delta") && this._current) {
       let base;
       try {
         base = await this._base();
@@ -281,12 +280,12 @@ export class AdaptiveModel extends EventTarget {
         // The LOD the page was loaded with may be gone (a model replaced, a network error):
         // the step still has the plain file.
         if (!allowed("identity")) throw e;
-        return identity(`no delta base: ${e.message}`);
+        return plain(`no delta base: ${e.message}`);
       }
       result.baseBytes = base.moved;
       // A held LOD without a strong tag cannot be named as a base (and must not be offered
       // as the string "null"): the plain file then.
-      if (!base.etag || base.etag.startsWith("W/")) return identity("the held LOD has no strong ETag to offer as a delta base");
+      if (!base.etag || base.etag.startsWith("W/")) return plain("the held LOD has no strong ETag to offer as a delta base");
       // The LOD shown first, then the last listed one when the shown one is a cut.
       const bases = [base];
       const listed = this._listed;
@@ -316,12 +315,11 @@ export class AdaptiveModel extends EventTarget {
       }
       // A 200 is the instance itself (the server declined); anything else (406, a 5xx from
       // something in between) gets one plain request.
-      if (got.status !== 200 && allowed("identity")) return identity(`the delta request was answered ${got.status}`);
+      if (got.status !== 200 && allowed("identity")) return plain(`the delta request was answered ${got.status}`);
       why = (why ? why + "; " : "") + `the server answered ${got.status}, not a delta`;
       return this._checked({ ...result, ...got, why, transport: transportOf(got) }, target);
     }
-    const got = await fetchBody(target.url, {}, progress, target.bytes);
-    return this._checked({ ...result, ...got, why, transport: transportOf(got) }, target);
+    return plain();
   }
 
   /**
