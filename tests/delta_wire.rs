@@ -959,7 +959,7 @@ mod client {
         base_tag: tower_delta::store::StrongTag,
         target: &[u8],
         target_tag: tower_delta::store::StrongTag,
-    ) -> Result<Bytes, DeltaClientError<Infallible>> {
+    ) -> (Result<Bytes, DeltaClientError<Infallible>>, u64) {
         let delta = Bytes::from(tower_delta::vcdiff::Encoder::new().encode(&base, target));
         let b = base.clone();
         let inner = tower::service_fn(move |req: Request<Full<Bytes>>| {
@@ -977,22 +977,29 @@ mod client {
                 Ok::<_, Infallible>(r)
             }
         });
-        let mut client = ServiceBuilder::new().layer(DeltaClientLayer::new()).service(inner);
+        let layer = DeltaClientLayer::new();
+        let stats = layer.stats();
+        let mut client = ServiceBuilder::new().layer(layer).service(inner);
         let req = || Request::get("http://x/m").body(Full::new(Bytes::new())).unwrap();
         let first = client.ready().await.unwrap().call(req()).await.unwrap();
         assert_eq!(first.into_body().collect().await.unwrap().to_bytes(), base);
-        let second = client.ready().await.unwrap().call(req()).await?;
-        Ok(second.into_body().collect().await.unwrap().to_bytes())
+        let second = match client.ready().await.unwrap().call(req()).await {
+            Ok(r) => Ok(r.into_body().collect().await.unwrap().to_bytes()),
+            Err(e) => Err(e),
+        };
+        (second, stats.snapshot().resent)
     }
 
     #[tokio::test]
-    async fn a_delta_that_does_not_hash_to_its_etag_is_an_error() {
-        // A broken server: answers every offer with a 226 whose ETag is not the result's.
+    async fn a_delta_that_does_not_hash_to_its_etag_is_refused_and_the_get_sent_again_plain() {
+        // A broken server: answers every offer with a 226 whose ETag is not the result's, and
+        // a plain GET with the instance it has (here still the base).
         let base = Bytes::from(model(1));
         let good = tower_delta::store::StrongTag::of(&base);
         let wrong = tower_delta::store::StrongTag::of(b"something else");
-        let second = second_fetch_from(base, good, &model(2), wrong).await;
-        assert!(matches!(second, Err(DeltaClientError::Integrity)), "{second:?}");
+        let (second, resent) = second_fetch_from(base.clone(), good, &model(2), wrong).await;
+        assert_eq!(second.expect("the plain GET's answer"), base, "not the mismatched reconstruction");
+        assert_eq!(resent, 1);
     }
 
     #[tokio::test]
@@ -1104,14 +1111,15 @@ mod client {
     }
 
     #[tokio::test]
-    async fn a_304_with_the_offered_tag_made_weak_is_answered_and_one_naming_nothing_offered_is_an_error() {
+    async fn a_304_with_the_offered_tag_made_weak_is_answered_and_one_naming_nothing_offered_is_resent() {
         // If-None-Match compares weakly: nginx, compressing, answers with W/ before our tag.
         let tag = tower_delta::store::StrongTag::of(&model(1)).header_value();
         assert_eq!(after_a_304_naming(format!("W/{tag}")).await.expect("answered"), (200, Bytes::from(model(1))));
         // A 304 for a tag never offered answers a condition the caller did not make: it must
-        // not reach the caller as if it were the response to its plain GET.
+        // not reach the caller as if it were the response to its plain GET, which is sent
+        // again without the offers (the scripted server then answers 200).
         let other = after_a_304_naming("\"something-else\"".to_owned()).await;
-        assert!(matches!(other, Err(DeltaClientError::UnexpectedNotModified)), "{other:?}");
+        assert_eq!(other.expect("the plain GET's answer"), (200, Bytes::from(model(1))));
     }
 
     #[tokio::test]
@@ -1121,8 +1129,34 @@ mod client {
         let other = |b: &[u8]| tower_delta::store::StrongTag::of(&[&b"salt"[..], b].concat());
         let (v1, v2) = (Bytes::from(model(1)), model(2));
         let (t1, t2) = (other(&v1), other(&v2));
-        let second = second_fetch_from(v1, t1, &v2, t2).await.expect("not an integrity error");
-        assert_eq!(second, v2);
+        let (second, resent) = second_fetch_from(v1, t1, &v2, t2).await;
+        assert_eq!(second.expect("not an integrity error"), v2);
+        assert_eq!(resent, 0, "reconstructed, not sent again");
+    }
+
+    #[tokio::test]
+    async fn a_compressed_instance_from_a_server_tagging_by_another_hash_is_not_checked_as_sha_256() {
+        // With `IM: gzip` no base is applied; how the server tags is known from the offer's
+        // 200, whose salted tag did not match its bytes.
+        use std::io::Write;
+        let other = |b: &[u8]| tower_delta::store::StrongTag::of(&[&b"salt"[..], b].concat()).header_value();
+        let (v1, v2) = (model(1), model(2));
+        let (t1, t2) = (other(&v1), other(&v2));
+        let mut gz = flate2::write::GzEncoder::new(Vec::new(), flate2::Compression::default());
+        gz.write_all(&v2).unwrap();
+        let gz = gz.finish().unwrap();
+        let (inner, _) = scripted(move |n| match n {
+            0 => tagged(&v1, 200, &[("etag", t1.clone())]),
+            _ => tagged(&gz, 226, &[("im", "gzip".into()), ("etag", t2.clone())]),
+        });
+        let layer = DeltaClientLayer::new();
+        let stats = layer.stats();
+        let mut client = ServiceBuilder::new().layer(layer).service(inner);
+        get_via(&mut client, &[]).await.unwrap();
+        let (status, _, body) = get_via(&mut client, &[]).await.expect("rebuilt");
+        assert_eq!((status, body), (200, Bytes::from(model(2))));
+        let s = stats.snapshot();
+        assert_eq!((s.reconstructed, s.resent), (1, 0), "{s:?}");
     }
 
     /// Headers of every request a scripted server saw, in order.
@@ -1219,27 +1253,144 @@ mod client {
     }
 
     #[tokio::test]
-    async fn malformed_226s_are_errors() {
-        let v1 = model(1);
+    async fn unusable_226s_are_refused_their_bases_forgotten_and_the_get_sent_again_plain() {
+        let (v1, v2) = (model(1), model(2));
         let t1 = tower_delta::store::StrongTag::of(&v1).header_value();
-        let delta = tower_delta::vcdiff::Encoder::new().encode(&v1, &model(2));
-        let t2 = tower_delta::store::StrongTag::of(&model(2)).header_value();
+        let delta = tower_delta::vcdiff::Encoder::new().encode(&v1, &v2);
+        let t2 = tower_delta::store::StrongTag::of(&v2).header_value();
+        let im = || ("im", "vcdiff".to_owned());
         for extra in [
             // Delta-Base present but not an entity tag.
-            vec![("im", "vcdiff".to_owned()), ("delta-base", "garbage".to_owned()), ("etag", t2.clone())],
+            vec![im(), ("delta-base", "garbage".to_owned()), ("etag", t2.clone())],
+            // A weak Delta-Base names no exact bytes to apply the delta to.
+            vec![im(), ("delta-base", format!("W/{t1}")), ("etag", t2.clone())],
             // No ETag: RFC 3229 §10.4.1 requires one on a 226.
-            vec![("im", "vcdiff".to_owned()), ("delta-base", t1.clone())],
+            vec![im(), ("delta-base", t1.clone())],
         ] {
-            let (v1, t1, delta) = (v1.clone(), t1.clone(), delta.clone());
-            let (inner, _) = scripted(move |n| match n {
+            let (v1, v2, t1, tag2, delta) = (v1.clone(), v2.clone(), t1.clone(), t2.clone(), delta.clone());
+            let (inner, seen) = scripted(move |n| match n {
                 0 => tagged(&v1, 200, &[("etag", t1.clone())]),
-                _ => tagged(&delta, 226, &extra),
+                1 => tagged(&delta, 226, &extra),
+                _ => tagged(&v2, 200, &[("etag", tag2.clone())]),
             });
-            let mut client = ServiceBuilder::new().layer(DeltaClientLayer::new()).service(inner);
+            let layer = DeltaClientLayer::new();
+            let stats = layer.stats();
+            let mut client = ServiceBuilder::new().layer(layer).service(inner);
             get_via(&mut client, &[]).await.unwrap();
-            let r = get_via(&mut client, &[]).await;
-            assert!(matches!(r, Err(DeltaClientError::UnexpectedDelta)), "{:?}", r.map(|r| r.0));
+            let (status, _, body) = get_via(&mut client, &[]).await.expect("answered by the plain GET");
+            assert_eq!((status, body), (200, Bytes::from(model(2))));
+            assert_eq!(stats.snapshot().resent, 1);
+            get_via(&mut client, &[]).await.unwrap();
+            let seen = seen.lock().unwrap();
+            assert!(seen[2].get("if-none-match").is_none() && seen[2].get("a-im").is_none(), "{:?}", seen[2]);
+            // The base that drew the bad answer is not offered again; the new instance is.
+            assert_eq!(seen[3]["if-none-match"], t2.as_str(), "{:?}", seen[3]);
         }
+        // A 226 nobody offered anything for is still an error: there is nothing to resend.
+    }
+
+    #[tokio::test]
+    async fn a_226_sent_chunked_is_rebuilt_without_its_framing() {
+        // hyper's client keeps Transfer-Encoding in the header map; with the Content-Length
+        // of the rebuilt body beside it, a server forwarding the 200 would refuse to send it.
+        let (v1, v2) = (model(1), model(2));
+        let t1 = tower_delta::store::StrongTag::of(&v1).header_value();
+        let t2 = tower_delta::store::StrongTag::of(&v2).header_value();
+        let delta = tower_delta::vcdiff::Encoder::new().encode(&v1, &v2);
+        let (inner, _) = scripted(move |n| match n {
+            0 => tagged(&v1, 200, &[("etag", t1.clone()), ("content-type", "model/x3d+xml".into())]),
+            _ => tagged(
+                &delta,
+                226,
+                &[
+                    ("im", "vcdiff".into()),
+                    ("delta-base", t1.clone()),
+                    ("etag", t2.clone()),
+                    ("transfer-encoding", "chunked".into()),
+                    ("connection", "keep-alive, x-hop".into()),
+                    ("x-hop", "1".into()),
+                    ("keep-alive", "timeout=5".into()),
+                ],
+            ),
+        });
+        let mut client = ServiceBuilder::new().layer(DeltaClientLayer::new()).service(inner);
+        get_via(&mut client, &[]).await.unwrap();
+        let (status, headers, body) = get_via(&mut client, &[]).await.expect("rebuilt");
+        assert_eq!((status, &body[..]), (200, &model(2)[..]));
+        for gone in ["transfer-encoding", "connection", "x-hop", "keep-alive"] {
+            assert!(headers.get(gone).is_none(), "{gone}: {headers:?}");
+        }
+        assert_eq!(headers["content-length"], model(2).len().to_string().as_str());
+        assert_eq!(headers["content-type"], "model/x3d+xml");
+    }
+
+    #[tokio::test]
+    async fn gzip_of_several_members_is_rebuilt_whole_and_bytes_after_the_stream_are_refused() {
+        // RFC 1952 lets a gzip file be several members; a decoder that stops after the first
+        // would deliver (and store) a truncated instance under a tag it cannot check.
+        use std::io::Write;
+        let gz = |part: &[u8]| {
+            let mut e = flate2::write::GzEncoder::new(Vec::new(), flate2::Compression::default());
+            e.write_all(part).unwrap();
+            e.finish().unwrap()
+        };
+        let (v1, v2) = (model(1), model(2));
+        let half = v2.len() / 2;
+        let two_members = [gz(&v2[..half]), gz(&v2[half..])].concat();
+        let trailing = [gz(&v2), b"garbage".to_vec()].concat();
+        for (body, rebuilt) in [(two_members, true), (trailing, false)] {
+            let v1 = v1.clone();
+            let v2 = v2.clone();
+            // Tags that are not SHA-256: only the decompression can tell right from wrong.
+            let (inner, _) = scripted(move |n| match n {
+                0 => tagged(&v1, 200, &[("etag", "\"v1\"".into())]),
+                1 => tagged(&body, 226, &[("im", "gzip".into()), ("etag", "\"v2\"".into())]),
+                _ => tagged(&v2, 200, &[("etag", "\"v2\"".into())]),
+            });
+            let layer = DeltaClientLayer::new();
+            let stats = layer.stats();
+            let mut client = ServiceBuilder::new().layer(layer).service(inner);
+            get_via(&mut client, &[]).await.unwrap();
+            let (status, _, got) = get_via(&mut client, &[]).await.unwrap();
+            assert_eq!((status, &got[..]), (200, &model(2)[..]));
+            let s = stats.snapshot();
+            assert_eq!((s.reconstructed, s.resent), if rebuilt { (1, 0) } else { (0, 1) }, "{s:?}");
+        }
+    }
+
+    #[tokio::test]
+    async fn a_226_marked_no_store_without_im_is_not_kept_and_a_304_updates_what_is() {
+        let (v1, v2) = (model(1), model(2));
+        let t1 = tower_delta::store::StrongTag::of(&v1).header_value();
+        let t2 = tower_delta::store::StrongTag::of(&v2).header_value();
+        let delta = tower_delta::vcdiff::Encoder::new().encode(&v1, &v2);
+        let (base, tag1) = (v1.clone(), t1.clone());
+        let (inner, seen) = scripted(move |n| match n {
+            0 => tagged(&base, 200, &[("etag", tag1.clone()), ("cache-control", "max-age=10".into())]),
+            1 => tagged(
+                &delta,
+                226,
+                &[
+                    ("im", "vcdiff".into()),
+                    ("delta-base", tag1.clone()),
+                    ("etag", t2.clone()),
+                    ("cache-control", "no-store".into()),
+                ],
+            ),
+            2 => tagged(b"", 304, &[("etag", tag1.clone()), ("cache-control", "max-age=20".into())]),
+            _ => tagged(b"", 304, &[("etag", tag1.clone())]),
+        });
+        let mut client = ServiceBuilder::new().layer(DeltaClientLayer::new()).service(inner);
+        get_via(&mut client, &[]).await.unwrap();
+        let (_, _, second) = get_via(&mut client, &[]).await.unwrap();
+        assert_eq!(second, Bytes::from(model(2)));
+        get_via(&mut client, &[]).await.unwrap();
+        assert_eq!(seen.lock().unwrap()[2]["if-none-match"], t1.as_str(), "the no-store result was kept");
+        // The 304 of the third request said max-age=20: the stored headers took it, so the
+        // fourth's bare 304 is rebuilt with it rather than with the first 200's max-age=10.
+        let (status, headers, body) = get_via(&mut client, &[]).await.unwrap();
+        assert_eq!((status, body), (200, Bytes::from(model(1))));
+        assert_eq!(headers["cache-control"], "max-age=20");
     }
 
     #[tokio::test]

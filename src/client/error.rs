@@ -29,3 +29,18 @@ pub enum DeltaClientError<E> {
     #[error("reconstructed instance does not match its ETag")]
     Integrity,
 }
+
+impl<E> DeltaClientError<E> {
+    /// The server's answer to the offered bases could not be turned into a 200 (as opposed
+    /// to the exchange failing).
+    pub(crate) fn is_unusable_answer(&self) -> bool {
+        matches!(
+            self,
+            DeltaClientError::UnexpectedDelta
+                | DeltaClientError::UnexpectedNotModified
+                | DeltaClientError::Decode(_)
+                | DeltaClientError::Decompress
+                | DeltaClientError::Integrity
+        )
+    }
+}

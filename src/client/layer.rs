@@ -13,6 +13,7 @@ pub(crate) struct Counters {
     pub(crate) full: AtomicU64,
     pub(crate) bytes_received: AtomicU64,
     pub(crate) bytes_delivered: AtomicU64,
+    pub(crate) resent: AtomicU64,
 }
 
 impl Counters {
@@ -41,6 +42,10 @@ pub struct ClientStatsSnapshot {
     pub bytes_received: u64,
     /// Body bytes delivered to the caller.
     pub bytes_delivered: u64,
+    /// Requests sent a second time without offers, because the answer to them could not be
+    /// used (a delta that did not decode or match its ETag, a 304 naming none of them, ...);
+    /// the offered instances are then forgotten.
+    pub resent: u64,
 }
 
 impl ClientStats {
@@ -55,6 +60,7 @@ impl ClientStats {
             full: get(&c.full),
             bytes_received: get(&c.bytes_received),
             bytes_delivered: get(&c.bytes_delivered),
+            resent: get(&c.resent),
         }
     }
 }

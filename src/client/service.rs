@@ -73,7 +73,7 @@ where
     Inner: Service<Request<ReqBody>, Response = Response<ResBody>> + Clone + Send + 'static,
     Inner::Future: Send + 'static,
     Inner::Error: Send + 'static,
-    ReqBody: Send + 'static,
+    ReqBody: Body + Default + Send + 'static,
     ResBody: Body<Data = Bytes> + Send + 'static,
     ResBody::Error: Into<BoxError>,
     S: InstanceStore,
@@ -113,18 +113,71 @@ where
                         }
                     }
                 }
+                // What to send again, without offers, should the answer to them be unusable.
+                let mut plain = None;
                 if !bases.is_empty() {
                     let tags: Vec<String> = bases.iter().map(|(t, _)| t.header_value()).collect();
-                    if let Ok(v) = HeaderValue::from_str(&tags.join(", ")) {
+                    if let Ok(v) = HeaderValue::from_bytes(tags.join(", ").as_bytes()) {
+                        plain = Resend::of(&req);
                         req.headers_mut().insert(IF_NONE_MATCH, v);
                         req.headers_mut().insert(A_IM.clone(), HeaderValue::from_static("vcdiff, gzip, deflate"));
                         Counters::add(&layer.stats.0.offered, 1);
+                    } else {
+                        bases.clear();
                     }
                 }
                 let response = inner.call(req).await.map_err(DeltaClientError::Inner)?;
-                handle(response, &layer, &resource, &bases, get, caller_asked).await
+                match handle(response, &layer, &resource, &bases, get, caller_asked).await {
+                    Err(e) if !bases.is_empty() && e.is_unusable_answer() => {
+                        // The server would answer these offers the same way again: forget
+                        // them, so that later requests do not fail too (a plain GET works).
+                        if !matches!(e, DeltaClientError::UnexpectedNotModified) {
+                            for (tag, _) in &bases {
+                                layer.store.remove(&resource, tag).await;
+                                layer.heads.invalidate(&(resource.clone(), tag.clone())).await;
+                            }
+                        }
+                        let Some(plain) = plain else { return Err(e) };
+                        Counters::add(&layer.stats.0.resent, 1);
+                        tracing::debug!(error = %e, uri = %plain.uri, "answer to offered bases unusable; sent again without them");
+                        std::future::poll_fn(|cx| inner.poll_ready(cx)).await.map_err(DeltaClientError::Inner)?;
+                        let response = inner.call(plain.request()).await.map_err(DeltaClientError::Inner)?;
+                        handle(response, &layer, &resource, &[], get, false).await
+                    }
+                    done => done,
+                }
             }),
         }
+    }
+}
+
+/// A GET without a body, kept to be sent again as it came from the caller.
+struct Resend {
+    uri: http::Uri,
+    version: http::Version,
+    headers: HeaderMap,
+    extensions: http::Extensions,
+}
+
+impl Resend {
+    /// Only a request whose body is known to be empty can be rebuilt without it.
+    fn of<B: Body>(req: &Request<B>) -> Option<Resend> {
+        (req.body().size_hint().exact() == Some(0)).then(|| Resend {
+            uri: req.uri().clone(),
+            version: req.version(),
+            headers: req.headers().clone(),
+            extensions: req.extensions().clone(),
+        })
+    }
+
+    fn request<B: Default>(self) -> Request<B> {
+        let mut req = Request::new(B::default());
+        *req.method_mut() = Method::GET;
+        *req.uri_mut() = self.uri;
+        *req.version_mut() = self.version;
+        *req.headers_mut() = self.headers;
+        *req.extensions_mut() = self.extensions;
+        req
     }
 }
 
@@ -178,8 +231,10 @@ where
             let base = if delta {
                 let named = match parts.headers.get(&DELTA_BASE) {
                     // Present but not an entity tag: not something to guess past.
+                    // A weak tag does not name exact bytes (RFC 9110 §8.8.1): no base to apply to.
                     Some(v) => Some(
                         EntityTag::parse(v.as_bytes())
+                            .filter(|t| !t.is_weak())
                             .map(|t| t.opaque().to_vec())
                             .ok_or(DeltaClientError::UnexpectedDelta)?,
                     ),
@@ -197,8 +252,8 @@ where
             let received = collect(body, layer.max_body).await?;
             Counters::add(&stats.bytes_received, received.len() as u64);
             let payload = match coding {
-                None => received.to_vec(),
-                Some(zlib) => decompress(&received, zlib, layer.max_body)?,
+                None => received,
+                Some(zlib) => Bytes::from(decompress(&received, zlib, layer.max_body)?),
             };
             let out = match base {
                 Some((_, base)) => {
@@ -206,9 +261,11 @@ where
                         DecoderConfig::default().max_output_size(layer.max_body).max_window_size(layer.max_body);
                     Bytes::from(decode_with_config(base, &payload, &config)?)
                 }
-                None => Bytes::from(payload),
+                None => payload,
             };
-            let base_held = match base {
+            // The headers the base arrived with; for a compressed instance (no base applied),
+            // those of the newest offer, which tell how this server tags.
+            let base_held = match base.or(bases.first()) {
                 Some((base_tag, _)) => layer.heads.get(&(resource.clone(), base_tag.clone())).await,
                 None => None,
             };
@@ -230,11 +287,15 @@ where
             restore_cache_control(&mut parts.headers);
             // What the 226 does not say, the base's 200 did (a terse server sends only the
             // delta's own headers).
-            if let Some(base_held) = &base_held {
+            if let Some(base_held) = base.and(base_held.as_ref()) {
                 parts.headers = updated(&base_held.headers, std::mem::take(&mut parts.headers));
             }
+            strip_framing(&mut parts.headers);
             parts.headers.insert(CONTENT_LENGTH, HeaderValue::from(out.len()));
-            if let Some(tag) = &etag {
+            // `no-store` without `im` (which restore_cache_control took away with it) still
+            // forbids keeping the result (RFC 9111 §5.2.2.5).
+            let storable = !crate::headers::has_token(&parts.headers, &CACHE_CONTROL, "no-store");
+            if let Some(tag) = etag.as_ref().filter(|_| storable) {
                 layer.store.insert(resource, tag, out.clone()).await;
                 let held = Held { headers: kept(&parts.headers), hashed };
                 layer.heads.insert((resource.clone(), tag.clone()), std::sync::Arc::new(held)).await;
@@ -259,10 +320,20 @@ where
             parts.status = StatusCode::OK;
             // A 304 carries the validator and freshness, not Content-Type and the rest: those
             // come from the 200 the instance arrived with, updated by the 304's.
-            if let Some(held) = layer.heads.get(&(resource.clone(), held_tag.clone())).await {
+            let key = (resource.clone(), held_tag.clone());
+            let held = layer.heads.get(&key).await;
+            if let Some(held) = &held {
                 parts.headers = updated(&held.headers, std::mem::take(&mut parts.headers));
             }
+            strip_framing(&mut parts.headers);
             parts.headers.insert(CONTENT_LENGTH, HeaderValue::from(body.len()));
+            // The stored response is updated by the 304 (RFC 9111 §4.3.4), and the instance
+            // the server just confirmed starts a new lifetime in the store.
+            if !crate::headers::has_token(&parts.headers, &CACHE_CONTROL, "no-store") {
+                layer.store.insert(resource, held_tag, body.clone()).await;
+                let hashed = held.is_some_and(|h| h.hashed);
+                layer.heads.insert(key, std::sync::Arc::new(Held { headers: kept(&parts.headers), hashed })).await;
+            }
             Ok(Response::from_parts(parts, DeltaBody::full(body.clone(), None)))
         }
         // A 226 this layer did not ask for (no bases offered) and the caller did not either:
@@ -302,17 +373,20 @@ where
     Limited::new(body, limit).collect().await.map(|c| c.to_bytes()).map_err(DeltaClientError::Body)
 }
 
+/// The gzip (all members: RFC 1952 §2.2 lets a file be several) or zlib stream `data`, at
+/// most `max` bytes of it, and nothing after it: bytes past the end would be content lost.
 fn decompress<E>(data: &[u8], zlib: bool, max: u64) -> Result<Vec<u8>, DeltaClientError<E>> {
     use std::io::Read;
     let mut out = Vec::new();
-    let reader: Box<dyn Read> = if zlib {
-        Box::new(flate2::read::ZlibDecoder::new(data))
-    } else {
-        Box::new(flate2::read::GzDecoder::new(data))
-    };
     // One byte past the cap tells an over-long stream from one exactly at it.
-    reader.take(max.saturating_add(1)).read_to_end(&mut out).map_err(|_| DeltaClientError::Decompress)?;
-    if out.len() as u64 > max {
+    let complete = if zlib {
+        let mut reader = flate2::read::ZlibDecoder::new(data);
+        let read = (&mut reader).take(max.saturating_add(1)).read_to_end(&mut out);
+        read.is_ok() && reader.total_in() == data.len() as u64
+    } else {
+        flate2::read::MultiGzDecoder::new(data).take(max.saturating_add(1)).read_to_end(&mut out).is_ok()
+    };
+    if !complete || out.len() as u64 > max {
         return Err(DeltaClientError::Decompress);
     }
     Ok(out)
@@ -347,6 +421,25 @@ fn kept(headers: &HeaderMap) -> HeaderMap {
         out.remove(name);
     }
     out
+}
+
+/// Removes the fields that described the message the body arrived in (its framing and
+/// connection), not the rebuilt one: a 226 sent chunked would otherwise come out with both
+/// `Transfer-Encoding` and `Content-Length` (RFC 9112 §6.2).
+fn strip_framing(headers: &mut HeaderMap) {
+    let named: Vec<HeaderName> = headers
+        .get_all(http::header::CONNECTION)
+        .iter()
+        .filter_map(|v| v.to_str().ok())
+        .flat_map(|v| v.split(','))
+        .filter_map(|n| HeaderName::from_bytes(n.trim().as_bytes()).ok())
+        .collect();
+    for name in named {
+        headers.remove(name);
+    }
+    for name in ["connection", "keep-alive", "proxy-connection", "transfer-encoding", "te", "trailer", "upgrade"] {
+        headers.remove(name);
+    }
 }
 
 /// `stored` updated by `fresh` (RFC 9111 §4.3.4): each field the newer response has replaces

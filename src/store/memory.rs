@@ -93,8 +93,8 @@ impl MemoryStore {
         self.instances.weighted_size()
     }
 
-    /// Instances dropped to stay within the bounds (bytes, age, instances per resource) since
-    /// the store was built. Replacing an instance by itself is not counted.
+    /// Instances dropped to stay within the bounds (bytes, age, instances per resource) or
+    /// removed, since the store was built. Replacing an instance by itself is not counted.
     ///
     /// ```
     /// assert_eq!(tower_delta::store::MemoryStore::new().evictions(), 0);
@@ -131,6 +131,17 @@ impl InstanceStore for MemoryStore {
             self.instances.invalidate(&(resource.clone(), old)).await;
         }
         self.instances.insert((resource.clone(), tag.clone()), Held { body, list: Arc::downgrade(&list) }).await;
+    }
+
+    async fn remove(&self, resource: &ResourceKey, tag: &StrongTag) {
+        if let Some(list) = self.recent.get(resource).await {
+            let mut recent = list.lock().unwrap_or_else(|e| e.into_inner());
+            if recent.tags.back() == Some(tag) {
+                recent.newest = None;
+            }
+            recent.tags.retain(|t| t != tag);
+        }
+        self.instances.invalidate(&(resource.clone(), tag.clone())).await;
     }
 
     async fn recent_tags(&self, resource: &ResourceKey) -> Vec<StrongTag> {
@@ -296,6 +307,9 @@ mod tests {
         async fn insert(&self, resource: &ResourceKey, tag: &StrongTag, body: Bytes) {
             self.0.insert(resource, tag, body).await;
         }
+        async fn remove(&self, resource: &ResourceKey, tag: &StrongTag) {
+            self.0.remove(resource, tag).await;
+        }
         async fn recent_tags(&self, resource: &ResourceKey) -> Vec<StrongTag> {
             self.0.recent_tags(resource).await
         }
@@ -317,6 +331,26 @@ mod tests {
             assert_eq!(store.newest(&r).await, Some((a.clone(), body(1, b'a'))));
             assert_eq!(plain.newest(&r).await, store.newest(&r).await);
             assert_eq!(store.newest(&ResourceKey::new("/other")).await, None);
+        });
+    }
+
+    #[test]
+    fn a_removed_instance_is_neither_listed_nor_newest() {
+        block_on(async {
+            let store = MemoryStore::new();
+            let r = ResourceKey::new("/r");
+            let (a, b) = (StrongTag::of(b"a"), StrongTag::of(b"b"));
+            store.insert(&r, &a, body(10, 1)).await;
+            store.insert(&r, &b, body(10, 2)).await;
+            store.remove(&r, &b).await;
+            assert_eq!(store.get(&r, &b).await, None);
+            assert_eq!(store.recent_tags(&r).await, vec![a.clone()]);
+            // The older instance is not promoted to newest: the layer would take it for the
+            // current one.
+            assert_eq!(store.newest(&r).await, None);
+            store.remove(&r, &a).await;
+            assert!(store.recent_tags(&r).await.is_empty());
+            assert_eq!(store.get(&r, &a).await, None);
         });
     }
 

@@ -52,6 +52,10 @@ pub trait InstanceStore: Clone + Send + Sync + 'static {
     /// older instances) at any time to stay within its bounds.
     fn insert(&self, resource: &ResourceKey, tag: &StrongTag, body: Bytes) -> impl Future<Output = ()> + Send;
 
+    /// Forgets the instance of `resource` tagged `tag`, if held. A client calls this when a
+    /// delta against it could not be used, so that it is not offered again.
+    fn remove(&self, resource: &ResourceKey, tag: &StrongTag) -> impl Future<Output = ()> + Send;
+
     /// Tags of the instances held for `resource`, newest first (possibly including some
     /// already evicted: callers must treat a later `get` miss as normal). A client uses this
     /// to offer its bases in If-None-Match.
