@@ -354,6 +354,52 @@ async fn head_gets_the_headers_get_would() {
 }
 
 #[tokio::test]
+async fn a_head_that_cannot_be_encoded_reaches_the_inner_service_as_head() {
+    // The inner service's own HEAD answer stands unless the layer needs the body to give
+    // HEAD the encoded Content-Length.
+    let origin = tower::service_fn(|req: Request<Incoming>| async move {
+        let mut r = Response::new(Full::new(Bytes::from(if req.method() == "HEAD" { Vec::new() } else { page() })));
+        r.headers_mut().insert("x-method", req.method().as_str().parse().unwrap());
+        Ok::<_, Infallible>(r)
+    });
+    let addr = listen(ServiceBuilder::new().layer(layer()).service(origin)).await;
+    let sdch = "Accept-Encoding: sdch";
+    let cases: [(&[&str], &str); 4] = [
+        (&[], "HEAD"),
+        (&[sdch], "HEAD"),
+        (&[sdch, "Avail-Dictionary: AAAAAAAA"], "HEAD"),
+        (&[sdch, &avail(&dict_a())], "GET"),
+    ];
+    for (extra, seen) in cases {
+        let w = raw(addr, &req("HEAD", "/m/page", "example.com", extra)).await;
+        assert_eq!(w.header("x-method"), Some(seen), "{extra:?}");
+        assert!(w.body.is_empty());
+    }
+}
+
+#[tokio::test]
+async fn a_304_gets_vary_unless_it_shows_its_resource_is_not_one_the_layer_encodes() {
+    let origin = tower::service_fn(|req: Request<Incoming>| async move {
+        let mut r = Response::new(Full::new(Bytes::new()));
+        *r.status_mut() = StatusCode::NOT_MODIFIED;
+        r.headers_mut().insert("etag", "\"v1\"".parse().unwrap());
+        match req.uri().path() {
+            "/img.png" => drop(r.headers_mut().insert("content-type", "image/png".parse().unwrap())),
+            "/fixed" => drop(r.headers_mut().insert("cache-control", "max-age=5, no-transform".parse().unwrap())),
+            _ => {}
+        }
+        Ok::<_, Infallible>(r)
+    });
+    let addr = listen(ServiceBuilder::new().layer(layer()).service(origin)).await;
+    let inm = "If-None-Match: \"v1\"";
+    for (path, varies) in [("/m/page", true), ("/img.png", false), ("/fixed", false)] {
+        let w = raw(addr, &req("GET", path, "example.com", &[inm])).await;
+        assert_eq!(w.status, 304);
+        assert_eq!(!vary(&w).is_empty(), varies, "{path}: {:?}", w.headers);
+    }
+}
+
+#[tokio::test]
 async fn ranges_no_transform_and_coded_responses_pass_through() {
     let addr = start(layer()).await;
     let sdch = "Accept-Encoding: sdch, gzip";
@@ -413,10 +459,16 @@ async fn the_layer_serves_its_dictionaries() {
     assert_eq!(w.status, 304);
     assert_eq!(w.header("etag"), Some(etag.as_str()));
     assert!(w.body.is_empty());
+    // Rule 14 never on a 304: its headers would update the stored file's.
+    let w = raw(addr, &req("GET", "/dict/a", "example.com", &[&inm, "Accept-Encoding: sdch", &avail(&dict_a())])).await;
+    assert_eq!((w.status, w.header("x-sdch-encode")), (304, None));
 
     let w = raw(addr, &req("POST", "/dict/a", "example.com", &["Content-Length: 0"])).await;
     assert_eq!(w.status, 405);
     assert_eq!(w.header("allow"), Some("GET, HEAD"));
+    assert_eq!(w.header("x-sdch-encode"), None, "no Avail-Dictionary, nothing to answer");
+    let w = raw(addr, &req("POST", "/dict/a", "example.com", &["Content-Length: 0", &avail(&dict_a())])).await;
+    assert_eq!((w.status, w.header("x-sdch-encode")), (405, Some("0")), "rule 14 covers other methods");
 
     // The file itself is never SDCH-encoded, and says so to a client that advertised one.
     let w = raw(addr, &req("GET", "/dict/a", "example.com", &["Accept-Encoding: sdch", &avail(&dict_a())])).await;
@@ -550,4 +602,34 @@ async fn over_a_delta_layer_each_version_of_a_changing_page_is_encoded_from_its_
     assert_eq!(w.status, 304);
     assert_eq!(w.header("etag"), Some(weak.as_str()));
     assert!(w.all("cache-control").join(",").split(',').any(|d| d.trim() == "private"), "{:?}", w.headers);
+}
+
+#[tokio::test]
+async fn digests_of_the_identity_body_leave_with_it_as_trailers_too() {
+    // Over HTTP/2 or chunked HTTP/1.1 trailers reach the client; a Content-Digest of the
+    // identity bytes beside an SDCH body would fail its check.
+    use http_body_util::{BodyExt, StreamBody};
+    use tower::ServiceExt;
+    let origin = tower::service_fn(|_req: Request<Full<Bytes>>| async move {
+        let mut trailers = http::HeaderMap::new();
+        trailers.insert("content-digest", "sha-256=:AAAA:".parse().unwrap());
+        trailers.insert("x-kept", "1".parse().unwrap());
+        let frames: Vec<Result<_, Infallible>> =
+            vec![Ok(http_body::Frame::data(Bytes::from(page()))), Ok(http_body::Frame::trailers(trailers))];
+        let mut r = Response::new(StreamBody::new(futures_lite::stream::iter(frames)));
+        r.headers_mut().insert("content-length", page().len().to_string().parse().unwrap());
+        Ok::<_, Infallible>(r)
+    });
+    let svc = ServiceBuilder::new().layer(layer()).service(origin);
+    let request = Request::get("http://example.com/m/page")
+        .header("accept-encoding", "sdch")
+        .header("avail-dictionary", dict_a().client_id().to_string())
+        .body(Full::new(Bytes::new()))
+        .unwrap();
+    let response = svc.oneshot(request).await.unwrap();
+    assert_eq!(response.headers()["content-encoding"], "sdch");
+    let collected = response.into_body().collect().await.unwrap();
+    let trailers = collected.trailers().cloned().expect("trailers kept");
+    assert!(trailers.get("content-digest").is_none(), "{trailers:?}");
+    assert_eq!(trailers["x-kept"], "1");
 }

@@ -547,14 +547,18 @@ async fn serve(args: ServeArgs) -> Result<(), String> {
 /// trained across all models, scoped to /models; each file at most `cap` bytes.
 async fn sdch_layer(domain: &str, catalog: &Catalog, cap: usize, max_body: u64) -> Result<SdchLayer, String> {
     let dictionary = |path: &str, payload: &[u8]| {
-        // The header lines take under 100 bytes; the payload gets the rest of the cap.
-        let payload = &payload[..payload.len().min(cap.saturating_sub(128))];
-        SdchDictionary::builder(domain)
-            .path(path)
-            .max_age(86400)
-            .payload(payload)
-            .build()
-            .map_err(|e| format!("--sdch-domain {domain}: {e}"))
+        let build = |payload: &[u8]| {
+            SdchDictionary::builder(domain)
+                .path(path)
+                .max_age(86400)
+                .payload(payload)
+                .build()
+                .map_err(|e| format!("--sdch-domain {domain}: {e}"))
+        };
+        // The payload gets what the header lines (whose length depends on the domain and
+        // path) leave of the cap.
+        let header = build(&[])?.file().len();
+        build(&payload[..payload.len().min(cap.saturating_sub(header))])
     };
     let mut layer = SdchLayer::new().max_body(max_body).level(6);
     let mut lods = Vec::new();

@@ -61,6 +61,10 @@ pub enum SdchDictionaryError {
     /// leading dot).
     #[error("`Domain` is not a host name")]
     InvalidDomain,
+    /// `Domain` has upper-case letters. Chromium compares it, as written, with the
+    /// lower-cased host, so such a dictionary would never be used (the builder lower-cases).
+    #[error("`Domain` has upper-case letters, which no host matches")]
+    UpperCaseDomain,
     /// `Domain` is a top-level domain, has no inner dot, or is an IP address.
     #[error("`Domain` is a top-level domain or an IP address")]
     TopLevelDomain,

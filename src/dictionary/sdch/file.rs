@@ -339,7 +339,9 @@ impl SdchDictionaryBuilder {
 
     /// Writes the file and reads it back.
     pub fn build(self) -> Result<SdchDictionary, SdchDictionaryError> {
-        let mut lines = vec![format!("Domain: {}", self.domain)];
+        // Host names compare case-insensitively, but Chromium matches the Domain as written
+        // against the lower-cased host.
+        let mut lines = vec![format!("Domain: {}", self.domain.to_ascii_lowercase())];
         if let Some(path) = &self.path {
             lines.push(format!("Path: {path}"));
         }
@@ -471,6 +473,9 @@ fn check_domain(domain: &str) -> Result<(), SdchDictionaryError> {
     if !labels.iter().all(label_ok) {
         return Err(SdchDictionaryError::InvalidDomain);
     }
+    if name.bytes().any(|c| c.is_ascii_uppercase()) {
+        return Err(SdchDictionaryError::UpperCaseDomain);
+    }
     let numeric_tld = labels.last().is_some_and(|l| l.bytes().all(|c| c.is_ascii_digit()));
     if labels.len() < 2 || numeric_tld {
         return Err(SdchDictionaryError::TopLevelDomain);
@@ -566,10 +571,14 @@ mod tests {
             let file = format!("Domain: {bad}\n\n");
             assert_eq!(err(file.as_bytes()), E::InvalidDomain, "{bad}");
         }
-        for good in ["example.com", ".example.com", "a.b.example.co.uk", "my_host.example", "co.uk"] {
+        for good in ["example.com", ".example.com", "a.b.example.co.uk", "my_host.example"] {
             let file = format!("Domain: {good}\n\n");
             assert!(SdchDictionary::parse(file.as_bytes()).is_ok(), "{good}");
         }
+        // Chromium would never match these against a (lower-cased) host.
+        assert_eq!(err(b"Domain: Example.COM\n\n"), E::UpperCaseDomain);
+        let built = SdchDictionary::builder("Example.COM").build().expect("lower-cased");
+        assert_eq!(built.domain(), "example.com");
     }
 
     #[test]

@@ -105,6 +105,7 @@ pub(crate) fn dictionary_response<B>(
     if !ctx.get {
         *r.status_mut() = StatusCode::METHOD_NOT_ALLOWED;
         r.headers_mut().insert(ALLOW, HeaderValue::from_static("GET, HEAD"));
+        mark_not_encoded(ctx, &mut r);
         return r;
     }
     let max_age = served.dictionary.max_age().unwrap_or(config.default_max_age);
@@ -113,21 +114,33 @@ pub(crate) fn dictionary_response<B>(
         headers.insert(CACHE_CONTROL, v);
     }
     headers.insert(ETAG, served.etag.clone());
-    if ctx.avail_present {
-        headers.insert(X_SDCH_ENCODE.clone(), HeaderValue::from_static("0"));
-    }
     let inm = IfNoneMatch::parse(parts.headers.get_all(IF_NONE_MATCH).iter().map(|v| v.as_bytes()), config.limits);
     // RFC 9110 §13.1.2: If-None-Match compares weakly.
     if EntityTag::parse(served.etag.as_bytes()).is_some_and(|tag| inm.matches(&tag)) {
         *r.status_mut() = StatusCode::NOT_MODIFIED;
         return r;
     }
+    mark_not_encoded(ctx, &mut r);
+    let headers = r.headers_mut();
     headers.insert(CONTENT_TYPE, HeaderValue::from_static(DICTIONARY_TYPE));
     headers.insert(CONTENT_LENGTH, HeaderValue::from(served.file.len()));
     if !ctx.head {
         *r.body_mut() = DeltaBody::full(served.file.clone(), None);
     }
     r
+}
+
+/// Rule 14 for the dictionary endpoint's own answers (never a 304: see [`not_encoded`]).
+fn mark_not_encoded<B>(ctx: &RequestContext, r: &mut Response<DeltaBody<B>>) {
+    if ctx.avail_present {
+        r.headers_mut().insert(X_SDCH_ENCODE.clone(), HeaderValue::from_static("0"));
+    }
+}
+
+/// Whether this request could get an SDCH body: HTTP/1.1 or later, `sdch` accepted, and a
+/// dictionary advertised whose scope covers it. Only then does a HEAD need the body.
+pub(crate) fn could_encode(ctx: &RequestContext, config: &Config) -> bool {
+    ctx.http11 && ctx.accepts_sdch && advertised(ctx, config).is_some()
 }
 
 /// The first dictionary the request advertises whose scope covers it (rules 4 and 11).
@@ -173,12 +186,20 @@ where
     let len = known_length(&parts, &body);
     if let Some(reason) = ineligible(ctx.get, &parts, len, config.max_body, &layer.predicate) {
         tracing::debug!(path = ctx.path, status = parts.status.as_u16(), reason, "sdch: pass through");
-        // A 304 stands for the 200 it validates, and must carry the Vary that one would.
+        // A 304 stands for the 200 it validates, and must carry the Vary that one would:
+        // the one an eligible resource's 200 gets (rule 13). What the 304 shows of the
+        // resource (its Content-Type, `no-transform`) can tell that it is not one; a 304
+        // showing nothing gets it, which costs a cache at most a lookup.
         if ctx.get && parts.status == http::StatusCode::NOT_MODIFIED {
-            add_vary(&mut parts.headers, &VARY_FIELDS);
             // The SDCH body it validates had a weak tag and `private`: so does the 304.
-            if crate::headers::revalidates_coded(&ctx.if_none_match, config.limits, &mut parts.headers) {
+            let coded = crate::headers::revalidates_coded(&ctx.if_none_match, config.limits, &mut parts.headers);
+            if coded {
                 make_private(&mut parts.headers);
+            }
+            let excluded = crate::headers::has_token(&parts.headers, &http::header::CACHE_CONTROL, "no-transform")
+                || !layer.predicate.should_delta(&parts);
+            if coded || !excluded {
+                add_vary(&mut parts.headers, &VARY_FIELDS);
             }
         }
         not_encoded(&ctx, &mut parts);
@@ -212,7 +233,7 @@ where
             return Response::from_parts(parts, DeltaBody::failed(e));
         }
     };
-    let trailers = collected.trailers().cloned();
+    let mut trailers = collected.trailers().cloned();
     let identity = collected.to_bytes();
     let gzip = config.gzip && ctx.accepts_gzip;
     // The delta layer inside may have hashed these bytes already.
@@ -239,14 +260,20 @@ where
     set_length(headers, encoded.len());
     // Ranges of the encoded body are not served, and digests describe other bytes.
     headers.remove(ACCEPT_RANGES);
-    for name in ["content-md5", "digest", "content-digest", "repr-digest"] {
+    for name in DIGESTS {
         headers.remove(name);
+        if let Some(t) = trailers.as_mut() {
+            t.remove(name);
+        }
     }
     make_private(headers);
     weaken_etag(headers);
     let body = if ctx.head { DeltaBody::empty() } else { DeltaBody::full(encoded, trailers) };
     Response::from_parts(parts, body)
 }
+
+/// Fields that describe the identity body's bytes, as headers or trailers.
+const DIGESTS: [&str; 4] = ["content-md5", "digest", "content-digest", "repr-digest"];
 
 /// Rule 14: a request that advertised dictionaries gets `X-Sdch-Encode: 0` on a response the
 /// layer did not encode. Not on a 304, whose headers update a stored response that may well
@@ -316,8 +343,14 @@ async fn encode(
         };
         (out.len() < identity.len()).then(|| (Bytes::from(out), coding))
     };
-    // Bounded concurrency: each encode holds a core for up to max_body of work.
-    let _permit = config.encoders.clone().acquire_owned().await.ok();
+    // Bounded concurrency: each encode holds a core for up to max_body of work. The permit
+    // goes with the work, not with this future: a client that hangs up does not stop the
+    // blocking job, and must not free its slot for another while it runs.
+    let permit = config.encoders.clone().acquire_owned().await.ok();
+    let work = move || {
+        let _permit = permit;
+        work()
+    };
     match tokio::runtime::Handle::try_current() {
         Ok(handle) => handle.spawn_blocking(work).await.ok().flatten(),
         Err(_) => work(),
@@ -354,5 +387,26 @@ mod tests {
         assert_eq!(authority(&parts("/", Some("[::1]:81")), 80), Some(("[::1]".into(), 81)));
         assert_eq!(authority(&parts("/", Some("bad host")), 80), None);
         assert_eq!(authority(&parts("/", None), 80), None);
+    }
+
+    #[tokio::test]
+    async fn an_encode_keeps_its_permit_after_its_caller_hangs_up() {
+        // A client that hangs up drops this future, not the blocking job it started: the
+        // slot must stay taken until that job ends, or hanging up would lift the bound.
+        let config = crate::dictionary::sdch::SdchLayer::new().max_concurrent_encodes(1).config.clone();
+        let dict = super::super::SdchDictionary::builder("example.com").payload(vec![b'a'; 1000]).build().unwrap();
+        let mut x = 1u64;
+        let identity: Vec<u8> = (0..8 << 20)
+            .map(|_| {
+                x = x.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+                (x >> 56) as u8
+            })
+            .collect();
+        let mut job = Box::pin(encode(dict, Bytes::from(identity), false, config.clone()));
+        assert!(futures_lite::future::poll_once(&mut job).await.is_none(), "the encode is running");
+        drop(job);
+        assert_eq!(config.encoders.available_permits(), 0, "released while the work still runs");
+        let freed = tokio::time::timeout(std::time::Duration::from_secs(60), config.encoders.acquire()).await;
+        assert!(freed.is_ok(), "the permit comes back when the work ends");
     }
 }

@@ -79,8 +79,9 @@ where
         }
         // HEAD must carry the headers GET would (the encoded Content-Length among them),
         // which needs the body: ask the inner service for GET and drop the body on the way
-        // out.
-        if ctx.head {
+        // out. Only when there could be an encoded body: otherwise the inner service's own
+        // HEAD answer (often cheaper, sometimes different) is the one.
+        if ctx.head && super::future::could_encode(&ctx, &self.layer.config) {
             parts.method = Method::GET;
         }
         let inner = self.inner.call(Request::from_parts(parts, body));
