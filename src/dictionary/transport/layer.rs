@@ -431,9 +431,11 @@ impl<D: DictionaryStore, C: DeltaCache, P> DictionaryLayer<D, C, P> {
     /// # });
     /// ```
     pub async fn prepare(&self, dictionary: Bytes, content: Bytes) -> PreparedSizes {
-        let _permit = self.config.encoders.clone().acquire_owned().await.ok();
+        // The permit goes with the blocking job, which outlives this future if it is dropped.
+        let permit = self.config.encoders.clone().acquire_owned().await.ok();
         let (level, quality) = (self.config.prepared_dcz_level, self.config.prepared_dcb_quality);
         let work = move || {
+            let _permit = permit;
             let hash = DictionaryHash::of(&dictionary);
             let dict_tag = super::future::tag_of(&hash);
             let body_tag = StrongTag::of(&content);
@@ -482,9 +484,10 @@ impl<D: DictionaryStore, C: DeltaCache, P> DictionaryLayer<D, C, P> {
     /// # });
     /// ```
     pub async fn prepare_plain(&self, content: Bytes) -> PreparedSizes {
-        let _permit = self.config.encoders.clone().acquire_owned().await.ok();
+        let permit = self.config.encoders.clone().acquire_owned().await.ok();
         let settings = self.config.prepared();
         let work = move || {
+            let _permit = permit;
             let tag = StrongTag::of(&content);
             let bodies = PlainCoding::ALL.map(|c| (c, c.encode(&content, settings)));
             (tag, bodies)
