@@ -1290,6 +1290,19 @@ mod client {
     }
 
     #[tokio::test]
+    async fn origin_form_requests_to_two_hosts_do_not_share_instances() {
+        let (inner, seen) = scripted(|n| tagged(format!("host {n}").as_bytes(), 200, &[("etag", format!("\"t{n}\""))]));
+        let mut client = ServiceBuilder::new().layer(DeltaClientLayer::new()).service(inner);
+        let get = |host: &str| Request::get("/").header("host", host).body(Full::new(Bytes::new())).unwrap();
+        for host in ["a.example", "b.example", "a.example"] {
+            client.ready().await.unwrap().call(get(host)).await.unwrap();
+        }
+        let seen = seen.lock().unwrap();
+        assert!(seen[1].get("if-none-match").is_none(), "a.example's instance offered to b.example: {:?}", seen[1]);
+        assert_eq!(seen[2]["if-none-match"], "\"t0\"");
+    }
+
+    #[tokio::test]
     async fn a_226_sent_chunked_is_rebuilt_without_its_framing() {
         // hyper's client keeps Transfer-Encoding in the header map; with the Content-Length
         // of the rebuilt body beside it, a server forwarding the 200 would refuse to send it.

@@ -94,7 +94,14 @@ where
         let layer = self.layer.clone();
         ResponseFuture {
             inner: Box::pin(async move {
-                let resource = ResourceKey::new(req.uri().to_string());
+                // An origin-form URI (an in-process service, a sender per connection) names
+                // no host: the Host field does, and two hosts' `/` must not share instances.
+                let resource = match (req.uri().authority(), req.headers().get(http::header::HOST)) {
+                    (None, Some(host)) => {
+                        ResourceKey::new(format!("//{}{}", String::from_utf8_lossy(host.as_bytes()), req.uri()))
+                    }
+                    _ => ResourceKey::new(req.uri().to_string()),
+                };
                 let get = req.method() == Method::GET;
                 // The caller's own A-IM or conditions are its business: adding If-None-Match
                 // would make the server ignore an If-Modified-Since (RFC 9110 §13.1.3), and a
@@ -250,26 +257,39 @@ where
                 None
             };
             let received = collect(body, layer.max_body).await?;
-            Counters::add(&stats.bytes_received, received.len() as u64);
-            let payload = match coding {
-                None => received,
-                Some(zlib) => Bytes::from(decompress(&received, zlib, layer.max_body)?),
+            let received_len = received.len();
+            Counters::add(&stats.bytes_received, received_len as u64);
+            let max = layer.max_body;
+            let base_bytes = base.map(|(_, b)| b.clone());
+            // Inflating and decoding megabytes would hold up the other requests of this
+            // worker thread: small ones run here, large ones on the blocking pool.
+            let rebuild = move || -> Result<Bytes, Option<crate::vcdiff::DecodeError>> {
+                let payload = match coding {
+                    None => received,
+                    Some(zlib) => Bytes::from(decompress(&received, zlib, max).ok_or(None)?),
+                };
+                Ok(match base_bytes {
+                    Some(base) => {
+                        let config = DecoderConfig::default().max_output_size(max).max_window_size(max);
+                        Bytes::from(decode_with_config(&base, &payload, &config).map_err(Some)?)
+                    }
+                    None => payload,
+                })
             };
-            let out = match base {
-                Some((_, base)) => {
-                    let config =
-                        DecoderConfig::default().max_output_size(layer.max_body).max_window_size(layer.max_body);
-                    Bytes::from(decode_with_config(base, &payload, &config)?)
-                }
-                None => payload,
-            };
+            // `None`: the compression layer failed; `Some`: the delta.
+            let out = off_thread(rebuild, received_len > INLINE_WORK || coding.is_some())
+                .await
+                .map_err(|e| e.map_or(DeltaClientError::Decompress, DeltaClientError::Decode))?;
             // The headers the base arrived with; for a compressed instance (no base applied),
             // those of the newest offer, which tell how this server tags.
             let base_held = match base.or(bases.first()) {
                 Some((base_tag, _)) => layer.heads.get(&(resource.clone(), base_tag.clone())).await,
                 None => None,
             };
-            let hashed = etag.as_ref().is_some_and(|tag| StrongTag::of(&out) == *tag);
+            let hashed = match &etag {
+                Some(tag) => StrongTag::of_off_thread(out.clone()).await == *tag,
+                None => false,
+            };
             // Checked when the base's own tag was its SHA-256 (the server tags by content);
             // without that record, when the tag has SHA-256's form.
             let checkable = etag
@@ -355,13 +375,31 @@ where
             Counters::add(&stats.bytes_delivered, full.len() as u64);
             if let Some(tag) = &etag {
                 layer.store.insert(resource, tag, full.clone()).await;
-                let held = Held { headers: kept(&parts.headers), hashed: StrongTag::of(&full) == *tag };
+                let hashed = StrongTag::of_off_thread(full.clone()).await == *tag;
+                let held = Held { headers: kept(&parts.headers), hashed };
                 layer.heads.insert((resource.clone(), tag.clone()), std::sync::Arc::new(held)).await;
             }
             Ok(Response::from_parts(parts, DeltaBody::full(full, None)))
         }
         _ => Ok(Response::from_parts(parts, DeltaBody::passthrough(body))),
     }
+}
+
+/// Received bytes above which a rebuild runs on the blocking pool (compressed ones always:
+/// they may inflate to `max_body`).
+const INLINE_WORK: usize = 64 * 1024;
+
+/// `work` on tokio's blocking pool when `heavy` and there is a runtime; here otherwise.
+async fn off_thread<T: Send + 'static>(work: impl FnOnce() -> T + Send + 'static, heavy: bool) -> T {
+    if heavy && let Ok(handle) = tokio::runtime::Handle::try_current() {
+        // The closure is moved into the pool and cannot be rerun here if the pool refuses
+        // it (a runtime shutting down): that is then the only way this returns a panic.
+        match handle.spawn_blocking(work).await {
+            Ok(done) => return done,
+            Err(e) => std::panic::resume_unwind(e.into_panic()),
+        }
+    }
+    work()
 }
 
 async fn collect<B, E>(body: B, max: u64) -> Result<Bytes, DeltaClientError<E>>
@@ -375,7 +413,7 @@ where
 
 /// The gzip (all members: RFC 1952 §2.2 lets a file be several) or zlib stream `data`, at
 /// most `max` bytes of it, and nothing after it: bytes past the end would be content lost.
-fn decompress<E>(data: &[u8], zlib: bool, max: u64) -> Result<Vec<u8>, DeltaClientError<E>> {
+fn decompress(data: &[u8], zlib: bool, max: u64) -> Option<Vec<u8>> {
     use std::io::Read;
     let mut out = Vec::new();
     // One byte past the cap tells an over-long stream from one exactly at it.
@@ -386,10 +424,7 @@ fn decompress<E>(data: &[u8], zlib: bool, max: u64) -> Result<Vec<u8>, DeltaClie
     } else {
         flate2::read::MultiGzDecoder::new(data).take(max.saturating_add(1)).read_to_end(&mut out).is_ok()
     };
-    if !complete || out.len() as u64 > max {
-        return Err(DeltaClientError::Decompress);
-    }
-    Ok(out)
+    (complete && out.len() as u64 <= max).then_some(out)
 }
 
 /// tower-delta servers tag instances with SHA-256 in base64url (43 characters); only such
