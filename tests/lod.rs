@@ -374,3 +374,69 @@ fn cuts_on_request_are_kept_by_recent_use_within_a_byte_budget_and_same_counts_s
     let asked = (0.37 * full + 1e-6).floor();
     assert!(model.cached_at_ratio((asked + 0.25) / full).is_some_and(|l| Arc::ptr_eq(&l, &a)));
 }
+
+#[test]
+fn cuts_that_resolve_to_the_same_vertices_are_one_and_listed_lods_are_found_by_them() {
+    // A collapse removes one or two faces: neighbouring face targets often cut the same
+    // vertices, hence the same bytes, which must be one cut (not a second copy, hashed again).
+    let path = models().join("suzanne/subdiv1.obj");
+    let model = Model::load("s", &path, &LoadOptions::default()).unwrap();
+    let full = model.full_faces() as f64;
+    let cuts: Vec<_> = (1000..1040).map(|t| model.at_ratio((f64::from(t) + 0.5) / full).unwrap()).collect();
+    let mut shared = 0;
+    for pair in cuts.windows(2) {
+        if pair[0].vertices == pair[1].vertices {
+            assert!(Arc::ptr_eq(&pair[0], &pair[1]), "{} vertices cut twice", pair[0].vertices);
+            shared += 1;
+        }
+    }
+    assert!(shared > 0, "no two targets cut the same vertices: the check above checked nothing");
+    let mut found = 0;
+    for listed in model.lods() {
+        let above = model.at_ratio((listed.faces as f64 + 1.5) / full).unwrap();
+        if above.vertices == listed.vertices {
+            assert!(Arc::ptr_eq(&above, listed), "{}: a copy of a listed LOD", listed.id);
+            found += 1;
+        }
+    }
+    assert!(found > 0);
+}
+
+#[test]
+fn a_continuous_model_keeps_an_empty_node_lists_a_lod_once_and_bounds_its_listed_bytes() {
+    let source = r#"<X3D><Scene><Shape><IndexedFaceSet coordIndex=""><Coordinate point=""/></IndexedFaceSet></Shape><Shape><IndexedFaceSet coordIndex="0 1 2 -1"><Coordinate point="0 0 0 1 0 0 0 1 0"/></IndexedFaceSet></Shape></Scene></X3D>"#;
+    let doc = Document::parse(source, &Limits::default()).unwrap();
+    let meshes = doc.meshes().unwrap();
+    let model =
+        Model::continuous("t", "t", meshes, Some(doc), &LoadOptions::default()).expect("the empty node is kept");
+    // One triangle does not simplify: the six default ratios all cut it whole.
+    assert_eq!(model.lods().len(), 1, "{:?}", model.lods().iter().map(|l| &l.id).collect::<Vec<_>>());
+    let cut = model.at_ratio(0.5).unwrap();
+    assert!(cut.x3d.contains(r#"<IndexedFaceSet coordIndex="">"#), "{}", cut.x3d);
+    assert!(cut.x3d.contains(r#"coordIndex="0 1 2 -1""#), "{}", cut.x3d);
+
+    let path = models().join("suzanne/subdiv1.obj");
+    let tight = LoadOptions { max_listed_bytes: 100_000, ..LoadOptions::default() };
+    match Model::load("s", &path, &tight) {
+        Err(e) => assert!(e.to_string().contains("listed LODs"), "{e}"),
+        Ok(m) => panic!("{} listed LODs within 100 kB", m.lods().len()),
+    }
+}
+
+#[test]
+fn aligning_a_mesh_with_an_index_out_of_range_returns_it_unchanged() {
+    let mut good = Mesh::new();
+    for p in [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]] {
+        good.push_vertex(p);
+    }
+    good.push_face(&[0, 1, 2]);
+    // Not a prefix of the first (which would be returned as it is before any lookup).
+    let mut bad = Mesh::new();
+    for p in [[5.0, 5.0, 5.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]] {
+        bad.push_vertex(p);
+    }
+    bad.push_face(&[0, 1, 2]);
+    bad.push_face(&[0, 1, 9]);
+    let out = align(&[good.clone(), bad.clone()]);
+    assert_eq!(out, vec![good, bad]);
+}

@@ -29,6 +29,9 @@ use super::serve::Catalog;
 const MAX_UPLOAD: usize = 64 << 20;
 /// Most LOD files in one model.
 const MAX_FILES: usize = 32;
+/// Most models the authors may store: each is held in memory (its listed LODs, up to
+/// `LoadOptions::max_listed_bytes`, and its cuts) for as long as the server runs.
+const MAX_AUTHORED: usize = 64;
 
 /// The data directory: `--data`, else `$XDG_DATA_HOME/tower-delta`, else
 /// `~/.local/share/tower-delta`, else `./tower-delta-data`.
@@ -86,6 +89,20 @@ impl Library {
             building: tokio::sync::Mutex::new(()),
             admitted: tokio::sync::Semaphore::new(UPLOADS_AT_ONCE),
         })
+    }
+
+    /// Refuses a new model once [`MAX_AUTHORED`] are stored (replacing one is not new).
+    fn room_for_another(&self) -> Result<(), Refusal> {
+        let stored = std::fs::read_dir(self.dir.join("models"))
+            .map(|entries| entries.filter_map(Result::ok).filter(|e| e.path().is_dir()).count())
+            .unwrap_or(0);
+        if stored >= MAX_AUTHORED {
+            return Err(Refusal(
+                StatusCode::INSUFFICIENT_STORAGE,
+                format!("{stored} models are stored, the most this server keeps"),
+            ));
+        }
+        Ok(())
     }
 
     /// Serves `model` from now on, as every other model is.
@@ -359,6 +376,7 @@ async fn store(library: &Arc<Library>, body: &[u8]) -> Result<String, Refusal> {
     if library.catalog.contains(&id) {
         return Err(Refusal(StatusCode::CONFLICT, format!("a model {id:?} exists already")));
     }
+    library.room_for_another()?;
     let title = request["title"].as_str().filter(|t| !t.trim().is_empty()).unwrap_or(&id).trim().to_owned();
     check_title(&title)?;
     let lods = request["lods"].as_array().ok_or_else(|| bad("no LOD files"))?;
@@ -540,6 +558,9 @@ async fn store_continuous(library: &Arc<Library>, body: &[u8]) -> Result<String,
     let updating = dir.join(CLOD).is_file();
     if (library.catalog.contains(&id) || dir.exists()) && !updating {
         return Err(Refusal(StatusCode::CONFLICT, format!("a model {id:?} exists already and is not continuous")));
+    }
+    if !updating {
+        library.room_for_another()?;
     }
     let ratios = check_ratios(&request["ratios"])?;
     let title = request["title"].as_str().filter(|t| !t.trim().is_empty()).map(|t| t.trim().to_owned());

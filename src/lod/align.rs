@@ -49,8 +49,13 @@ use super::morton::Morton;
 ///
 /// A set that is already progressive (each LOD's points a prefix of the next one's, as
 /// `tower-delta lod build` writes them) is returned unchanged: renumbering it could only undo
-/// that.
+/// that. So is a set with a mesh that [`Mesh::validate`] refuses (other than an empty one).
 pub fn align(lods: &[Mesh]) -> Vec<Mesh> {
+    // An index out of range or a non-finite coordinate has no place to go: such a set is
+    // left as it is (the readers refuse these meshes before they get here).
+    if lods.iter().any(|m| !m.is_empty() && m.validate().is_err()) {
+        return lods.to_vec();
+    }
     let progressive = lods.windows(2).all(|w| {
         w[0].vertex_count() <= w[1].vertex_count() && w[0].positions() == &w[1].positions()[..w[0].vertex_count()]
     });

@@ -52,6 +52,10 @@ pub struct LoadOptions {
     /// And how many bytes they may take in all (X3D text and meshes, estimated): a near-full
     /// cut of a large model is tens of megabytes.
     pub max_cached_cut_bytes: usize,
+    /// Most bytes a continuous model's listed LODs may take together (X3D text and meshes,
+    /// estimated as for cuts): they are held for the model's life, and thirty ratios near 1
+    /// of a large mesh would be thirty near-full copies.
+    pub max_listed_bytes: usize,
 }
 
 impl Default for LoadOptions {
@@ -62,6 +66,7 @@ impl Default for LoadOptions {
             ratios: DEFAULT_RATIOS.to_vec(),
             max_cached_cuts: 32,
             max_cached_cut_bytes: 256 << 20,
+            max_listed_bytes: 1 << 30,
         }
     }
 }
@@ -124,7 +129,10 @@ pub struct Model {
 
 #[derive(Debug)]
 struct Continuous {
-    nodes: Vec<ProgressiveMesh>,
+    /// One per geometry node.
+    nodes: Vec<Node>,
+    /// The listed LODs' ids by their [`key`](Continuous::key).
+    listed: Vec<(Vec<usize>, String)>,
     template: Template,
     format: NumberFormat,
     cuts: Mutex<Cuts>,
@@ -132,9 +140,27 @@ struct Continuous {
     max_cut_bytes: usize,
 }
 
+/// A geometry node of a continuous model.
+#[derive(Debug)]
+enum Node {
+    Progressive(ProgressiveMesh),
+    /// A node without faces (an empty IndexedFaceSet beside real ones), which every LOD
+    /// keeps as it was.
+    Unchanged(Mesh),
+}
+
+impl Node {
+    fn progressive(&self) -> Option<&ProgressiveMesh> {
+        match self {
+            Node::Progressive(p) => Some(p),
+            Node::Unchanged(_) => None,
+        }
+    }
+}
+
 #[derive(Debug, Default)]
 struct Cuts {
-    /// By the face count each geometry node is cut at: what decides a cut's bytes.
+    /// By the vertex count each geometry node is cut at: what decides a cut's bytes.
     by_faces: HashMap<Vec<usize>, Arc<Lod>>,
     /// Their keys, least recently used first.
     order: Vec<Vec<usize>>,
@@ -234,24 +260,48 @@ impl Model {
         ratios.dedup();
         let nodes = meshes
             .iter()
-            .map(|m| ProgressiveMesh::build(m).map(|p| p.banded(&ratios)))
+            .map(|m| match m.face_count() {
+                0 => Ok(Node::Unchanged(m.clone())),
+                _ => ProgressiveMesh::build(m).map(|p| Node::Progressive(p.banded(&ratios))),
+            })
             .collect::<Result<Vec<_>, _>>()?;
+        if nodes.iter().all(|n| n.progressive().is_none()) {
+            return Err(LodError::NoGeometry);
+        }
         let template = match document {
             Some(doc) => Template::Document(Box::new(doc)),
             None => Template::Scene(id.to_owned()),
         };
         let continuous = Continuous {
             nodes,
+            listed: Vec::new(),
             template,
             format,
             cuts: Mutex::new(Cuts::default()),
             max_cuts: options.max_cached_cuts,
             max_cut_bytes: options.max_cached_cut_bytes,
         };
+        let mut continuous = continuous;
         let mut lods = Vec::with_capacity(ratios.len());
+        let mut listed_bytes = 0usize;
         for &ratio in &ratios {
+            // Ratios that cut the same vertices (a mesh that does not simplify that far, or
+            // ratios a face apart) would list one LOD twice: the lower ratio names it.
+            let key = continuous.key(ratio);
+            if continuous.listed.iter().any(|(k, _)| *k == key) {
+                continue;
+            }
             let mut lod = continuous.cut(ratio)?;
             lod.id = ratio_id(ratio);
+            listed_bytes = listed_bytes.saturating_add(weight(&lod));
+            if listed_bytes > options.max_listed_bytes {
+                return Err(LodError::TooLarge {
+                    what: format!("the listed LODs ({} so far)", lods.len() + 1),
+                    size: listed_bytes as u64,
+                    limit: options.max_listed_bytes as u64,
+                });
+            }
+            continuous.listed.push((key, lod.id.clone()));
             lods.push(lod);
         }
         let mut model = Model {
@@ -283,8 +333,12 @@ impl Model {
             }
         };
         // One LOD per stem: a directory holding lod030.x3d and lod030.obj has one LOD, read from
-        // the X3D (its document is kept).
-        files.sort_by_key(|p| (p.file_stem().map(|s| s.to_owned()), MeshFormat::of(p) != Some(MeshFormat::X3d)));
+        // the X3D (its document is kept); between two others, the first name in byte order,
+        // whatever order the directory lists them in.
+        files.sort_by(|a, b| {
+            let key = |p: &PathBuf| (p.file_stem().map(|s| s.to_owned()), MeshFormat::of(p) != Some(MeshFormat::X3d));
+            key(a).cmp(&key(b)).then_with(|| a.cmp(b))
+        });
         files.dedup_by(|a, b| a.file_stem() == b.file_stem());
         let mut inputs = Vec::with_capacity(files.len());
         for path in &files {
@@ -402,7 +456,7 @@ impl Model {
     /// The face count of the full mesh (the highest LOD).
     pub fn full_faces(&self) -> usize {
         match &self.continuous {
-            Some(c) => c.nodes.iter().map(ProgressiveMesh::face_count).sum(),
+            Some(c) => c.nodes.iter().filter_map(Node::progressive).map(ProgressiveMesh::face_count).sum(),
             None => self.lods.last().map_or(0, |l| l.faces),
         }
     }
@@ -415,7 +469,7 @@ impl Model {
         }
         let continuous = self.continuous.as_ref()?;
         let ratio = clamp_ratio(ratio);
-        let faces = continuous.faces_at(ratio);
+        let faces = continuous.key(ratio);
         let mut lod = continuous.cut(ratio).ok()?;
         lod.id = ratio_id(ratio);
         lod.quality_ranking = 0;
@@ -445,10 +499,10 @@ impl Model {
     /// becomes the most recently used), else `None`.
     pub fn cached_at_ratio(&self, ratio: f64) -> Option<Arc<Lod>> {
         let continuous = self.continuous.as_ref()?;
-        let faces = continuous.faces_at(clamp_ratio(ratio));
-        let total: usize = faces.iter().sum();
-        if let Some(listed) = self.lods.iter().find(|l| l.faces == total) {
-            return Some(listed.clone());
+        let faces = continuous.key(clamp_ratio(ratio));
+        // Node by node: equal totals over several nodes can be different cuts.
+        if let Some((_, id)) = continuous.listed.iter().find(|(k, _)| *k == faces) {
+            return self.lod(id).cloned();
         }
         let mut cuts = continuous.cuts.lock().ok()?;
         let lod = cuts.by_faces.get(&faces).cloned()?;
@@ -481,16 +535,24 @@ fn clamp_ratio(ratio: f64) -> f64 {
 }
 
 impl Continuous {
-    /// The face count each node is cut at for `ratio`, as [`ProgressiveMesh::extract`]
-    /// computes it: two ratios with the same counts give the same cut.
-    fn faces_at(&self, ratio: f64) -> Vec<usize> {
-        self.nodes.iter().map(|n| (ratio * n.face_count() as f64 + 1e-6).floor() as usize).collect()
+    /// The vertex count each node is cut at for `ratio`, as [`ProgressiveMesh::extract`]
+    /// computes it: two ratios with the same counts give the same cut, byte for byte.
+    fn key(&self, ratio: f64) -> Vec<usize> {
+        self.nodes.iter().map(|n| n.progressive().map_or(0, |n| n.vertices_at(ratio))).collect()
     }
 
     fn cut(&self, ratio: f64) -> Result<Lod, LodError> {
-        let cuts: Vec<_> = self.nodes.iter().map(|n| n.extract(ratio)).collect();
-        let error = cuts.iter().map(|c| c.error).fold(0.0, f64::max);
-        let meshes: Vec<Mesh> = cuts.into_iter().map(|c| c.mesh).collect();
+        let cuts: Vec<Option<_>> = self.nodes.iter().map(|n| n.progressive().map(|n| n.extract(ratio))).collect();
+        let error = cuts.iter().flatten().map(|c| c.error).fold(0.0, f64::max);
+        let meshes: Vec<Mesh> = cuts
+            .into_iter()
+            .zip(&self.nodes)
+            .map(|(cut, node)| match (cut, node) {
+                (Some(cut), _) => cut.mesh,
+                (None, Node::Unchanged(mesh)) => mesh.clone(),
+                (None, Node::Progressive(_)) => Mesh::new(),
+            })
+            .collect();
         let text = self.template.write(&meshes, self.format)?;
         Ok(Lod {
             id: String::new(),

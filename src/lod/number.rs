@@ -41,7 +41,9 @@ const MAX_FIXED_DECIMALS: usize = 12;
 impl NumberFormat {
     /// The format that prints every number of `tokens` back as written (up to a leading `+` or
     /// trailing zeros): `Fixed(d)` with `d` the most decimals seen, or `Shortest` if any number
-    /// uses an exponent or more than 12 decimals.
+    /// uses an exponent or more than 12 decimals. "As written" holds for numbers of up to 15
+    /// significant digits, which an `f64` carries exactly (Blender writes 6 decimals); longer
+    /// ones print as the nearest `f64` has them, which reads back to the same value.
     ///
     /// ```
     /// use tower_delta::lod::number::NumberFormat;

@@ -248,11 +248,44 @@ impl ProgressiveMesh {
     /// # Ok::<(), tower_delta::lod::LodError>(())
     /// ```
     pub fn extract(&self, ratio: f64) -> ProgressiveLod {
+        self.with_vertices(self.vertices_at(ratio))
+    }
+
+    /// How many vertices [`extract`](Self::extract) gives at `ratio`: what decides its
+    /// bytes, so two ratios with the same count cut the same LOD (a collapse removes two
+    /// faces at a time, so neighbouring face targets often do).
+    ///
+    /// ```
+    /// use tower_delta::lod::{Mesh, ProgressiveMesh};
+    ///
+    /// let mut mesh = Mesh::new();
+    /// for j in 0..6 {
+    ///     for i in 0..6 {
+    ///         mesh.push_vertex([f64::from(i), f64::from(j), f64::from((i * j) % 3)]);
+    ///     }
+    /// }
+    /// for j in 0..5 {
+    ///     for i in 0..5 {
+    ///         let v = j * 6 + i;
+    ///         mesh.push_face(&[v, v + 1, v + 7, v + 6]);
+    ///     }
+    /// }
+    /// let progressive = ProgressiveMesh::build(&mesh)?;
+    /// assert_eq!(progressive.vertices_at(1.0), 36);
+    /// assert_eq!(progressive.extract(0.5).vertices, progressive.vertices_at(0.5));
+    /// # Ok::<(), tower_delta::lod::LodError>(())
+    /// ```
+    pub fn vertices_at(&self, ratio: f64) -> usize {
         let ratio = if ratio.is_nan() { 1.0 } else { ratio.clamp(0.0, 1.0) };
         // The slack absorbs products like 0.7 × 100 = 70.00000000000001 or 0.29 × 100 =
         // 28.999999999999996, which would otherwise round to a face more or less than meant.
         let target = ratio * self.faces.len() as f64 + 1e-6;
-        self.extract_faces(target.floor() as usize)
+        self.vertices_for_faces(target.floor() as usize)
+    }
+
+    fn vertices_for_faces(&self, faces: usize) -> usize {
+        let fitting = self.face_counts.partition_point(|&count| count as usize <= faces);
+        (self.base + fitting.saturating_sub(1)).clamp(self.base, self.positions.len())
     }
 
     /// The LOD with the most vertices that has at most `faces` faces, or the smallest LOD when
@@ -279,8 +312,7 @@ impl ProgressiveMesh {
     /// # Ok::<(), tower_delta::lod::LodError>(())
     /// ```
     pub fn extract_faces(&self, faces: usize) -> ProgressiveLod {
-        let fitting = self.face_counts.partition_point(|&count| count as usize <= faces);
-        self.with_vertices(self.base + fitting.saturating_sub(1))
+        self.with_vertices(self.vertices_for_faces(faces))
     }
 
     /// The LODs at each of `ratios`, as [`extract`](Self::extract) cuts them.
