@@ -224,6 +224,38 @@ fn an_empty_geometry_beside_real_ones_is_kept() {
     assert!(written.contains(r#"<IndexedFaceSet coordIndex="">"#), "{written}");
 }
 
+/// One large `Coordinate` shared by `USE` from thousands of face sets: each face set's mesh
+/// holds its own copy of the points, so the copies together (here 10 million vertices, over the
+/// default 8 million) are refused while the document is read, before any is made; an upload
+/// of a few hundred kilobytes must not make the server allocate gigabytes.
+#[test]
+fn a_coordinate_shared_by_thousands_of_face_sets_is_refused_before_it_is_copied() {
+    let mut text = String::from(r#"<X3D><Scene><Shape><IndexedFaceSet coordIndex="0 1 2"><Coordinate DEF="c" point=""#);
+    for i in 0..10_000 {
+        text.push_str(&format!("{i} 0 0 "));
+    }
+    text.push_str(r#""/></IndexedFaceSet></Shape>"#);
+    for _ in 0..999 {
+        text.push_str(r#"<Shape><IndexedFaceSet coordIndex="0 1 2"><Coordinate USE="c"/></IndexedFaceSet></Shape>"#);
+    }
+    text.push_str("</Scene></X3D>");
+    let limits = Limits::default();
+    assert!(matches!(Document::parse(&text, &limits), Err(LodError::TooMany { what: "vertices", .. })));
+    assert!(matches!(
+        read_mesh_bytes(text.as_bytes(), MeshFormat::X3d, &limits),
+        Err(LodError::TooMany { what: "vertices", .. })
+    ));
+    // Under the limit, all geometry still comes out as one mesh, indices offset per node.
+    let few = text.replacen(
+        r#"<Shape><IndexedFaceSet coordIndex="0 1 2"><Coordinate USE="c"/></IndexedFaceSet></Shape>"#,
+        "",
+        997,
+    );
+    let file = read_mesh_bytes(few.as_bytes(), MeshFormat::X3d, &limits).unwrap();
+    assert_eq!(file.mesh.vertex_count(), 30_000);
+    assert_eq!(file.mesh.face(2), &[20_000, 20_001, 20_002]);
+}
+
 #[test]
 fn bad_files_give_errors_that_name_the_file() {
     let dir = std::env::temp_dir().join(format!("tower-delta-lod-bad-{}", std::process::id()));

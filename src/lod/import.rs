@@ -98,7 +98,7 @@ pub fn read_mesh_bytes(bytes: &[u8], format: MeshFormat, limits: &Limits) -> Res
             let text = std::str::from_utf8(bytes)
                 .map_err(|e| LodError::Xml { position: e.valid_up_to() as u64, message: "not UTF-8".into() })?;
             let document = Document::parse(text, limits)?;
-            let mesh = concatenate(&document.meshes()?);
+            let mesh = document.combined()?;
             MeshFile { mesh, format: document.number_format(), document: Some(document) }
         }
         MeshFormat::Obj => {
@@ -123,24 +123,48 @@ fn check_counts(mesh: &Mesh, limits: &Limits) -> Result<(), LodError> {
 }
 
 /// One mesh holding all of `meshes`, indices offset.
-pub(crate) fn concatenate(meshes: &[Mesh]) -> Mesh {
+pub(crate) fn concatenate(meshes: &[Mesh]) -> Result<Mesh, LodError> {
     if let [one] = meshes {
-        return one.clone();
+        return Ok(one.clone());
+    }
+    concatenate_parts(meshes.iter().map(|m| (m.positions(), m)))
+}
+
+/// One mesh of the points and faces of each part (faces taken from the second, whose own
+/// points are ignored), indices offset. A mesh indexes with `u32`: a total past that is refused
+/// rather than wrapped into indices naming the wrong vertices.
+pub(crate) fn concatenate_parts<'a>(
+    parts: impl Iterator<Item = (&'a [[f64; 3]], &'a Mesh)> + Clone,
+) -> Result<Mesh, LodError> {
+    let too_many = |what, count| LodError::TooMany { what, count, limit: u32::MAX as usize };
+    let (vertices, corners) = parts.clone().fold((0usize, 0usize), |(v, c), (positions, faces)| {
+        (v.saturating_add(positions.len()), c.saturating_add(faces.faces().map(<[u32]>::len).sum()))
+    });
+    if vertices > u32::MAX as usize {
+        return Err(too_many("vertices", vertices));
+    }
+    if corners > u32::MAX as usize {
+        return Err(too_many("indices", corners));
     }
     let mut out = Mesh::new();
-    for mesh in meshes {
-        let offset = out.vertex_count() as u32;
-        for &p in mesh.positions() {
+    let mut corners = Vec::new();
+    for (positions, faces) in parts {
+        let offset = u32::try_from(out.vertex_count()).map_err(|_| too_many("vertices", out.vertex_count()))?;
+        for &p in positions {
             out.push_vertex(p);
         }
-        let mut corners = Vec::new();
-        for face in mesh.faces() {
+        for face in faces.faces() {
             corners.clear();
-            corners.extend(face.iter().map(|&i| i + offset));
+            for &i in face {
+                corners.push(
+                    i.checked_add(offset)
+                        .ok_or_else(|| too_many("vertices", (i as usize).saturating_add(offset as usize)))?,
+                );
+            }
             out.push_face(&corners);
         }
     }
-    out
+    Ok(out)
 }
 
 fn read_obj(bytes: &[u8]) -> Result<Mesh, LodError> {
@@ -180,7 +204,7 @@ fn read_obj(bytes: &[u8]) -> Result<Mesh, LodError> {
     if meshes.is_empty() {
         return Err(LodError::NoGeometry);
     }
-    Ok(concatenate(&meshes))
+    concatenate(&meshes)
 }
 
 /// A PLY vertex as read: its position, nothing else.

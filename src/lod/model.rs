@@ -183,7 +183,7 @@ impl Template {
     fn write(&self, meshes: &[Mesh], format: NumberFormat) -> Result<String, LodError> {
         match self {
             Template::Document(doc) => doc.write_with(meshes, format),
-            Template::Scene(name) => Ok(x3d::scene(&import::concatenate(meshes), name, format)),
+            Template::Scene(name) => Ok(x3d::scene(&import::concatenate(meshes)?, name, format)),
         }
     }
 }
@@ -390,7 +390,7 @@ impl Model {
         for (input, meshes) in inputs.iter().zip(laid_out) {
             let text = match (&input.file.document, in_place) {
                 (Some(doc), true) => doc.write_with(&meshes, format)?,
-                _ => x3d::scene(&import::concatenate(&meshes), id, format),
+                _ => x3d::scene(&import::concatenate(&meshes)?, id, format),
             };
             lods.push(Lod {
                 id: input.id.clone(),

@@ -40,9 +40,12 @@ use super::{LodError, Mesh};
 pub struct Limits {
     /// The largest input file or document, in bytes.
     pub max_bytes: u64,
-    /// The largest vertex count of one geometry.
+    /// The largest vertex count of one document or file, summed over its geometry nodes; a
+    /// `Coordinate` shared by `USE` counts once for every node using it, since each node's
+    /// mesh holds its own copy of the points.
     pub max_vertices: usize,
-    /// The largest index count (corners plus separators) of one geometry.
+    /// The largest index count (corners plus separators) of one document or file, summed over
+    /// its geometry nodes.
     pub max_indices: usize,
 }
 
@@ -53,11 +56,30 @@ impl Default for Limits {
 }
 
 impl Limits {
+    /// Adds `n` to a running vertex total, refusing a total over the limit.
+    pub(crate) fn add_vertices(&self, total: &mut usize, n: usize) -> Result<(), LodError> {
+        *total = add_within(*total, n, "vertices", self.max_vertices)?;
+        Ok(())
+    }
+
+    /// Adds `n` to a running index total, refusing a total over the limit.
+    pub(crate) fn add_indices(&self, total: &mut usize, n: usize) -> Result<(), LodError> {
+        *total = add_within(*total, n, "indices", self.max_indices)?;
+        Ok(())
+    }
+
     pub(crate) fn check_bytes(&self, what: impl Into<String>, size: u64) -> Result<(), LodError> {
         if size > self.max_bytes {
             return Err(LodError::TooLarge { what: what.into(), size, limit: self.max_bytes });
         }
         Ok(())
+    }
+}
+
+fn add_within(total: usize, n: usize, what: &'static str, limit: usize) -> Result<usize, LodError> {
+    match total.checked_add(n) {
+        Some(count) if count <= limit => Ok(count),
+        count => Err(LodError::TooMany { what, count: count.unwrap_or(usize::MAX), limit }),
     }
 }
 
@@ -100,6 +122,9 @@ const PER_VERTEX_INDICES: [&str; 3] = ["colorIndex", "normalIndex", "texCoordInd
 struct Coordinate {
     point: Attribute,
     positions: Vec<[f64; 3]>,
+    /// The first vertex with a NaN or infinite coordinate, found once when the points are read
+    /// rather than again by every geometry that uses them.
+    non_finite: Option<usize>,
     users: usize,
 }
 
@@ -147,6 +172,9 @@ impl Document {
         let mut inside: Option<(usize, usize)> = None;
         let mut per_vertex: HashMap<usize, &'static str> = HashMap::new();
         let mut depth = 0usize;
+        // Running totals over the whole document, so that many geometry nodes, each within the
+        // limits, cannot add up to more than the limits allow (see `Limits::max_vertices`).
+        let (mut vertices, mut indices) = (0usize, 0usize);
         loop {
             let position = reader.buffer_position();
             let event = reader.read_event().map_err(|e| LodError::Xml {
@@ -187,9 +215,10 @@ impl Document {
                         trailing_space: index.as_ref().is_some_and(|a| a.text.ends_with(' ')),
                     };
                     let values = match &index {
-                        Some(a) => parse_indices(&a.text, kind, limits)?,
+                        Some(a) => parse_indices(&a.text, kind, limits, indices)?,
                         None => Vec::new(),
                     };
+                    limits.add_indices(&mut indices, values.len())?;
                     let pending = Pending { kind, index: at, values };
                     if empty {
                         // A geometry without a Coordinate child draws nothing.
@@ -207,14 +236,18 @@ impl Document {
                     let coordinate = if let Some(used) = attribute(element, "USE", base)? {
                         let id =
                             *defs.get(used.text.as_ref()).ok_or_else(|| LodError::UnknownUse(used.text.to_string()))?;
+                        // Checked before the points are copied into this geometry's mesh.
+                        limits.add_vertices(&mut vertices, coordinates[id].positions.len())?;
                         coordinates[id].users += 1;
                         id
                     } else {
                         let point = attribute(element, "point", base)?;
                         let (positions, detected) = match &point {
-                            Some(a) => parse_points(&a.text, limits)?,
+                            Some(a) => parse_points(&a.text, limits, vertices)?,
                             None => (Vec::new(), NumberFormat::Fixed(0)),
                         };
+                        limits.add_vertices(&mut vertices, positions.len())?;
+                        let non_finite = positions.iter().position(|p| p.iter().any(|c| !c.is_finite()));
                         format = Some(format.map_or(detected, |f| f.union(detected)));
                         coordinates.push(Coordinate {
                             point: Attribute {
@@ -223,6 +256,7 @@ impl Document {
                                 trailing_space: point.as_ref().is_some_and(|a| a.text.ends_with(' ')),
                             },
                             positions,
+                            non_finite,
                             users: 1,
                         });
                         let id = coordinates.len() - 1;
@@ -233,7 +267,7 @@ impl Document {
                     };
                     // Only the first Coordinate child belongs to the geometry node.
                     if let Some((_, pending)) = open.take() {
-                        geometries.push(pending.finish(Some((coordinate, &coordinates[coordinate].positions)))?);
+                        geometries.push(pending.finish(Some((coordinate, &coordinates[coordinate])))?);
                     }
                 }
                 "Coordinate" | "CoordinateDouble" => {
@@ -302,6 +336,14 @@ impl Document {
         let mut mesh = geometry.mesh_faces.clone();
         mesh.set_positions(self.coordinates[geometry.coordinate].positions.clone());
         Ok(mesh)
+    }
+
+    /// All geometry of the document as one mesh, indices offset: what [`Document::meshes`]
+    /// concatenated gives, built without copying every geometry's points twice.
+    pub(crate) fn combined(&self) -> Result<Mesh, LodError> {
+        let parts =
+            self.geometries.iter().map(|g| (self.coordinates[g.coordinate].positions.as_slice(), &g.mesh_faces));
+        super::import::concatenate_parts(parts)
     }
 
     /// All geometry of the document as meshes, in document order.
@@ -484,8 +526,9 @@ struct Pending {
 impl Pending {
     /// Builds the geometry once its Coordinate is known; `None` (no Coordinate child) gives no
     /// geometry, since such a node draws nothing.
-    fn finish(self, coordinate: Option<(usize, &[[f64; 3]])>) -> Result<Option<Geometry>, LodError> {
-        let Some((id, positions)) = coordinate else { return Ok(None) };
+    fn finish(self, coordinate: Option<(usize, &Coordinate)>) -> Result<Option<Geometry>, LodError> {
+        let Some((id, coordinate)) = coordinate else { return Ok(None) };
+        let positions = &coordinate.positions;
         let mut faces = Mesh::new();
         let mut corners: Vec<u32> = Vec::new();
         let mut push = |corners: &mut Vec<u32>| -> Result<(), LodError> {
@@ -516,8 +559,8 @@ impl Pending {
         if self.kind == GeometryKind::FaceSet {
             push(&mut corners)?;
         }
-        if let Some(i) = positions.iter().position(|p| p.iter().any(|c| !c.is_finite())) {
-            return Err(LodError::NonFiniteCoordinate { vertex: i });
+        if let Some(vertex) = coordinate.non_finite {
+            return Err(LodError::NonFiniteCoordinate { vertex });
         }
         Ok(Some(Geometry { kind: self.kind, index: self.index, coordinate: id, mesh_faces: faces, per_vertex: None }))
     }
@@ -553,12 +596,19 @@ fn insert_point(element: &BytesStart<'_>, base: usize) -> usize {
     (name.as_ref().as_ptr() as usize).wrapping_sub(base) + name.as_ref().len()
 }
 
-fn parse_indices(text: &str, kind: GeometryKind, limits: &Limits) -> Result<Vec<i64>, LodError> {
+/// The indices of `text`; `used` indices of the document came before, so the list stops as soon
+/// as the document's total passes the limit.
+fn parse_indices(text: &str, kind: GeometryKind, limits: &Limits, used: usize) -> Result<Vec<i64>, LodError> {
     let attribute = if kind == GeometryKind::FaceSet { "coordIndex" } else { "index" };
+    let room = limits.max_indices.saturating_sub(used);
     let mut values = Vec::with_capacity(text.len() / 5);
     for token in number::tokens(text) {
-        if values.len() >= limits.max_indices {
-            return Err(LodError::TooMany { what: "indices", count: values.len() + 1, limit: limits.max_indices });
+        if values.len() >= room {
+            return Err(LodError::TooMany {
+                what: "indices",
+                count: used.saturating_add(values.len() + 1),
+                limit: limits.max_indices,
+            });
         }
         let value: i64 = token.parse().map_err(|_| bad_number(attribute, token))?;
         values.push(value);
@@ -566,14 +616,16 @@ fn parse_indices(text: &str, kind: GeometryKind, limits: &Limits) -> Result<Vec<
     Ok(values)
 }
 
-fn parse_points(text: &str, limits: &Limits) -> Result<(Vec<[f64; 3]>, NumberFormat), LodError> {
+/// The points of `text`; `used` vertices of the document came before (see [`parse_indices`]).
+fn parse_points(text: &str, limits: &Limits, used: usize) -> Result<(Vec<[f64; 3]>, NumberFormat), LodError> {
+    let room = limits.max_vertices.saturating_sub(used);
     let mut values = Vec::with_capacity(text.len() / 9);
     let mut format = NumberFormat::Fixed(0);
     for token in number::tokens(text) {
-        if values.len() / 3 >= limits.max_vertices {
+        if values.len() / 3 >= room {
             return Err(LodError::TooMany {
                 what: "vertices",
-                count: values.len() / 3 + 1,
+                count: used.saturating_add(values.len() / 3 + 1),
                 limit: limits.max_vertices,
             });
         }
@@ -759,6 +811,35 @@ mod tests {
         let text =
             r#"<X3D><IndexedFaceSet coordIndex="0 1 2"><Coordinate point="0 0 0 1 0 0 0 1 0"/></IndexedFaceSet></X3D>"#;
         assert!(matches!(Document::parse(text, &few), Err(LodError::TooMany { what: "vertices", .. })));
+    }
+
+    /// One shared point list used by many geometry nodes is copied into each node's mesh: the
+    /// copies count against the limits, so the document is refused while it is read instead
+    /// of after the copies are made.
+    #[test]
+    fn a_coordinate_shared_by_many_geometries_counts_once_per_geometry_against_the_limits() {
+        let shared = |uses: usize| {
+            let mut text = String::from(
+                r#"<X3D><Scene><Shape><IndexedFaceSet coordIndex="0 1 2 -1"><Coordinate DEF="c" point="0 0 0 1 0 0 0 1 0 1 1 0"/></IndexedFaceSet></Shape>"#,
+            );
+            for _ in 0..uses {
+                text.push_str(
+                    r#"<Shape><IndexedFaceSet coordIndex="0 1 2 -1"><Coordinate USE="c"/></IndexedFaceSet></Shape>"#,
+                );
+            }
+            text + "</Scene></X3D>"
+        };
+        let limits = Limits { max_vertices: 10, ..LIMITS };
+        // Two users hold 8 vertices between them; a third makes 12.
+        assert_eq!(Document::parse(&shared(1), &limits).unwrap().geometry_count(), 2);
+        match Document::parse(&shared(2), &limits) {
+            Err(LodError::TooMany { what: "vertices", count: 12, limit: 10 }) => {}
+            other => panic!("{other:?}"),
+        }
+        // Indices add up over the document in the same way: 4 per face set here.
+        let limits = Limits { max_indices: 10, ..LIMITS };
+        assert!(Document::parse(&shared(1), &limits).is_ok());
+        assert!(matches!(Document::parse(&shared(2), &limits), Err(LodError::TooMany { what: "indices", .. })));
     }
 
     #[test]
