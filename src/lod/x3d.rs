@@ -160,6 +160,13 @@ impl Document {
     pub fn parse(source: &str, limits: &Limits) -> Result<Document, LodError> {
         limits.check_bytes("the document", source.len() as u64)?;
         let mut reader = quick_xml::Reader::from_str(source);
+        // The document is served back as written, so it must be well-formed XML, not merely
+        // something quick-xml reads past: end tags matching (quick-xml's check, not left to its
+        // default), nothing left open at the end, one root, and the attributes and references
+        // of every element valid, not only of those we look at.
+        reader.config_mut().check_end_names = true;
+        let mut elements: Vec<Range<usize>> = Vec::new();
+        let mut had_root = false;
         let base = source.as_ptr() as usize;
         let mut geometries: Vec<Option<Geometry>> = Vec::new();
         let mut coordinates: Vec<Coordinate> = Vec::new();
@@ -171,7 +178,6 @@ impl Document {
         // and what bound to its vertices each slot's element carries.
         let mut inside: Option<(usize, usize)> = None;
         let mut per_vertex: HashMap<usize, &'static str> = HashMap::new();
-        let mut depth = 0usize;
         // Running totals over the whole document, so that many geometry nodes, each within the
         // limits, cannot add up to more than the limits allow (see `Limits::max_vertices`).
         let (mut vertices, mut indices) = (0usize, 0usize);
@@ -181,11 +187,22 @@ impl Document {
                 position: reader.error_position().max(position),
                 message: e.to_string(),
             })?;
+            let ill_formed = |message: String| LodError::Xml { position, message };
             let (element, empty) = match &event {
                 Event::Start(e) => (e, false),
                 Event::Empty(e) => (e, true),
-                Event::End(_) => {
-                    depth = depth.saturating_sub(1);
+                Event::End(e) => {
+                    let name = e.name();
+                    match elements.pop() {
+                        Some(open) if source[open.clone()] == *name.as_ref() => {}
+                        Some(open) => {
+                            return Err(ill_formed(format!("</{}> closes <{}>", name.as_ref(), &source[open])));
+                        }
+                        None => {
+                            return Err(ill_formed(format!("</{}> closes no element", name.as_ref())));
+                        }
+                    }
+                    let depth = elements.len();
                     if inside.is_some_and(|(d, _)| d == depth) {
                         inside = None;
                     }
@@ -196,9 +213,41 @@ impl Document {
                     }
                     continue;
                 }
-                Event::Eof => break,
+                Event::Eof => {
+                    if let Some(open) = elements.last() {
+                        return Err(LodError::Xml {
+                            position: source.len() as u64,
+                            message: format!("the document ends with <{}> still open", &source[open.clone()]),
+                        });
+                    }
+                    break;
+                }
+                Event::Text(text) => {
+                    if elements.is_empty() && !text.bytes().all(|b| matches!(b, b' ' | b'\t' | b'\r' | b'\n')) {
+                        return Err(ill_formed("text outside the root element".into()));
+                    }
+                    continue;
+                }
+                Event::CData(_) if elements.is_empty() => {
+                    return Err(ill_formed("CDATA outside the root element".into()));
+                }
+                Event::GeneralRef(reference) => {
+                    if elements.is_empty() {
+                        return Err(ill_formed("a reference outside the root element".into()));
+                    }
+                    check_reference(reference).map_err(ill_formed)?;
+                    continue;
+                }
                 _ => continue,
             };
+            if elements.is_empty() {
+                if had_root {
+                    return Err(ill_formed(format!("a second root element <{}>", element.name().as_ref())));
+                }
+                had_root = true;
+            }
+            check_attributes(element, base)?;
+            let depth = elements.len();
             let name = element.local_name();
             match name.as_ref() {
                 "IndexedFaceSet" | "IndexedTriangleSet" if attribute(element, "USE", base)?.is_none() => {
@@ -288,7 +337,9 @@ impl Document {
                 }
             }
             if !empty {
-                depth += 1;
+                let name = element.name();
+                let start = (name.as_ref().as_ptr() as usize).wrapping_sub(base);
+                elements.push(start..start + name.as_ref().len());
             }
         }
         let geometries: Vec<Geometry> = geometries
@@ -571,11 +622,48 @@ struct Found<'a> {
     text: std::borrow::Cow<'a, str>,
 }
 
-/// The value of attribute `key` and where its raw text sits in the source.
+/// Refuses an element whose attributes are not well-formed: syntax, a name given twice, a
+/// reference to an entity XML does not predefine (the document declares none we would expand).
+fn check_attributes(element: &BytesStart<'_>, base: usize) -> Result<(), LodError> {
+    for attr in element.attributes() {
+        let attr = attr.map_err(|e| LodError::Xml {
+            position: (element.name().as_ref().as_ptr() as usize).wrapping_sub(base) as u64,
+            message: e.to_string(),
+        })?;
+        let raw: &[u8] = attr.value.as_bytes();
+        // Only a value holding a reference needs reading; the large number lists hold none.
+        if raw.contains(&b'&') {
+            attr.normalized_value(quick_xml::XmlVersion::Implicit1_0).map_err(|e| LodError::Xml {
+                position: (raw.as_ptr() as usize).wrapping_sub(base) as u64,
+                message: e.to_string(),
+            })?;
+        }
+    }
+    Ok(())
+}
+
+/// A character reference must name a character; an entity reference, one XML predefines.
+fn check_reference(reference: &quick_xml::events::BytesRef<'_>) -> Result<(), String> {
+    let name: &str = reference.as_ref();
+    if reference.is_char_ref() {
+        return match reference.resolve_char_ref() {
+            Ok(Some(_)) => Ok(()),
+            _ => Err(format!("&{name}; is not a valid character reference")),
+        };
+    }
+    match name {
+        "lt" | "gt" | "amp" | "apos" | "quot" => Ok(()),
+        _ => Err(format!("unknown entity &{name};")),
+    }
+}
+
+/// The value of attribute `key` and where its raw text sits in the source. The name is matched
+/// whole: `foo:USE` is another attribute than X3D's `USE`.
 fn attribute<'a>(element: &'a BytesStart<'_>, key: &str, base: usize) -> Result<Option<Found<'a>>, LodError> {
+    // `check_attributes` has looked for duplicates already, once for the element.
     for attr in element.attributes().with_checks(false) {
         let attr = attr.map_err(|e| LodError::Xml { position: 0, message: e.to_string() })?;
-        if attr.key.local_name().as_ref() != key {
+        if attr.key.as_ref() != key {
             continue;
         }
         let raw: &[u8] = attr.value.as_bytes();
@@ -777,7 +865,7 @@ mod tests {
     #[test]
     fn bad_input_is_a_clear_error() {
         let cases: &[(&str, Expectation)] = &[
-            ("<X3D><Scene>", |e| matches!(e, LodError::NoGeometry | LodError::Xml { .. })),
+            ("<X3D><Scene>", |e| matches!(e, LodError::Xml { .. })),
             ("<X3D></Scene></X3D>", |e| matches!(e, LodError::Xml { .. })),
             ("<X3D><Scene/></X3D>", |e| matches!(e, LodError::NoGeometry)),
             (
@@ -840,6 +928,48 @@ mod tests {
         let limits = Limits { max_indices: 10, ..LIMITS };
         assert!(Document::parse(&shared(1), &limits).is_ok());
         assert!(matches!(Document::parse(&shared(2), &limits), Err(LodError::TooMany { what: "indices", .. })));
+    }
+
+    /// A document that is not well-formed XML would be served back as it is: refused instead,
+    /// however much of it quick-xml alone reads past.
+    #[test]
+    fn documents_that_are_not_well_formed_are_refused() {
+        let triangle = r#"<Shape><IndexedFaceSet coordIndex="0 1 2"><Coordinate point="0 0 0 1 0 0 0 1 0"/></IndexedFaceSet></Shape>"#;
+        let whole = format!("<X3D><Scene>{triangle}</Scene></X3D>");
+        assert!(Document::parse(&whole, &LIMITS).is_ok());
+        let cases = [
+            // Cut off after the Coordinate: every element still open.
+            r#"<X3D><Scene><Shape><IndexedFaceSet coordIndex="0 1 2"><Coordinate point="0 0 0 1 0 0 0 1 0"/>"#
+                .to_owned(),
+            format!("<X3D><Scene>{triangle}</Scene>"),
+            format!("<X3D><Scene>{triangle}</Group></X3D>"),
+            format!("<X3D><Scene>{triangle}</Scene></X3D><X3D/>"),
+            format!("<X3D><Scene>{triangle}</Scene></X3D>text"),
+            format!(r#"<X3D><Scene><Transform DEF="a" DEF="b">{triangle}</Transform></Scene></X3D>"#),
+            format!(r#"<X3D><Scene><Transform DEF=a>{triangle}</Transform></Scene></X3D>"#),
+            format!(r#"<X3D><Scene><WorldInfo title="&nope;"/>{triangle}</Scene></X3D>"#),
+            format!(r#"<X3D><Scene><WorldInfo title="&#0;"/>{triangle}</Scene></X3D>"#),
+            format!(r#"<X3D><Scene><Text>&nope;</Text>{triangle}</Scene></X3D>"#),
+        ];
+        for text in &cases {
+            match Document::parse(text, &LIMITS) {
+                Err(LodError::Xml { .. }) => {}
+                other => panic!("{text}: {other:?}"),
+            }
+        }
+        // Predefined and character references are fine.
+        let fine = format!(r#"<X3D><Scene><WorldInfo title="a &amp; b &#233;"/>&lt;{triangle}</Scene></X3D>"#);
+        assert!(Document::parse(&fine, &LIMITS).is_ok());
+    }
+
+    /// Only X3D's own `USE` (and `DEF`) make a node an instance: an attribute of another
+    /// namespace that happens to have the local name is not one.
+    #[test]
+    fn prefixed_attributes_are_not_x3d_attributes() {
+        let text = r#"<X3D xmlns:foo="urn:foo"><Scene><Shape><IndexedFaceSet foo:USE="x" coordIndex="0 1 2"><Coordinate foo:USE="y" point="0 0 0 1 0 0 0 1 0"/></IndexedFaceSet></Shape></Scene></X3D>"#;
+        let doc = Document::parse(text, &LIMITS).unwrap();
+        assert_eq!(doc.geometry_count(), 1);
+        assert_eq!(doc.mesh(0).unwrap().face(0), &[0, 1, 2]);
     }
 
     #[test]
