@@ -205,6 +205,15 @@ fn per_vertex_data_and_coordinates_shared_with_other_nodes_are_not_scrambled() {
         d.write_with(std::slice::from_ref(&triangle), d.number_format()),
         Err(LodError::SharedCoordinate(0))
     ));
+    // The same with the line set first: its Coordinate DEF is the one the face set USEs.
+    let text = r#"<X3D><Scene><Shape><IndexedLineSet coordIndex="0 1"><Coordinate DEF="c" point="0 0 0 1 0 0 1 1 0 0 1 0"/></IndexedLineSet></Shape><Shape><IndexedFaceSet coordIndex="0 1 2 -1 0 2 3 -1"><Coordinate USE="c"/></IndexedFaceSet></Shape></Scene></X3D>"#;
+    let d = Document::parse(text, &Limits::default()).unwrap();
+    assert_eq!(d.mesh(0).unwrap().positions()[2], [1.0, 1.0, 0.0]);
+    assert!(d.write_with(&d.meshes().unwrap(), d.number_format()).is_ok(), "unchanged is fine");
+    assert!(matches!(
+        d.write_with(std::slice::from_ref(&triangle), d.number_format()),
+        Err(LodError::SharedCoordinate(0))
+    ));
     // Without any of them the geometry is rewritten as before.
     let d = doc("", "", "");
     assert!(d.write_with(&[triangle], d.number_format()).unwrap().contains(r#"coordIndex="0 1 2 -1""#));

@@ -125,6 +125,8 @@ struct Coordinate {
     /// The first vertex with a NaN or infinite coordinate, found once when the points are read
     /// rather than again by every geometry that uses them.
     non_finite: Option<usize>,
+    /// The number format its points are written in.
+    format: NumberFormat,
     users: usize,
 }
 
@@ -290,42 +292,32 @@ impl Document {
                         coordinates[id].users += 1;
                         id
                     } else {
-                        let point = attribute(element, "point", base)?;
-                        let (positions, detected) = match &point {
-                            Some(a) => parse_points(&a.text, limits, vertices)?,
-                            None => (Vec::new(), NumberFormat::Fixed(0)),
-                        };
-                        limits.add_vertices(&mut vertices, positions.len())?;
-                        let non_finite = positions.iter().position(|p| p.iter().any(|c| !c.is_finite()));
-                        format = Some(format.map_or(detected, |f| f.union(detected)));
-                        coordinates.push(Coordinate {
-                            point: Attribute {
-                                value: point.as_ref().map(|a| a.range.clone()),
-                                insert_at: insert_point(element, base),
-                                trailing_space: point.as_ref().is_some_and(|a| a.text.ends_with(' ')),
-                            },
-                            positions,
-                            non_finite,
-                            users: 1,
-                        });
+                        coordinates.push(read_coordinate(element, base, limits, &mut vertices)?);
                         let id = coordinates.len() - 1;
                         if let Some(def) = attribute(element, "DEF", base)? {
                             defs.insert(def.text.to_string(), id);
                         }
                         id
                     };
+                    let detected = coordinates[coordinate].format;
+                    format = Some(format.map_or(detected, |f| f.union(detected)));
                     // Only the first Coordinate child belongs to the geometry node.
                     if let Some((_, pending)) = open.take() {
                         geometries.push(pending.finish(Some((coordinate, &coordinates[coordinate])))?);
                     }
                 }
                 "Coordinate" | "CoordinateDouble" => {
-                    // A Coordinate used by a geometry node we do not track (a line or point
-                    // set): the tracked one sharing it cannot be re-laid out alone.
-                    if let Some(used) = attribute(element, "USE", base)?
-                        && let Some(&id) = defs.get(used.text.as_ref())
-                    {
-                        coordinates[id].users += 1;
+                    // A Coordinate of a geometry node we do not track (a line or point set):
+                    // a tracked one sharing it, by a USE before or after this one, cannot be
+                    // re-laid out alone, so its user counts. One it defines is kept for a
+                    // later USE to find.
+                    if let Some(used) = attribute(element, "USE", base)? {
+                        if let Some(&id) = defs.get(used.text.as_ref()) {
+                            coordinates[id].users += 1;
+                        }
+                    } else if let Some(def) = attribute(element, "DEF", base)? {
+                        coordinates.push(read_coordinate(element, base, limits, &mut vertices)?);
+                        defs.insert(def.text.to_string(), coordinates.len() - 1);
                     }
                 }
                 other => {
@@ -615,6 +607,33 @@ impl Pending {
         }
         Ok(Some(Geometry { kind: self.kind, index: self.index, coordinate: id, mesh_faces: faces, per_vertex: None }))
     }
+}
+
+/// A `Coordinate` defining its points; `vertices` is the document's running total.
+fn read_coordinate(
+    element: &BytesStart<'_>,
+    base: usize,
+    limits: &Limits,
+    vertices: &mut usize,
+) -> Result<Coordinate, LodError> {
+    let point = attribute(element, "point", base)?;
+    let (positions, format) = match &point {
+        Some(a) => parse_points(&a.text, limits, *vertices)?,
+        None => (Vec::new(), NumberFormat::Fixed(0)),
+    };
+    limits.add_vertices(vertices, positions.len())?;
+    let non_finite = positions.iter().position(|p| p.iter().any(|c| !c.is_finite()));
+    Ok(Coordinate {
+        point: Attribute {
+            value: point.as_ref().map(|a| a.range.clone()),
+            insert_at: insert_point(element, base),
+            trailing_space: point.as_ref().is_some_and(|a| a.text.ends_with(' ')),
+        },
+        positions,
+        non_finite,
+        format,
+        users: 1,
+    })
 }
 
 struct Found<'a> {
