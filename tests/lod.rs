@@ -265,6 +265,35 @@ fn a_coordinate_shared_by_thousands_of_face_sets_is_refused_before_it_is_copied(
     assert_eq!(file.mesh.face(2), &[20_000, 20_001, 20_002]);
 }
 
+/// tobj computes `vn * 3 + 2` (and `vt * 2 + 1`) from a face's indices unchecked: a crafted
+/// index overflowed, a panic here since tests keep overflow checks on. Normals and texture
+/// coordinates are not used, so they are not read: such a face is the triangle its vertex
+/// indices make, and a vertex index naming no vertex is an OBJ error, however large.
+#[test]
+fn obj_face_indices_that_would_overflow_do_not_panic() {
+    let read = |faces: &str| {
+        let text = format!("v 0 0 0\nv 1 0 0\nv 0 1 0\nvn 0 0 1\nvt 0 0\n{faces}\n");
+        read_mesh_bytes(text.as_bytes(), MeshFormat::Obj, &Limits::default())
+    };
+    for faces in [
+        "f 1//7000000000000000000 2//1 3//1",
+        "f 1/7000000000000000000 2/1 3/1",
+        "f 1/1/-7000000000000000000 2/1/1 3/1/1",
+    ] {
+        let file = read(faces).unwrap_or_else(|e| panic!("{faces}: {e}"));
+        assert_eq!(file.mesh.face(0), &[0, 1, 2], "{faces}");
+    }
+    assert_eq!(read("f -3 -2 -1").unwrap().mesh.face(0), &[0, 1, 2]);
+    for faces in
+        ["f 7000000000000000000 2 3", "f -7000000000000000000 1 2", "f 0 1 2", "f 1 2 4", "f -4 1 2", "f 1 2 x"]
+    {
+        match read(faces) {
+            Err(LodError::Obj(_)) => {}
+            other => panic!("{faces}: {other:?}"),
+        }
+    }
+}
+
 #[test]
 fn bad_files_give_errors_that_name_the_file() {
     let dir = std::env::temp_dir().join(format!("tower-delta-lod-bad-{}", std::process::id()));

@@ -102,7 +102,7 @@ pub fn read_mesh_bytes(bytes: &[u8], format: MeshFormat, limits: &Limits) -> Res
             MeshFile { mesh, format: document.number_format(), document: Some(document) }
         }
         MeshFormat::Obj => {
-            let mesh = read_obj(bytes)?;
+            let mesh = read_obj(&obj_geometry(bytes)?)?;
             MeshFile { format: NumberFormat::for_values(mesh.positions()), mesh, document: None }
         }
         MeshFormat::Ply => {
@@ -167,8 +167,64 @@ pub(crate) fn concatenate_parts<'a>(
     Ok(out)
 }
 
-fn read_obj(bytes: &[u8]) -> Result<Mesh, LodError> {
-    let mut reader = BufReader::new(bytes);
+/// The OBJ text as tobj is given it: only what builds positions and faces.
+///
+/// Texture coordinates and normals are not used, and tobj computes `vt * 2 + 1` and
+/// `vn * 3 + 2` unchecked from the indices a face names, which overflows (a panic where
+/// overflow checks are on) for a crafted one: their lines, and the `/vt/vn` parts of face
+/// corners, are left out. The vertex index of each corner is checked against the file's
+/// vertices and written absolute, so tobj only ever sees indices of vertices that exist.
+fn obj_geometry(bytes: &[u8]) -> Result<String, LodError> {
+    let text =
+        std::str::from_utf8(bytes).map_err(|e| LodError::Obj(format!("not UTF-8 at byte {}", e.valid_up_to())))?;
+    let vertices = text.lines().filter(|l| l.split_whitespace().next() == Some("v")).count();
+    let mut out = String::with_capacity(text.len());
+    // Vertices so far: a negative index counts back from the last of them.
+    let mut seen = 0usize;
+    for (n, line) in text.lines().enumerate() {
+        let mut words = line.split_whitespace();
+        match words.next() {
+            Some("vt" | "vn") => continue,
+            Some("v") => seen += 1,
+            Some(key @ ("f" | "l")) => {
+                out.push_str(key);
+                for corner in words {
+                    let vertex = corner.split('/').next().unwrap_or(corner);
+                    let index = obj_index(vertex, seen, vertices).ok_or_else(|| {
+                        LodError::Obj(format!(
+                            "line {}: face corner {:?} names no vertex (there are {vertices})",
+                            n + 1,
+                            corner.chars().take(40).collect::<String>()
+                        ))
+                    })?;
+                    out.push(' ');
+                    out.push_str(&index.to_string());
+                }
+                out.push('\n');
+                continue;
+            }
+            _ => {}
+        }
+        out.push_str(line);
+        out.push('\n');
+    }
+    Ok(out)
+}
+
+/// The 1-based absolute index an OBJ vertex reference names, if that vertex exists: positive
+/// counts from the file's first vertex, negative back from the last one read so far.
+fn obj_index(text: &str, seen: usize, vertices: usize) -> Option<usize> {
+    let value: i64 = text.parse().ok()?;
+    if value > 0 {
+        usize::try_from(value).ok().filter(|&i| i <= vertices)
+    } else {
+        let back = usize::try_from(value.unsigned_abs()).ok().filter(|&b| b > 0)?;
+        seen.checked_sub(back).map(|i| i + 1)
+    }
+}
+
+fn read_obj(text: &str) -> Result<Mesh, LodError> {
+    let mut reader = BufReader::new(text.as_bytes());
     let options = tobj::LoadOptions { triangulate: false, single_index: false, ..Default::default() };
     // Materials do not change geometry; an OBJ's mtllib is not ours to open.
     let (models, _materials) = tobj::load_obj_buf(&mut reader, &options, |_| Err(tobj::LoadError::OpenFileFailed))
