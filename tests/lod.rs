@@ -294,6 +294,32 @@ fn obj_face_indices_that_would_overflow_do_not_panic() {
     }
 }
 
+/// The limits bound what tobj is asked to build: an OBJ over them is refused from a count of
+/// its text, not after tobj has built it all (the index limit was not applied to OBJ at all).
+#[test]
+fn obj_over_the_limits_is_refused_before_it_is_read() {
+    let mut polygon = String::new();
+    for i in 0..1000 {
+        let a = i as f64 * std::f64::consts::TAU / 1000.0;
+        polygon.push_str(&format!("v {} {} 0\n", a.cos(), a.sin()));
+    }
+    polygon.push('f');
+    for i in 1..=1000 {
+        polygon.push_str(&format!(" {i}"));
+    }
+    polygon.push('\n');
+    let read = |limits: &Limits| read_mesh_bytes(polygon.as_bytes(), MeshFormat::Obj, limits);
+    assert_eq!(read(&Limits::default()).unwrap().mesh.face(0).len(), 1000);
+    match read(&Limits { max_indices: 10, ..Limits::default() }) {
+        Err(LodError::TooMany { what: "indices", limit: 10, .. }) => {}
+        other => panic!("{other:?}"),
+    }
+    match read(&Limits { max_vertices: 999, ..Limits::default() }) {
+        Err(LodError::TooMany { what: "vertices", count: 1000, limit: 999 }) => {}
+        other => panic!("{other:?}"),
+    }
+}
+
 #[test]
 fn bad_files_give_errors_that_name_the_file() {
     let dir = std::env::temp_dir().join(format!("tower-delta-lod-bad-{}", std::process::id()));

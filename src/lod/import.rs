@@ -102,7 +102,7 @@ pub fn read_mesh_bytes(bytes: &[u8], format: MeshFormat, limits: &Limits) -> Res
             MeshFile { mesh, format: document.number_format(), document: Some(document) }
         }
         MeshFormat::Obj => {
-            let mesh = read_obj(&obj_geometry(bytes)?)?;
+            let mesh = read_obj(&obj_geometry(bytes, limits)?)?;
             MeshFile { format: NumberFormat::for_values(mesh.positions()), mesh, document: None }
         }
         MeshFormat::Ply => {
@@ -174,10 +174,15 @@ pub(crate) fn concatenate_parts<'a>(
 /// overflow checks are on) for a crafted one: their lines, and the `/vt/vn` parts of face
 /// corners, are left out. The vertex index of each corner is checked against the file's
 /// vertices and written absolute, so tobj only ever sees indices of vertices that exist.
-fn obj_geometry(bytes: &[u8]) -> Result<String, LodError> {
+///
+/// The limits are applied here, before tobj builds anything: vertices counted first, and
+/// indices (corners plus one a face, as an X3D `coordIndex` counts them) as faces are read.
+fn obj_geometry(bytes: &[u8], limits: &Limits) -> Result<String, LodError> {
     let text =
         std::str::from_utf8(bytes).map_err(|e| LodError::Obj(format!("not UTF-8 at byte {}", e.valid_up_to())))?;
     let vertices = text.lines().filter(|l| l.split_whitespace().next() == Some("v")).count();
+    limits.add_vertices(&mut 0, vertices)?;
+    let mut indices = 0usize;
     let mut out = String::with_capacity(text.len());
     // Vertices so far: a negative index counts back from the last of them.
     let mut seen = 0usize;
@@ -187,6 +192,7 @@ fn obj_geometry(bytes: &[u8]) -> Result<String, LodError> {
             Some("vt" | "vn") => continue,
             Some("v") => seen += 1,
             Some(key @ ("f" | "l")) => {
+                limits.add_indices(&mut indices, words.clone().count() + 1)?;
                 out.push_str(key);
                 for corner in words {
                     let vertex = corner.split('/').next().unwrap_or(corner);
