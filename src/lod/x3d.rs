@@ -787,8 +787,11 @@ pub fn point_text(positions: &[[f64; 3]], format: NumberFormat) -> String {
 /// let back = Document::parse(&text, &Limits::default()).unwrap();
 /// assert_eq!(back.mesh(0).unwrap(), mesh);
 /// ```
+///
+/// `name` (a model id, which may start with a digit or hold any character) appears only in DEF
+/// names, made valid `xs:ID`s by [`def_name`].
 pub fn scene(mesh: &Mesh, name: &str, format: NumberFormat) -> String {
-    let name = escape_attribute(name);
+    let name = def_name(name);
     let mut index = String::new();
     write_indices(&mut index, mesh, GeometryKind::FaceSet, true);
     let mut point = String::new();
@@ -801,7 +804,7 @@ pub fn scene(mesh: &Mesh, name: &str, format: NumberFormat) -> String {
 		<meta name="generator" content="tower-delta {version}" />
 	</head>
 	<Scene>
-		<Transform DEF="{name}_TRANSFORM">
+		<Transform DEF="model_{name}_TRANSFORM">
 			<Shape>
 				<Appearance>
 					<Material diffuseColor="0.8 0.8 0.8" />
@@ -821,6 +824,21 @@ pub fn scene(mesh: &Mesh, name: &str, format: NumberFormat) -> String {
 "#,
         version = env!("CARGO_PKG_VERSION"),
     )
+}
+
+/// `name` as the tail of an X3D DEF name: a DEF is an `xs:ID`, an XML NCName, which may not
+/// start with a digit, `-` or `.` and holds only name characters, so [`scene`] always puts a
+/// prefix before it and every character but ASCII letters, digits, `-`, `.` and `_` becomes `_`
+/// (non-ASCII too: the NCName ranges are intricate, and the name is a label, not the id).
+///
+/// ```
+/// use tower_delta::lod::x3d::def_name;
+///
+/// assert_eq!(def_name("3d-cube"), "3d-cube");
+/// assert_eq!(def_name("a b:c\"\u{e9}"), "a_b_c__");
+/// ```
+pub fn def_name(name: &str) -> String {
+    name.chars().map(|c| if c.is_ascii_alphanumeric() || matches!(c, '-' | '.' | '_') { c } else { '_' }).collect()
 }
 
 /// Escapes text for a double-quoted XML attribute (as the MPD writer does); characters XML 1.0
@@ -989,6 +1007,28 @@ mod tests {
         let doc = Document::parse(text, &LIMITS).unwrap();
         assert_eq!(doc.geometry_count(), 1);
         assert_eq!(doc.mesh(0).unwrap().face(0), &[0, 1, 2]);
+    }
+
+    /// DEF names are `xs:ID`s (NCNames): a model id that starts with a digit or holds other
+    /// characters still gives a scene whose DEFs are valid.
+    #[test]
+    fn scene_def_names_are_ncnames_whatever_the_model_id() {
+        let ncname = |n: &str| {
+            let mut chars = n.chars();
+            chars.next().is_some_and(|c| c.is_ascii_alphabetic() || c == '_')
+                && chars.all(|c| c.is_ascii_alphanumeric() || matches!(c, '-' | '.' | '_'))
+        };
+        let mesh = Mesh::from_triangles(vec![[0.0; 3], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]], vec![0, 1, 2]);
+        for id in ["3d-cube", "-x", ".x", "a b", "caf\u{e9}", "x&y", ""] {
+            let text = scene(&mesh, id, NumberFormat::Fixed(1));
+            let defs: Vec<&str> = text.split("DEF=\"").skip(1).map(|t| &t[..t.find('"').unwrap()]).collect();
+            assert_eq!(defs.len(), 2, "{text}");
+            assert!(defs.iter().all(|d| ncname(d)), "{id:?}: {defs:?}");
+            assert_eq!(Document::parse(&text, &LIMITS).unwrap().mesh(0).unwrap(), mesh);
+        }
+        assert!(
+            scene(&mesh, "3d-cube", NumberFormat::Fixed(1)).contains(r#"<Transform DEF="model_3d-cube_TRANSFORM">"#)
+        );
     }
 
     #[test]
