@@ -104,6 +104,17 @@ pub enum LodError {
         /// Its corner count.
         corners: usize,
     },
+    /// An `IndexedFaceSet` marked `convex="false"` has a polygon of more than three corners:
+    /// polygons are drawn fanned from their first corner, which is wrong for a concave one.
+    #[error(
+        "face {face} has {corners} corners in an IndexedFaceSet with convex=\"false\": concave polygons are not triangulated here; split them into triangles"
+    )]
+    ConcavePolygon {
+        /// The face, counted among the geometry's faces of three or more corners.
+        face: usize,
+        /// Its corner count.
+        corners: usize,
+    },
     /// A face refers to a vertex that does not exist.
     #[error("face {face} uses vertex {index}, but there are only {vertices} vertices")]
     IndexOutOfRange {

@@ -270,7 +270,11 @@ impl Document {
                         None => Vec::new(),
                     };
                     limits.add_indices(&mut indices, values.len())?;
-                    let pending = Pending { kind, index: at, values };
+                    // Faces are fanned from their first corner, which draws a concave polygon
+                    // wrongly: with `convex="false"` only triangles can be taken as they are.
+                    let concave = kind == GeometryKind::FaceSet
+                        && attribute(element, "convex", base)?.is_some_and(|a| a.text.trim() == "false");
+                    let pending = Pending { kind, index: at, values, concave };
                     if empty {
                         // A geometry without a Coordinate child draws nothing.
                         continue;
@@ -564,6 +568,8 @@ struct Pending {
     kind: GeometryKind,
     index: Attribute,
     values: Vec<i64>,
+    /// `convex="false"`: polygons of more than three corners are refused, not fanned.
+    concave: bool,
 }
 
 impl Pending {
@@ -574,7 +580,11 @@ impl Pending {
         let positions = &coordinate.positions;
         let mut faces = Mesh::new();
         let mut corners: Vec<u32> = Vec::new();
+        let concave = self.concave;
         let mut push = |corners: &mut Vec<u32>| -> Result<(), LodError> {
+            if concave && corners.len() > 3 {
+                return Err(LodError::ConcavePolygon { face: faces.face_count(), corners: corners.len() });
+            }
             if corners.len() >= 3 {
                 faces.push_face(corners);
             }
@@ -1029,6 +1039,28 @@ mod tests {
         assert!(
             scene(&mesh, "3d-cube", NumberFormat::Fixed(1)).contains(r#"<Transform DEF="model_3d-cube_TRANSFORM">"#)
         );
+    }
+
+    /// Fanning a concave polygon from its first corner draws triangles outside it: with
+    /// `convex="false"` a face of more than three corners is refused rather than drawn wrongly,
+    /// while triangles, and any polygon of a convex face set, are read as before.
+    #[test]
+    fn concave_polygons_are_refused_not_fanned() {
+        let face_set = |convex: &str, index: &str| {
+            format!(
+                r#"<X3D><Scene><Shape><IndexedFaceSet{convex} coordIndex="{index}"><Coordinate point="0 0 0 2 0 0 1 1 0 1 2 0"/></IndexedFaceSet></Shape></Scene></X3D>"#
+            )
+        };
+        match Document::parse(&face_set(r#" convex="false""#, "0 1 2 -1 0 1 2 3 -1"), &LIMITS) {
+            Err(LodError::ConcavePolygon { face: 1, corners: 4 }) => {}
+            other => panic!("{other:?}"),
+        }
+        let doc = Document::parse(&face_set(r#" convex="false""#, "0 1 2 -1 0 2 3 -1"), &LIMITS).unwrap();
+        assert_eq!(doc.mesh(0).unwrap().face_count(), 2);
+        for convex in ["", r#" convex="true""#] {
+            let doc = Document::parse(&face_set(convex, "0 1 2 3 -1"), &LIMITS).unwrap();
+            assert_eq!(doc.mesh(0).unwrap().face(0), &[0, 1, 2, 3]);
+        }
     }
 
     #[test]
