@@ -718,7 +718,9 @@ fn insert_point(element: &BytesStart<'_>, base: usize) -> usize {
 fn parse_indices(text: &str, kind: GeometryKind, limits: &Limits, used: usize) -> Result<Vec<i64>, LodError> {
     let attribute = if kind == GeometryKind::FaceSet { "coordIndex" } else { "index" };
     let room = limits.max_indices.saturating_sub(used);
-    let mut values = Vec::with_capacity(text.len() / 5);
+    // A guess from the text's length (about five bytes an index), but never past what the
+    // limits let the list hold: padding a short list with spaces must not reserve gigabytes.
+    let mut values = Vec::with_capacity((text.len() / 5).min(room));
     for token in number::tokens(text) {
         if values.len() >= room {
             return Err(LodError::TooMany {
@@ -736,24 +738,31 @@ fn parse_indices(text: &str, kind: GeometryKind, limits: &Limits, used: usize) -
 /// The points of `text`; `used` vertices of the document came before (see [`parse_indices`]).
 fn parse_points(text: &str, limits: &Limits, used: usize) -> Result<(Vec<[f64; 3]>, NumberFormat), LodError> {
     let room = limits.max_vertices.saturating_sub(used);
-    let mut values = Vec::with_capacity(text.len() / 9);
+    // As for indices (about nine bytes a number, 27 a point), within the limits; points are
+    // gathered whole, so the list is the only allocation.
+    let mut points = Vec::with_capacity((text.len() / 27).min(room));
+    let mut point = [0.0; 3];
+    let mut numbers = 0usize;
     let mut format = NumberFormat::Fixed(0);
     for token in number::tokens(text) {
-        if values.len() / 3 >= room {
+        if numbers / 3 >= room {
             return Err(LodError::TooMany {
                 what: "vertices",
-                count: used.saturating_add(values.len() / 3 + 1),
+                count: used.saturating_add(numbers / 3 + 1),
                 limit: limits.max_vertices,
             });
         }
-        let value: f64 = token.parse().map_err(|_| bad_number("point", token))?;
+        point[numbers % 3] = token.parse().map_err(|_| bad_number("point", token))?;
         format = format.union(NumberFormat::detect([token]));
-        values.push(value);
+        numbers += 1;
+        if numbers.is_multiple_of(3) {
+            points.push(point);
+        }
     }
-    if values.len() % 3 != 0 {
-        return Err(LodError::RaggedPoints(values.len()));
+    if !numbers.is_multiple_of(3) {
+        return Err(LodError::RaggedPoints(numbers));
     }
-    Ok((values.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect(), format))
+    Ok((points, format))
 }
 
 fn bad_number(attribute: &'static str, token: &str) -> LodError {
@@ -1061,6 +1070,24 @@ mod tests {
             let doc = Document::parse(&face_set(convex, "0 1 2 3 -1"), &LIMITS).unwrap();
             assert_eq!(doc.mesh(0).unwrap().face(0), &[0, 1, 2, 3]);
         }
+    }
+
+    /// The lists are reserved from their text's length, a guess; a short list padded with
+    /// whitespace must not reserve more than the limits allow the list to hold.
+    #[test]
+    fn reservations_stay_within_the_limits() {
+        let padded = format!("0 1 2{}", " ".repeat(100_000));
+        let limits = Limits { max_vertices: 4, max_indices: 8, ..LIMITS };
+        let indices = parse_indices(&padded, GeometryKind::FaceSet, &limits, 0).unwrap();
+        assert_eq!(indices, [0, 1, 2]);
+        assert!(indices.capacity() <= 8, "{}", indices.capacity());
+        let indices = parse_indices(&padded, GeometryKind::FaceSet, &limits, 5).unwrap();
+        assert!(indices.capacity() <= 3, "{}", indices.capacity());
+        let (points, _) = parse_points(&padded, &limits, 0).unwrap();
+        assert_eq!(points, [[0.0, 1.0, 2.0]]);
+        assert!(points.capacity() <= 4, "{}", points.capacity());
+        let (points, _) = parse_points(&padded, &limits, 3).unwrap();
+        assert!(points.capacity() <= 1, "{}", points.capacity());
     }
 
     #[test]
