@@ -1252,12 +1252,25 @@ mod client {
         assert!(headers.get("im").is_none());
     }
 
+    /// Two versions of the model, their SHA-256 tags as header values, and the delta 1 → 2.
+    struct Versions {
+        v1: Vec<u8>,
+        v2: Vec<u8>,
+        t1: String,
+        t2: String,
+        delta: Vec<u8>,
+    }
+
+    fn versions() -> Versions {
+        let (v1, v2) = (model(1), model(2));
+        let tag = |v: &[u8]| tower_delta::store::StrongTag::of(v).header_value();
+        let delta = tower_delta::vcdiff::Encoder::new().encode(&v1, &v2);
+        Versions { t1: tag(&v1), t2: tag(&v2), v1, v2, delta }
+    }
+
     #[tokio::test]
     async fn unusable_226s_are_refused_their_bases_forgotten_and_the_get_sent_again_plain() {
-        let (v1, v2) = (model(1), model(2));
-        let t1 = tower_delta::store::StrongTag::of(&v1).header_value();
-        let delta = tower_delta::vcdiff::Encoder::new().encode(&v1, &v2);
-        let t2 = tower_delta::store::StrongTag::of(&v2).header_value();
+        let Versions { v1, v2, t1, t2, delta } = versions();
         let im = || ("im", "vcdiff".to_owned());
         for extra in [
             // Delta-Base present but not an entity tag.
@@ -1306,10 +1319,7 @@ mod client {
     async fn a_226_sent_chunked_is_rebuilt_without_its_framing() {
         // hyper's client keeps Transfer-Encoding in the header map; with the Content-Length
         // of the rebuilt body beside it, a server forwarding the 200 would refuse to send it.
-        let (v1, v2) = (model(1), model(2));
-        let t1 = tower_delta::store::StrongTag::of(&v1).header_value();
-        let t2 = tower_delta::store::StrongTag::of(&v2).header_value();
-        let delta = tower_delta::vcdiff::Encoder::new().encode(&v1, &v2);
+        let Versions { v1, t1, t2, delta, .. } = versions();
         let (inner, _) = scripted(move |n| match n {
             0 => tagged(&v1, 200, &[("etag", t1.clone()), ("content-type", "model/x3d+xml".into())]),
             _ => tagged(
@@ -1373,10 +1383,7 @@ mod client {
 
     #[tokio::test]
     async fn a_226_marked_no_store_without_im_is_not_kept_and_a_304_updates_what_is() {
-        let (v1, v2) = (model(1), model(2));
-        let t1 = tower_delta::store::StrongTag::of(&v1).header_value();
-        let t2 = tower_delta::store::StrongTag::of(&v2).header_value();
-        let delta = tower_delta::vcdiff::Encoder::new().encode(&v1, &v2);
+        let Versions { v1, t1, t2, delta, .. } = versions();
         let (base, tag1) = (v1.clone(), t1.clone());
         let (inner, seen) = scripted(move |n| match n {
             0 => tagged(&base, 200, &[("etag", tag1.clone()), ("cache-control", "max-age=10".into())]),
