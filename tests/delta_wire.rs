@@ -1138,17 +1138,8 @@ mod client {
     async fn a_compressed_instance_from_a_server_tagging_by_another_hash_is_not_checked_as_sha_256() {
         // With `IM: gzip` no base is applied; how the server tags is known from the offer's
         // 200, whose salted tag did not match its bytes.
-        use std::io::Write;
         let other = |b: &[u8]| tower_delta::store::StrongTag::of(&[&b"salt"[..], b].concat()).header_value();
-        let (v1, v2) = (model(1), model(2));
-        let (t1, t2) = (other(&v1), other(&v2));
-        let mut gz = flate2::write::GzEncoder::new(Vec::new(), flate2::Compression::default());
-        gz.write_all(&v2).unwrap();
-        let gz = gz.finish().unwrap();
-        let (inner, _) = scripted(move |n| match n {
-            0 => tagged(&v1, 200, &[("etag", t1.clone())]),
-            _ => tagged(&gz, 226, &[("im", "gzip".into()), ("etag", t2.clone())]),
-        });
+        let (inner, _) = scripted(version_2_gzipped_alone(other));
         let layer = DeltaClientLayer::new();
         let stats = layer.stats();
         let mut client = ServiceBuilder::new().layer(layer).service(inner);
@@ -1157,6 +1148,23 @@ mod client {
         assert_eq!((status, body), (200, Bytes::from(model(2))));
         let s = stats.snapshot();
         assert_eq!((s.reconstructed, s.resent), (1, 0), "{s:?}");
+    }
+
+    /// A script: version 1 first, then every answer version 2 gzipped alone (`IM: gzip`);
+    /// each tagged by `tag`.
+    fn version_2_gzipped_alone(
+        tag: impl Fn(&[u8]) -> String,
+    ) -> impl Fn(usize) -> Response<Full<Bytes>> + Send + Sync + 'static {
+        use std::io::Write;
+        let (v1, v2) = (model(1), model(2));
+        let (t1, t2) = (tag(&v1), tag(&v2));
+        let mut gz = flate2::write::GzEncoder::new(Vec::new(), flate2::Compression::default());
+        gz.write_all(&v2).unwrap();
+        let gz = gz.finish().unwrap();
+        move |n| match n {
+            0 => tagged(&v1, 200, &[("etag", t1.clone())]),
+            _ => tagged(&gz, 226, &[("im", "gzip".into()), ("etag", t2.clone())]),
+        }
     }
 
     /// Headers of every request a scripted server saw, in order.
@@ -1232,19 +1240,7 @@ mod client {
     async fn a_226_of_the_instance_compressed_alone_is_rebuilt() {
         // `A-IM: vcdiff, gzip, deflate` also accepts `IM: gzip`: the instance itself, gzipped
         // (a server holding none of the offered bases may send that).
-        use std::io::Write;
-        let (v1, v2) = (model(1), model(2));
-        let (t1, t2) = (
-            tower_delta::store::StrongTag::of(&v1).header_value(),
-            tower_delta::store::StrongTag::of(&v2).header_value(),
-        );
-        let mut gz = flate2::write::GzEncoder::new(Vec::new(), flate2::Compression::default());
-        gz.write_all(&v2).unwrap();
-        let gz = gz.finish().unwrap();
-        let (inner, _) = scripted(move |n| match n {
-            0 => tagged(&v1, 200, &[("etag", t1.clone())]),
-            _ => tagged(&gz, 226, &[("im", "gzip".into()), ("etag", t2.clone())]),
-        });
+        let (inner, _) = scripted(version_2_gzipped_alone(|v| tower_delta::store::StrongTag::of(v).header_value()));
         let mut client = ServiceBuilder::new().layer(DeltaClientLayer::new()).service(inner);
         get_via(&mut client, &[]).await.unwrap();
         let (status, headers, body) = get_via(&mut client, &[]).await.expect("rebuilt");
@@ -1259,6 +1255,13 @@ mod client {
         t1: String,
         t2: String,
         delta: Vec<u8>,
+    }
+
+    /// A `226` with `IM: vcdiff` of `delta` against `base`, tagged `tag`, with `extra` fields.
+    fn delta_226(delta: &[u8], base: &str, tag: &str, extra: &[(&str, String)]) -> Response<Full<Bytes>> {
+        let mut fields = vec![("im", "vcdiff".to_owned()), ("delta-base", base.to_owned()), ("etag", tag.to_owned())];
+        fields.extend(extra.iter().cloned());
+        tagged(delta, 226, &fields)
     }
 
     fn versions() -> Versions {
@@ -1322,13 +1325,11 @@ mod client {
         let Versions { v1, t1, t2, delta, .. } = versions();
         let (inner, _) = scripted(move |n| match n {
             0 => tagged(&v1, 200, &[("etag", t1.clone()), ("content-type", "model/x3d+xml".into())]),
-            _ => tagged(
+            _ => delta_226(
                 &delta,
-                226,
+                &t1,
+                &t2,
                 &[
-                    ("im", "vcdiff".into()),
-                    ("delta-base", t1.clone()),
-                    ("etag", t2.clone()),
                     ("transfer-encoding", "chunked".into()),
                     ("connection", "keep-alive, x-hop".into()),
                     ("x-hop", "1".into()),
@@ -1387,16 +1388,7 @@ mod client {
         let (base, tag1) = (v1.clone(), t1.clone());
         let (inner, seen) = scripted(move |n| match n {
             0 => tagged(&base, 200, &[("etag", tag1.clone()), ("cache-control", "max-age=10".into())]),
-            1 => tagged(
-                &delta,
-                226,
-                &[
-                    ("im", "vcdiff".into()),
-                    ("delta-base", tag1.clone()),
-                    ("etag", t2.clone()),
-                    ("cache-control", "no-store".into()),
-                ],
-            ),
+            1 => delta_226(&delta, &tag1, &t2, &[("cache-control", "no-store".into())]),
             2 => tagged(b"", 304, &[("etag", tag1.clone()), ("cache-control", "max-age=20".into())]),
             _ => tagged(b"", 304, &[("etag", tag1.clone())]),
         });
