@@ -1306,6 +1306,23 @@ mod client {
     }
 
     #[tokio::test]
+    async fn a_tag_with_obs_text_is_offered_back() {
+        // RFC 9110 §8.8.3 allows bytes above 0x7f in an entity tag; `HeaderValue::from_str`
+        // does not, and refusing the joined list would offer nothing for the resource.
+        let tag = "\"caf\u{e9}\"".as_bytes().to_vec();
+        let t = tag.clone();
+        let (inner, seen) = scripted(move |_| {
+            let mut r = tagged(b"body", 200, &[]);
+            r.headers_mut().insert("etag", http::HeaderValue::from_bytes(&t).unwrap());
+            r
+        });
+        let mut client = ServiceBuilder::new().layer(DeltaClientLayer::new()).service(inner);
+        get_via(&mut client, &[]).await.unwrap();
+        get_via(&mut client, &[]).await.unwrap();
+        assert_eq!(seen.lock().unwrap()[1]["if-none-match"].as_bytes(), &tag[..]);
+    }
+
+    #[tokio::test]
     async fn origin_form_requests_to_two_hosts_do_not_share_instances() {
         let (inner, seen) = scripted(|n| tagged(format!("host {n}").as_bytes(), 200, &[("etag", format!("\"t{n}\""))]));
         let mut client = ServiceBuilder::new().layer(DeltaClientLayer::new()).service(inner);
