@@ -196,8 +196,12 @@ where
             if coded {
                 make_private(&mut parts.headers);
             }
-            let excluded = crate::headers::has_token(&parts.headers, &http::header::CACHE_CONTROL, "no-transform")
-                || !layer.predicate.should_delta(&parts);
+            // The predicate judges the 200 this 304 stands for, so it is shown one.
+            parts.status = http::StatusCode::OK;
+            let predicate_excludes = !layer.predicate.should_delta(&parts);
+            parts.status = http::StatusCode::NOT_MODIFIED;
+            let excluded = predicate_excludes
+                || crate::headers::has_token(&parts.headers, &http::header::CACHE_CONTROL, "no-transform");
             if coded || !excluded {
                 add_vary(&mut parts.headers, &VARY_FIELDS);
             }
