@@ -87,6 +87,19 @@ pub(crate) fn has_token(headers: &HeaderMap, name: &HeaderName, token: &str) -> 
     elements(headers, name).any(|e| element_name(e).eq_ignore_ascii_case(token.as_bytes()))
 }
 
+/// Whether Cache-Control says `max-age=0` (or `"0"`): a response never fresh.
+#[cfg(feature = "dictionary")]
+pub(crate) fn max_age_is_zero(headers: &HeaderMap) -> bool {
+    elements(headers, &CACHE_CONTROL).any(|e| {
+        element_name(e).eq_ignore_ascii_case(b"max-age")
+            && e.splitn(2, |&b| b == b'=').nth(1).is_some_and(|v| {
+                let v = v.trim_ascii();
+                let v = v.strip_prefix(b"\"").and_then(|v| v.strip_suffix(b"\"")).unwrap_or(v);
+                !v.is_empty() && v.iter().all(|&b| b == b'0')
+            })
+    })
+}
+
 /// Whether `token` is listed without an argument: `private`, not `private="set-cookie"`, which
 /// (RFC 9111 §5.2.2.7) still lets a shared cache store the response without those fields.
 #[cfg(feature = "dictionary")]

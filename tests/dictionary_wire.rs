@@ -30,7 +30,7 @@ async fn origin(req: Request<Incoming>) -> Result<Response<Full<Bytes>>, Infalli
         p if p.starts_with("/lod/") => p[5..].parse().ok().map(lod),
         "/big" => Some(lod(40)),
         "/noise" => Some(lcg_bytes(7, 20_000)),
-        "/own-dictionary" | "/public" | "/partial" | "/no-transform" | "/gzipped" => Some(lod(1)),
+        "/own-dictionary" | "/public" | "/partial" | "/no-transform" | "/gzipped" | "/stale" => Some(lod(1)),
         "/lying-etag" => Some(lod(3)),
         "/no-store" => Some([&lod(1)[..], b"<!-- not for keeping -->"].concat()),
         "/private" => Some([&lod(1)[..], b"<!-- mine -->"].concat()),
@@ -63,6 +63,9 @@ async fn origin(req: Request<Incoming>) -> Result<Response<Full<Bytes>>, Infalli
         }
         "/no-store" => {
             h.insert("cache-control", "no-store".parse().unwrap());
+        }
+        "/stale" => {
+            h.insert("cache-control", "max-age=0".parse().unwrap());
         }
         "/private" => {
             h.insert("cache-control", "private, max-age=60".parse().unwrap());
@@ -500,12 +503,39 @@ async fn a_response_with_nothing_to_do_streams_instead_of_being_held() {
 }
 
 #[tokio::test]
-async fn dictionaries_over_the_cap_are_announced_but_not_kept() {
+async fn dictionaries_the_layer_does_not_keep_are_not_announced() {
+    // Announced but not kept, a dictionary would be advertised by the browser (and preferred
+    // for its longer match) where the server can compress nothing with it.
     let addr = start(layer().max_dictionary(lod(40).len() as u64 - 1)).await;
     let big = raw(addr, &get("/big", &[])).await;
-    assert_eq!(big.header("use-as-dictionary"), Some(r#"match="/lod/*""#));
+    assert_eq!(big.header("use-as-dictionary"), None, "over the cap");
+    assert_eq!(big.header("cache-control"), None, "its caching left as the origin sent it");
     let w = raw(addr, &get("/lod/2", &[&available(&big.body), BROWSER])).await;
     assert_identity(addr, &w, "/lod/2").await;
+
+    let addr = start(layer().use_as_dictionary(|_: &http::request::Parts| Some(UseAsDictionary::new("/*")))).await;
+    let w = raw(addr, &get("/no-store", &[])).await;
+    assert_eq!((w.header("use-as-dictionary"), w.header("cache-control")), (None, Some("no-store")));
+    // Never fresh, so never registered by a client.
+    let w = raw(addr, &get("/stale", &[])).await;
+    assert_eq!((w.header("use-as-dictionary"), w.header("cache-control")), (None, Some("max-age=0")));
+    // A match on another origin is one no client uses (RFC 9842 §2.2.2).
+    for pattern in ["https://cdn.example/*", "//cdn.example/*"] {
+        let addr =
+            start(layer().use_as_dictionary(move |_: &http::request::Parts| Some(UseAsDictionary::new(pattern)))).await;
+        let w = raw(addr, &get("/lod/1", &[])).await;
+        assert_eq!(w.header("use-as-dictionary"), None, "{pattern}");
+        let w = raw(addr, &get("/lod/2", &[&available(&lod(1)), BROWSER])).await;
+        assert_identity(addr, &w, "/lod/2").await;
+    }
+}
+
+#[tokio::test]
+async fn a_zstd_level_out_of_range_is_clamped_rather_than_declining_everything() {
+    let addr = start(layer().dcz_level(100)).await;
+    raw(addr, &get("/lod/1", &[])).await;
+    let w = raw(addr, &get("/lod/2", &[&available(&lod(1)), BROWSER])).await;
+    assert_eq!(w.header("content-encoding"), Some("dcz"), "{:?}", w.headers);
 }
 
 #[tokio::test]

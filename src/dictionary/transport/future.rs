@@ -234,6 +234,14 @@ impl Coding {
     }
 }
 
+/// RFC 9842 §2.2.2: a `match` pattern is resolved against the dictionary's URL and must stay
+/// on its origin; a client ignores one that names another scheme or host. A path (relative or
+/// absolute) always does; an absolute URL or `//host` is not taken for one here, since the
+/// layer cannot tell which origin the client sees.
+fn same_origin_pattern(pattern: &str) -> bool {
+    !pattern.starts_with("//") && !pattern.split('/').next().is_some_and(|first| first.contains(':'))
+}
+
 /// Announces and keeps the response as a dictionary when the rule or the inner service says
 /// it is one; returns its tag when it computed it.
 async fn register<D: DictionaryStore, C, P>(
@@ -253,24 +261,38 @@ async fn register<D: DictionaryStore, C, P>(
     if !shareable && !layer.config.private_dictionaries {
         return None;
     }
-    if !headers.contains_key(&USE_AS_DICTIONARY) {
-        let value = ctx.use_as.as_ref()?.to_header_value();
-        match value.ok().and_then(|v| HeaderValue::from_str(&v).ok()) {
-            Some(v) => {
-                headers.insert(USE_AS_DICTIONARY.clone(), v);
-            }
-            None => {
-                tracing::warn!(path = ctx.path, "dictionary: the rule's Use-As-Dictionary is invalid; not sent");
-                return None;
+    // Everything that keeps the bytes from being a dictionary is checked before a header is
+    // added: announcing one the store does not keep would have the browser advertise it (and
+    // prefer it, by its longer match) where nothing can be compressed with it.
+    let ours = match headers.get(&USE_AS_DICTIONARY) {
+        Some(_) => None,
+        None => {
+            let value = ctx.use_as.as_ref()?.to_header_value();
+            match value.ok().and_then(|v| HeaderValue::from_str(&v).ok()) {
+                Some(v) => Some(v),
+                None => {
+                    tracing::warn!(path = ctx.path, "dictionary: the rule's Use-As-Dictionary is invalid; not sent");
+                    return None;
+                }
             }
         }
-    }
+    };
     // A value the client would ignore makes no dictionary: do not keep bytes nobody can name.
-    let value = headers.get(&USE_AS_DICTIONARY)?;
-    let valid = UseAsDictionary::parse(value.as_bytes())
-        .is_ok_and(|u| *u.dictionary_type() == crate::dictionary::DictionaryType::Raw);
-    if !valid || has_token(headers, &CACHE_CONTROL, "no-store") {
+    let value = ours.as_ref().or_else(|| headers.get(&USE_AS_DICTIONARY))?;
+    let valid = UseAsDictionary::parse(value.as_bytes()).is_ok_and(|u| {
+        *u.dictionary_type() == crate::dictionary::DictionaryType::Raw && same_origin_pattern(u.pattern())
+    });
+    // `max-age=0` is a dictionary no client registers (it is never fresh).
+    let stale = crate::headers::max_age_is_zero(headers);
+    if !valid
+        || stale
+        || has_token(headers, &CACHE_CONTROL, "no-store")
+        || body.len() as u64 > layer.config.max_dictionary
+    {
         return None;
+    }
+    if let Some(v) = ours {
+        headers.insert(USE_AS_DICTIONARY.clone(), v);
     }
     // §2.2.1: only a fresh dictionary is used, so it needs explicit freshness.
     let fresh = has_token(headers, &CACHE_CONTROL, "max-age")
@@ -278,9 +300,6 @@ async fn register<D: DictionaryStore, C, P>(
         || headers.contains_key(EXPIRES);
     if !fresh {
         set_append(headers, CACHE_CONTROL, &format!("max-age={}", layer.config.dictionary_max_age));
-    }
-    if body.len() as u64 > layer.config.max_dictionary {
-        return None;
     }
     // Held already under the response's own tag (the delta layer's, or a trusted service's):
     // the store keeps bytes under their SHA-256, so these bytes under that tag mean the tag is

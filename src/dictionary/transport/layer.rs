@@ -283,10 +283,11 @@ impl<D, C, P> DictionaryLayer<D, C, P> {
         self
     }
 
-    /// zstd level for `dcz` (default [`DEFAULT_DCZ_LEVEL`](crate::dictionary::DEFAULT_DCZ_LEVEL)).
+    /// zstd level for `dcz`, −7 to 22 (default [`DEFAULT_DCZ_LEVEL`](crate::dictionary::DEFAULT_DCZ_LEVEL)).
     /// Results are cached, so a popular pair pays this once.
     pub fn dcz_level(mut self, level: i32) -> Self {
-        self.config_mut().dcz_level = level;
+        // zstd refuses levels outside its range, which would decline every response.
+        self.config_mut().dcz_level = level.clamp(-7, 22);
         self
     }
 
@@ -297,10 +298,10 @@ impl<D, C, P> DictionaryLayer<D, C, P> {
         self
     }
 
-    /// zstd level of the `dcz` bodies [`prepare`](Self::prepare) computes (default
+    /// zstd level of the `dcz` bodies [`prepare`](Self::prepare) computes, −7 to 22 (default
     /// [`PREPARED_DCZ_LEVEL`]).
     pub fn prepared_dcz_level(mut self, level: i32) -> Self {
-        self.config_mut().prepared_dcz_level = level;
+        self.config_mut().prepared_dcz_level = level.clamp(-7, 22);
         self
     }
 
