@@ -673,3 +673,27 @@ async fn a_dictionary_is_kept_under_the_hash_of_its_bytes_whatever_its_etag_says
         assert_eq!(zstd_cli_decode_dcz(&dir, dictionary, &w.body).unwrap(), lod(2), "{name}");
     }
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_crowd_asking_for_one_new_encoding_leaves_permits_for_the_others() {
+    // Two permits. A computes a slow dcb (quality 11 over megabytes); B asks for the same pair
+    // and waits for A's result; C, a small pair, must get the second permit instead of
+    // queueing behind A.
+    let addr = start(layer().max_concurrent_encodings(2).dcb_quality(11)).await;
+    raw(addr, &get("/lod/300", &[])).await;
+    raw(addr, &get("/lod/1", &[])).await;
+    let big = get("/lod/301", &[&available(&lod(300)), "Accept-Encoding: dcb"]);
+    let a = tokio::spawn({
+        let big = big.clone();
+        async move { raw(addr, &big).await }
+    });
+    tokio::time::sleep(std::time::Duration::from_millis(200)).await;
+    let b = tokio::spawn(async move { raw(addr, &big).await });
+    tokio::time::sleep(std::time::Duration::from_millis(200)).await;
+    let c = raw(addr, &get("/lod/2", &[&available(&lod(1)), "Accept-Encoding: dcb"])).await;
+    assert_eq!(c.header("content-encoding"), Some("dcb"));
+    assert!(!a.is_finished(), "C waited for A's encoding to end (or A's was not slow)");
+    for w in [a.await.unwrap(), b.await.unwrap()] {
+        assert_eq!(w.header("content-encoding"), Some("dcb"), "{:?}", w.headers);
+    }
+}

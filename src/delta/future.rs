@@ -413,7 +413,7 @@ where
                 let kept = cache
                     .get_or_compute(key, async {
                         flag.store(true, std::sync::atomic::Ordering::Relaxed);
-                        let _computing = Computing::mark(computing, marked);
+                        let _computing = crate::store::Computing::mark(computing, marked);
                         // The computation waited for has gone (evicted as it ended): this one
                         // computes, and takes its permit after all.
                         let _late = if held { None } else { encoders.acquire_owned().await.ok() };
@@ -554,30 +554,6 @@ where
         }
     }
     false
-}
-
-/// Marks a delta as being computed for as long as it lives (unmarked when the computation
-/// ends, however it ends).
-struct Computing {
-    set: std::sync::Arc<std::sync::Mutex<std::collections::HashSet<DeltaKey>>>,
-    key: DeltaKey,
-}
-
-impl Computing {
-    fn mark(set: std::sync::Arc<std::sync::Mutex<std::collections::HashSet<DeltaKey>>>, key: DeltaKey) -> Computing {
-        if let Ok(mut s) = set.lock() {
-            s.insert(key.clone());
-        }
-        Computing { set, key }
-    }
-}
-
-impl Drop for Computing {
-    fn drop(&mut self) {
-        if let Ok(mut s) = self.set.lock() {
-            s.remove(&self.key);
-        }
-    }
 }
 
 /// How an offered base is usable.

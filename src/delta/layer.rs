@@ -23,7 +23,7 @@ pub(crate) struct Config {
     /// Permits for concurrent delta computations.
     pub(crate) encoders: Arc<tokio::sync::Semaphore>,
     /// Deltas being computed now: a request for one of them waits for it without a permit.
-    pub(crate) computing: Arc<std::sync::Mutex<std::collections::HashSet<crate::store::DeltaKey>>>,
+    pub(crate) computing: crate::store::ComputingSet,
     /// The inner service's tags that the layer's replaced, for If-Match and If-Range.
     pub(crate) inner_tags: super::validators::InnerTags,
 }

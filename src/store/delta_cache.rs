@@ -171,6 +171,34 @@ impl DeltaCache for MemoryDeltaCache {
     }
 }
 
+/// The keys being computed now: a request for one of them waits for that computation
+/// without taking an encoder permit of its own.
+pub(crate) type ComputingSet = std::sync::Arc<std::sync::Mutex<std::collections::HashSet<DeltaKey>>>;
+
+/// Marks a delta (or any computed body kept in a [`DeltaCache`]) as being computed for as long as it lives (unmarked when the computation
+/// ends, however it ends).
+pub(crate) struct Computing {
+    set: ComputingSet,
+    key: DeltaKey,
+}
+
+impl Computing {
+    pub(crate) fn mark(set: ComputingSet, key: DeltaKey) -> Computing {
+        if let Ok(mut s) = set.lock() {
+            s.insert(key.clone());
+        }
+        Computing { set, key }
+    }
+}
+
+impl Drop for Computing {
+    fn drop(&mut self) {
+        if let Ok(mut s) = self.set.lock() {
+            s.remove(&self.key);
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

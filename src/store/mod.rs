@@ -30,6 +30,7 @@ mod dictionary;
 mod memory;
 mod tag;
 
+pub(crate) use delta_cache::{Computing, ComputingSet};
 pub use delta_cache::{DeltaCache, DeltaKey, MemoryDeltaCache};
 pub use dictionary::{DictionaryStore, MemoryDictionaryStore};
 pub use memory::{MemoryStore, MemoryStoreBuilder};

@@ -413,14 +413,25 @@ where
         return best;
     }
     // The permit before the work is detached, as in the delta layer: a request waits for it,
-    // not a detached task holding a body.
-    let permit = layer.config.encoders.clone().acquire_owned().await.ok();
+    // not a detached task holding a body. A request for an encoding another is computing
+    // waits for that one without a permit: a crowd asking for one new body must not take
+    // every permit from the other bodies' encodings.
+    let encoders = layer.config.encoders.clone();
+    let computing = layer.config.computing.clone();
+    let in_progress = computing.lock().is_ok_and(|set| set.contains(&first_key));
+    let permit = if in_progress { None } else { encoders.clone().acquire_owned().await.ok() };
     let cache = layer.cache.clone();
     let computed = layer.stats.clone();
+    let marked = first_key.clone();
     let fill = async move {
+        let held = permit.is_some();
         let _permit = permit;
         cache
             .get_or_compute(first_key, async move {
+                let _computing = crate::store::Computing::mark(computing, marked);
+                // The computation waited for has gone (evicted as it ended): this one
+                // computes, and takes its permit after all.
+                let _late = if held { None } else { encoders.acquire_owned().await.ok() };
                 Counters::add(&computed.0.encodings_computed, 1);
                 let work = move || compute(first);
                 match tokio::runtime::Handle::try_current() {

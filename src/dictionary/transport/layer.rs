@@ -46,6 +46,8 @@ pub(crate) struct Config {
     pub(crate) rule: Option<Rule>,
     /// Permits for concurrent encodings.
     pub(crate) encoders: Arc<tokio::sync::Semaphore>,
+    /// Encodings being computed now (their cache keys).
+    pub(crate) computing: crate::store::ComputingSet,
 }
 
 impl Config {
@@ -155,6 +157,7 @@ impl Default for DictionaryLayer {
                 encoders: Arc::new(tokio::sync::Semaphore::new(
                     std::thread::available_parallelism().map_or(2, std::num::NonZeroUsize::get),
                 )),
+                computing: Arc::default(),
             }),
             store: MemoryDictionaryStore::default(),
             cache: MemoryDeltaCache::new(64 << 20),
