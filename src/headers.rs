@@ -1,10 +1,37 @@
 //! Response-header edits the layers share: list tokens, `Vary`, `Cache-Control`, lengths.
 
 use http::header::{
-    CACHE_CONTROL, CONTENT_ENCODING, CONTENT_LENGTH, CONTENT_RANGE, HeaderName, HeaderValue, TRANSFER_ENCODING, VARY,
+    CACHE_CONTROL, CONNECTION, CONTENT_ENCODING, CONTENT_LENGTH, CONTENT_RANGE, HeaderName, HeaderValue, TE,
+    TRANSFER_ENCODING, UPGRADE, VARY,
 };
 use http::{HeaderMap, StatusCode};
 use http_body::Body;
+
+static KEEP_ALIVE: HeaderName = HeaderName::from_static("keep-alive");
+static PROXY_CONNECTION: HeaderName = HeaderName::from_static("proxy-connection");
+
+/// Removes the fields that describe one connection rather than the message (RFC 9110 §7.6.1):
+/// every field named in `Connection`, then `Connection` itself and the fields the RFC lists.
+///
+/// `Proxy-Connection` is not standard but old clients send it, and forwarding it would let them
+/// steer the upstream connection's persistence. `Trailer` is kept: RFC 2616 called it
+/// hop-by-hop, RFC 9110 (§6.6.2) does not, and hyper sends only the trailer fields it names.
+pub(crate) fn strip_hop_by_hop(headers: &mut HeaderMap) {
+    // Names first, removal after: removing while iterating `get_all` is not possible, and the
+    // names may include `Connection` itself.
+    let named: Vec<HeaderName> = headers
+        .get_all(CONNECTION)
+        .iter()
+        .flat_map(|v| v.as_bytes().split(|&b| b == b','))
+        .filter_map(|token| HeaderName::from_bytes(crate::negotiate::trim(token)).ok())
+        .collect();
+    for name in named {
+        headers.remove(name);
+    }
+    for name in [&CONNECTION, &KEEP_ALIVE, &PROXY_CONNECTION, &TE, &TRANSFER_ENCODING, &UPGRADE] {
+        headers.remove(name);
+    }
+}
 
 /// Replaces `name` with `value`; a value that is not a valid field value leaves it alone.
 pub(crate) fn set(headers: &mut HeaderMap, name: HeaderName, value: &str) {

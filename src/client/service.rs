@@ -261,6 +261,8 @@ where
             Counters::add(&stats.bytes_received, received_len as u64);
             let max = layer.max_body;
             let base_bytes = base.map(|(_, b)| b.clone());
+            // A small delta can rebuild a large instance: the base's size counts too.
+            let heavy = coding.is_some() || received_len + base_bytes.as_ref().map_or(0, Bytes::len) > INLINE_WORK;
             // Inflating and decoding megabytes would hold up the other requests of this
             // worker thread: small ones run here, large ones on the blocking pool.
             let rebuild = move || -> Result<Bytes, Option<crate::vcdiff::DecodeError>> {
@@ -277,7 +279,7 @@ where
                 })
             };
             // `None`: the compression layer failed; `Some`: the delta.
-            let out = off_thread(rebuild, received_len > INLINE_WORK || coding.is_some())
+            let out = off_thread(rebuild, heavy)
                 .await
                 .map_err(|e| e.map_or(DeltaClientError::Decompress, DeltaClientError::Decode))?;
             // The headers the base arrived with; for a compressed instance (no base applied),
@@ -310,7 +312,9 @@ where
             if let Some(base_held) = base.and(base_held.as_ref()) {
                 parts.headers = updated(&base_held.headers, std::mem::take(&mut parts.headers));
             }
-            strip_framing(&mut parts.headers);
+            // The framing of the message the body arrived in, not of the rebuilt one: a 226
+            // sent chunked would otherwise keep `Transfer-Encoding` beside `Content-Length`.
+            crate::headers::strip_hop_by_hop(&mut parts.headers);
             parts.headers.insert(CONTENT_LENGTH, HeaderValue::from(out.len()));
             // `no-store` without `im` (which restore_cache_control took away with it) still
             // forbids keeping the result (RFC 9111 §5.2.2.5).
@@ -345,7 +349,9 @@ where
             if let Some(held) = &held {
                 parts.headers = updated(&held.headers, std::mem::take(&mut parts.headers));
             }
-            strip_framing(&mut parts.headers);
+            // The framing of the message the body arrived in, not of the rebuilt one: a 226
+            // sent chunked would otherwise keep `Transfer-Encoding` beside `Content-Length`.
+            crate::headers::strip_hop_by_hop(&mut parts.headers);
             parts.headers.insert(CONTENT_LENGTH, HeaderValue::from(body.len()));
             // The stored response is updated by the 304 (RFC 9111 §4.3.4), and the instance
             // the server just confirmed starts a new lifetime in the store.
@@ -385,8 +391,8 @@ where
     }
 }
 
-/// Received bytes above which a rebuild runs on the blocking pool (compressed ones always:
-/// they may inflate to `max_body`).
+/// Bytes (received plus base) above which a rebuild runs on the blocking pool (compressed
+/// ones always: they may inflate to `max_body`).
 const INLINE_WORK: usize = 64 * 1024;
 
 /// `work` on tokio's blocking pool when `heavy` and there is a runtime; here otherwise.
@@ -438,43 +444,14 @@ fn looks_like_sha256_tag(tag: &StrongTag) -> bool {
 /// connection handling.
 fn kept(headers: &HeaderMap) -> HeaderMap {
     let mut out = headers.clone();
+    crate::headers::strip_hop_by_hop(&mut out);
     // Set-Cookie belongs to the response that carried it: replayed into later rebuilt 200s it
     // would hand one user's session to whoever asks next through a shared client. Date and
-    // Age describe that message, not the next.
-    for name in [
-        "connection",
-        "keep-alive",
-        "transfer-encoding",
-        "content-length",
-        "te",
-        "trailer",
-        "upgrade",
-        "set-cookie",
-        "date",
-        "age",
-    ] {
+    // Age describe that message, not the next; the length is set for each body.
+    for name in ["content-length", "trailer", "set-cookie", "date", "age"] {
         out.remove(name);
     }
     out
-}
-
-/// Removes the fields that described the message the body arrived in (its framing and
-/// connection), not the rebuilt one: a 226 sent chunked would otherwise come out with both
-/// `Transfer-Encoding` and `Content-Length` (RFC 9112 §6.2).
-fn strip_framing(headers: &mut HeaderMap) {
-    let named: Vec<HeaderName> = headers
-        .get_all(http::header::CONNECTION)
-        .iter()
-        .filter_map(|v| v.to_str().ok())
-        .flat_map(|v| v.split(','))
-        .filter_map(|n| HeaderName::from_bytes(n.trim().as_bytes()).ok())
-        .collect();
-    for name in named {
-        headers.remove(name);
-    }
-    for name in ["connection", "keep-alive", "proxy-connection", "transfer-encoding", "te", "trailer", "upgrade"] {
-        headers.remove(name);
-    }
 }
 
 /// `stored` updated by `fresh` (RFC 9111 §4.3.4): each field the newer response has replaces

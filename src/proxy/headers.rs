@@ -1,12 +1,10 @@
 //! Header surgery of a forwarding proxy: hop-by-hop fields, `Via`, `Forwarded` and
 //! `X-Forwarded-*`.
 
-use http::header::{CONNECTION, HeaderName, HeaderValue, TE, TRANSFER_ENCODING, UPGRADE, VIA};
+use http::header::{CONNECTION, HeaderName, HeaderValue, TE, UPGRADE, VIA};
 use http::{HeaderMap, Version};
 use std::net::SocketAddr;
 
-static KEEP_ALIVE: HeaderName = HeaderName::from_static("keep-alive");
-static PROXY_CONNECTION: HeaderName = HeaderName::from_static("proxy-connection");
 static FORWARDED: HeaderName = HeaderName::from_static("forwarded");
 static X_FORWARDED_FOR: HeaderName = HeaderName::from_static("x-forwarded-for");
 static X_FORWARDED_PROTO: HeaderName = HeaderName::from_static("x-forwarded-proto");
@@ -16,28 +14,7 @@ static X_FORWARDED_HOST: HeaderName = HeaderName::from_static("x-forwarded-host"
 /// of a host name, and a host name would reveal the deployment's internals).
 const PSEUDONYM: &str = "tower-delta";
 
-/// Removes the fields that describe one connection rather than the message (RFC 9110 §7.6.1):
-/// every field named in `Connection`, then `Connection` itself and the fields the RFC lists.
-///
-/// `Proxy-Connection` is not standard but old clients send it, and forwarding it would let them
-/// steer the upstream connection's persistence. `Trailer` is kept: RFC 2616 called it
-/// hop-by-hop, RFC 9110 (§6.6.2) does not, and hyper sends only the trailer fields it names.
-pub(crate) fn strip_hop_by_hop(headers: &mut HeaderMap) {
-    // Names first, removal after: removing while iterating `get_all` is not possible, and the
-    // names may include `Connection` itself.
-    let named: Vec<HeaderName> = headers
-        .get_all(CONNECTION)
-        .iter()
-        .flat_map(|v| v.as_bytes().split(|&b| b == b','))
-        .filter_map(|token| HeaderName::from_bytes(crate::negotiate::trim(token)).ok())
-        .collect();
-    for name in named {
-        headers.remove(name);
-    }
-    for name in [&CONNECTION, &KEEP_ALIVE, &PROXY_CONNECTION, &TE, &TRANSFER_ENCODING, &UPGRADE] {
-        headers.remove(name);
-    }
-}
+pub(crate) use crate::headers::strip_hop_by_hop;
 
 /// The protocol an HTTP/1.1 request asks to switch to (RFC 9110 §7.8): its `Upgrade` value
 /// when `Connection` lists the `upgrade` token. HTTP/1.0 cannot switch, and HTTP/2 has no

@@ -175,8 +175,8 @@ impl DeltaCache for MemoryDeltaCache {
 /// without taking an encoder permit of its own.
 pub(crate) type ComputingSet = std::sync::Arc<std::sync::Mutex<std::collections::HashSet<DeltaKey>>>;
 
-/// Marks a delta (or any computed body kept in a [`DeltaCache`]) as being computed for as long as it lives (unmarked when the computation
-/// ends, however it ends).
+/// Marks a delta (or any computed body kept in a [`DeltaCache`]) as being computed for as
+/// long as it lives: unmarked when the computation ends, however it ends.
 pub(crate) struct Computing {
     set: ComputingSet,
     key: DeltaKey,
