@@ -5,6 +5,9 @@
 pub(crate) const MODE_SELF: u8 = 0;
 pub(crate) const MODE_HERE: u8 = 1;
 
+/// Same-cache slots of the default code table (s_same = 3).
+pub(crate) const DEFAULT_SAME_SLOTS: usize = 3 * 256;
+
 #[derive(Debug, Clone)]
 pub(crate) struct AddressCache {
     /// The base each mode below the same modes adds its value to: 0 for SELF, a slot the
@@ -16,7 +19,8 @@ pub(crate) struct AddressCache {
     same: Vec<u64>,
     /// Same-cache slots holding a non-zero address, so that a reset costs what the window
     /// wrote rather than the whole table (a stream of empty windows would otherwise clear
-    /// up to 65,280 slots each).
+    /// up to 65,280 slots each). Not kept for tables up to the default's size, which a reset
+    /// clears whole: 6 KiB, against a list kept on every COPY.
     dirty: Vec<u32>,
     /// `u64::MAX / same.len() + 1`, for `same_slot`.
     same_recip: u64,
@@ -54,6 +58,9 @@ impl AddressCache {
     pub(crate) fn reset(&mut self) {
         self.bases.fill(0);
         self.next_slot = 2;
+        if !self.tracks_dirty() {
+            self.same.fill(0);
+        }
         for &slot in &self.dirty {
             self.same[slot as usize] = 0;
         }
@@ -84,11 +91,26 @@ impl AddressCache {
         }
         if !self.same.is_empty() {
             let slot = self.same_slot(addr);
-            if self.same[slot] == 0 && addr != 0 {
+            if self.tracks_dirty() && self.same[slot] == 0 && addr != 0 {
                 self.dirty.push(slot as u32);
             }
             self.same[slot] = addr;
         }
+    }
+
+    #[inline(always)]
+    fn tracks_dirty(&self) -> bool {
+        self.same.len() > DEFAULT_SAME_SLOTS
+    }
+
+    /// The storage of a cache of the default table's sizes (4 near slots, 3 × 256 same
+    /// slots) as fixed-size arrays, for the decoding loop specialised to them: the bases
+    /// (SELF, HERE, the near slots), the next near slot's index in them, and the same cache.
+    #[allow(clippy::type_complexity)]
+    pub(crate) fn default_parts(&mut self) -> Option<(&mut [u64; 6], &mut usize, &mut [u64; DEFAULT_SAME_SLOTS])> {
+        let bases = <&mut [u64; 6]>::try_from(self.bases.as_mut_slice()).ok()?;
+        let same = <&mut [u64; DEFAULT_SAME_SLOTS]>::try_from(self.same.as_mut_slice()).ok()?;
+        Some((bases, &mut self.next_slot, same))
     }
 
     fn near(&self) -> &[u64] {

@@ -3,6 +3,7 @@
 use super::address_cache::AddressCache;
 use super::checksum::adler32;
 use super::code_table::{ADD, COPY, CodeTable, NOOP, RUN};
+use super::default_loop::{self, Position};
 use super::error::DecodeError;
 use super::header::{FileHeader, Status, VERSION_OPEN_VCDIFF};
 use super::varint::{self, Varint};
@@ -30,11 +31,19 @@ pub struct DecoderConfig {
     max_window_size: u64,
     max_output_size: u64,
     allow_target_segments: bool,
+    /// Whether windows of the default table take [`default_loop`]; tests turn it off to
+    /// check the two interpreters agree.
+    specialised: bool,
 }
 
 impl Default for DecoderConfig {
     fn default() -> Self {
-        DecoderConfig { max_window_size: 64 << 20, max_output_size: 64 << 20, allow_target_segments: true }
+        DecoderConfig {
+            max_window_size: 64 << 20,
+            max_output_size: 64 << 20,
+            allow_target_segments: true,
+            specialised: true,
+        }
     }
 }
 
@@ -55,6 +64,14 @@ impl DecoderConfig {
     /// Chromium's SDCH decoder refused them; the default accepts them.
     pub fn allow_target_segments(mut self, allow: bool) -> Self {
         self.allow_target_segments = allow;
+        self
+    }
+
+    /// Every window through the general interpreter, for tests that compare it with the
+    /// specialised loop.
+    #[cfg(test)]
+    pub(crate) fn general_only(mut self) -> Self {
+        self.specialised = false;
         self
     }
 
@@ -370,9 +387,12 @@ fn decode_window(
     cache.reset();
     let sections = [&bytes[window.inst.clone()], &bytes[window.data.clone()], &bytes[window.addr.clone()]];
     let result = if interleaved {
-        execute::<true>(table, cache, segment, target, sections)
+        execute::<true>(table, cache, segment, target, sections, Position::default())
+    } else if config.specialised && std::ptr::eq(table, CodeTable::default_table()) {
+        default_loop::run(cache, segment, target, sections)
+            .and_then(|at| execute::<false>(table, cache, segment, target, sections, at))
     } else {
-        execute::<false>(table, cache, segment, target, sections)
+        execute::<false>(table, cache, segment, target, sections, Position::default())
     };
     if let Err(e) = result {
         output.truncate(start);
@@ -487,15 +507,18 @@ const DATA: usize = 1;
 const SHORT: usize = 16;
 const ADDR: usize = 2;
 
+/// Executes a window's instructions from `at` (where [`default_loop::run`] stopped, or the
+/// start) to the end.
 fn execute<const INTERLEAVED: bool>(
     table: &CodeTable,
     cache: &mut AddressCache,
     segment: &[u8],
     target: &mut [u8],
     bytes: [&[u8]; 3],
+    at: Position,
 ) -> Result<(), DecodeError> {
-    let mut s = Sections::<INTERLEAVED> { bytes, pos: [0; 3] };
-    let mut out = 0usize;
+    let mut s = Sections::<INTERLEAVED> { bytes, pos: [at.inst, at.data, at.addr] };
+    let mut out = at.out;
     while s.inst_left() {
         let op = s.byte(INST)?;
         let entry = &table.entries[usize::from(op)];
@@ -566,7 +589,7 @@ fn instruction<const INTERLEAVED: bool>(
 
 /// COPY of `size` bytes from address `addr` of U = segment ‖ target to `target[out..]`.
 #[inline(always)]
-fn copy(segment: &[u8], target: &mut [u8], addr: u64, out: usize, size: usize) -> Result<(), DecodeError> {
+pub(crate) fn copy(segment: &[u8], target: &mut [u8], addr: u64, out: usize, size: usize) -> Result<(), DecodeError> {
     let seg_len = segment.len();
     let target_len = target.len();
     if size <= SHORT && out + SHORT <= target_len {

@@ -23,6 +23,7 @@ mod address_cache;
 mod checksum;
 mod code_table;
 mod decoder;
+mod default_loop;
 mod encoder;
 mod error;
 mod fast;

@@ -561,3 +561,62 @@ mod window_rules {
         assert_eq!(decode(b"ab", &file(&[w])).unwrap(), b"ababab");
     }
 }
+
+/// The loop specialised to the default code table (`default_loop`) must do exactly what the
+/// general interpreter does, on real deltas and on every corruption of them: the same bytes
+/// or the same error.
+#[test]
+fn specialised_loop_agrees_with_the_general_interpreter() {
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/models/bunny/dlod");
+    let read = |name: &str| std::fs::read(dir.join(name)).expect("the shared LOD corpus");
+    let (old, new) = (read("lod090.x3d"), read("lod100.x3d"));
+    // Cut to 200 KB so that thousands of mutated decodes stay quick; windows of 16 KiB so that
+    // many windows start, end and reset their caches.
+    let (old, new) = (&old[..200_000], &new[..200_000]);
+    let mut seeds: Vec<(&[u8], Vec<u8>)> = Vec::new();
+    for level in [1, 2, 6] {
+        seeds.push((old, Encoder::new().level(level).encode(old, new)));
+        seeds.push((old, Encoder::new().level(level).window_size(16 << 10).encode(old, new)));
+        seeds.push((old, Encoder::new().level(level).format(Format::Xdelta3Checksum).encode(old, new)));
+    }
+    // Runs, long literals and self-overlapping copies.
+    let mut odd = vec![7u8; 5000];
+    odd.extend((0..3000u32).map(|i| (i.wrapping_mul(2_654_435_761) >> 13) as u8));
+    odd.extend(b"abcabcabcabcabcabcabcabcabcabcabcabcabcabcabc".repeat(50));
+    seeds.push((b"", Encoder::new().encode(b"", &odd)));
+    seeds.push((&odd[..4000], Encoder::new().encode(&odd[..4000], &odd)));
+    let general = DecoderConfig::default().general_only();
+    let specialised = DecoderConfig::default();
+    let mut seed = 0x5eed;
+    let mut decoded_after_mutation = 0;
+    for (source, delta) in &seeds {
+        let reference = decode_with_config(source, delta, &general);
+        assert!(reference.is_ok(), "seed deltas decode");
+        assert_eq!(decode_with_config(source, delta, &specialised), reference);
+        for _ in 0..300 {
+            let mut bad = delta.clone();
+            match lcg(&mut seed) % 4 {
+                0 => bad.truncate(lcg(&mut seed) as usize % bad.len()),
+                1 => {
+                    for _ in 0..1 + lcg(&mut seed) % 4 {
+                        let at = lcg(&mut seed) as usize % bad.len();
+                        bad[at] ^= 1 << (lcg(&mut seed) % 8);
+                    }
+                }
+                2 => {
+                    let at = lcg(&mut seed) as usize % bad.len();
+                    bad[at] = lcg(&mut seed) as u8;
+                }
+                _ => {
+                    let at = lcg(&mut seed) as usize % bad.len();
+                    bad.insert(at, lcg(&mut seed) as u8);
+                }
+            }
+            let want = decode_with_config(source, &bad, &general);
+            decoded_after_mutation += usize::from(want.is_ok());
+            assert_eq!(decode_with_config(source, &bad, &specialised), want);
+        }
+    }
+    // Flips inside literal data still decode: the comparison reached whole windows.
+    assert!(decoded_after_mutation > 50, "{decoded_after_mutation}");
+}
