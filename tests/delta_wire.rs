@@ -162,8 +162,13 @@ async fn start(layer: DeltaLayer) -> Server {
 /// Sends `head` (request line and headers, without the final blank line) and reads the
 /// response until the server closes the connection.
 async fn raw(server: &Server, head: &str) -> Wire {
+    raw_to(server, "test", head).await
+}
+
+/// [`raw`] with a `Host` of choice.
+async fn raw_to(server: &Server, host: &str, head: &str) -> Wire {
     let mut stream = TcpStream::connect(server.addr).await.unwrap();
-    let request = format!("{head}\r\nHost: test\r\nConnection: close\r\n\r\n");
+    let request = format!("{head}\r\nHost: {host}\r\nConnection: close\r\n\r\n");
     stream.write_all(request.as_bytes()).await.unwrap();
     let mut bytes = Vec::new();
     stream.read_to_end(&mut bytes).await.unwrap();
@@ -281,6 +286,8 @@ async fn weak_unknown_or_refused_bases_get_the_full_200() {
         vec!["A-IM: vcdiff".to_owned(), "If-None-Match: \"never-served\"".to_owned()],
         vec!["A-IM: vcdiff;q=0".to_owned(), format!("If-None-Match: {tag1}")],
         vec!["A-IM: gzip".to_owned(), format!("If-None-Match: {tag1}")],
+        // RFC 3229 §10.5.3 rule 2: identity rated above vcdiff is preferred.
+        vec!["A-IM: vcdiff;q=0.1, identity;q=1".to_owned(), format!("If-None-Match: {tag1}")],
         vec![format!("If-None-Match: {tag1}")],
         vec!["A-IM: vcdiff".to_owned()],
     ] {
@@ -336,7 +343,8 @@ async fn a_cached_delta_answers_after_its_base_left_the_store() {
     let headers: Vec<&str> = headers.iter().map(String::as_str).collect();
     let first = raw(&s, &get("/m", &headers)).await;
     assert_eq!(first.status, 226);
-    let resource = ResourceKey::new("/m");
+    // The default scope: the request's host and target.
+    let resource = ResourceKey::new("test /m");
     store.insert(&resource, &StrongTag::of(b"other"), Bytes::from_static(b"other")).await;
     store.run_pending_tasks().await;
     let base = StrongTag::from_opaque(t1.trim_matches('"')).unwrap();
@@ -449,6 +457,21 @@ async fn the_406_keeps_every_vary_line_and_head_gets_the_status_of_get() {
     assert_eq!(h.status, 200);
     assert!(h.body.is_empty());
     assert_eq!(raw(&s, &get("/varied", &[refuse[0], &format!("If-None-Match: {tag}")])).await.status, 226);
+    // Where the GET can get no delta in spite of the held base (a digest of the content, or
+    // an If-None-Match cut at the caps), both get the 406.
+    s.set("/content-digest", &model(1));
+    let tag = raw(&s, &get("/content-digest", &[])).await.header("etag").unwrap().to_owned();
+    s.set("/content-digest", &model(2));
+    let inm = format!("If-None-Match: {tag}");
+    assert_eq!(raw(&s, &get("/content-digest", &[refuse[0], &inm])).await.status, 406);
+    let h = raw(&s, &format!("HEAD /content-digest HTTP/1.1\r\n{}\r\n{inm}", refuse[0])).await;
+    assert_eq!(h.status, 406, "HEAD as GET");
+    let tag = raw(&s, &get("/varied", &[])).await.header("etag").unwrap().to_owned();
+    s.set("/varied", &model(3));
+    let long = format!("If-None-Match: {tag}{}", ", \"x\"".repeat(200));
+    assert_eq!(raw(&s, &get("/varied", &[refuse[0], &long])).await.status, 406);
+    let h = raw(&s, &format!("HEAD /varied HTTP/1.1\r\n{}\r\n{long}", refuse[0])).await;
+    assert_eq!(h.status, 406, "HEAD as GET, If-None-Match over the caps");
 }
 
 /// Bytes that no delta can shrink: each version is unrelated to the last.
@@ -630,6 +653,12 @@ async fn bases_are_scoped_to_the_request_uri() {
     let ta = raw(&s, &get("/a", &[])).await.header("etag").unwrap().to_owned();
     let r = raw(&s, &get("/b", &["A-IM: vcdiff", &format!("If-None-Match: {ta}")])).await;
     assert_eq!(r.status, 200);
+    // The Request-URI includes the host: one server's virtual hosts keep their bases apart.
+    let on_one = raw_to(&s, "one.example", &get("/a", &[])).await.header("etag").unwrap().to_owned();
+    s.set("/a", &model(3));
+    let delta = [&"A-IM: vcdiff"[..], &format!("If-None-Match: {on_one}")];
+    assert_eq!(raw_to(&s, "two.example", &get("/a", &delta)).await.status, 200, "another host's instance");
+    assert_eq!(raw_to(&s, "one.example", &get("/a", &delta)).await.status, 226, "the same host's");
 }
 
 #[tokio::test]
@@ -699,6 +728,18 @@ async fn a_delta_no_smaller_than_the_body_is_declined() {
     let r = raw(&s, &get("/r", &["A-IM: vcdiff", &format!("If-None-Match: {tag}")])).await;
     assert_eq!(r.status, 200);
     assert_eq!(r.body, b"xyz");
+    // A remembered decline for one offered base does not hide a later one that gives a delta.
+    s.set("/r", &incompressible(7, 5000));
+    let unrelated = raw(&s, &get("/r", &[])).await.header("etag").unwrap().to_owned();
+    let mut next = incompressible(8, 5000);
+    s.set("/r", &next);
+    let related = raw(&s, &get("/r", &[])).await.header("etag").unwrap().to_owned();
+    next[2500..2510].copy_from_slice(b"0123456789");
+    s.set("/r", &next);
+    let r = raw(&s, &get("/r", &["A-IM: vcdiff", &format!("If-None-Match: {unrelated}")])).await;
+    assert_eq!(r.status, 200, "declined, and the decline remembered");
+    let r = raw(&s, &get("/r", &["A-IM: vcdiff", &format!("If-None-Match: {unrelated}, {related}")])).await;
+    assert_eq!((r.status, r.header("delta-base")), (226, Some(related.as_str())));
 }
 
 #[tokio::test]
@@ -825,6 +866,8 @@ async fn if_match_and_if_range_naming_the_layers_tags_reach_the_origin_as_its_ow
     let r = raw(&s, &get("/versioned", &["Range: bytes=100-", &format!("If-Range: {ours}")])).await;
     assert_eq!(r.status, 206);
     assert_eq!(r.body, &model(1)[100..]);
+    // RFC 9110 §15.3.7: the 206 carries the tag the 200 carried, so the client can join them.
+    assert_eq!(r.header("etag"), Some(ours.as_str()));
     // Once the content changed, the old tag is the old instance's: the whole new one.
     s.set("/versioned", &model(2));
     assert_eq!(raw(&s, &put(&ours)).await.status, 412);

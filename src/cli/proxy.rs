@@ -18,7 +18,7 @@ use std::time::{Duration, Instant};
 
 use bytes::Bytes;
 use clap::Args;
-use http::header::{CONTENT_TYPE, HOST, HeaderValue};
+use http::header::{CONTENT_TYPE, HeaderValue};
 use http::{Request, Response, StatusCode};
 use http_body_util::{BodyExt, Full};
 use hyper::body::Incoming;
@@ -29,7 +29,7 @@ use tokio::net::TcpListener;
 use tower_delta::delta::{BoxError, DeltaLayer};
 use tower_delta::dictionary::{DictionaryLayer, UseAsDictionary};
 use tower_delta::proxy::{ClientAddr, Proxy, UpstreamError, UpstreamLatency};
-use tower_delta::store::{MemoryDeltaCache, MemoryDictionaryStore, MemoryStore, ResourceKey};
+use tower_delta::store::{MemoryDeltaCache, MemoryDictionaryStore, MemoryStore};
 use tower_layer::Layer;
 use tower_service::Service;
 
@@ -260,8 +260,9 @@ async fn serve(args: Settings) -> Result<(), String> {
         .max_body(args.max_body)
         // The upstream's tags are not known to change with every byte, nor to be unique across
         // the scope: the layer hashes the bodies itself.
-        .trust_inner_etag(false)
-        .scope(host_scope);
+        .trust_inner_etag(false);
+    // Bases are scoped by host as well as path and query (the layer's default): one upstream
+    // may serve several virtual hosts, whose same-named resources are different resources.
     let delta_stats = layer.stats();
     let proxy_stats = proxy.stats();
     let upstream = proxy.upstream_address();
@@ -430,22 +431,6 @@ async fn accepted_or_pause(
             None
         }
     }
-}
-
-/// Bases are scoped by host as well as path and query: one upstream may serve several
-/// virtual hosts, whose same-named resources are different resources.
-fn host_scope(parts: &http::request::Parts) -> ResourceKey {
-    // The target's authority first, as the forwarding does (RFC 9112 §3.2.2).
-    let host = parts
-        .uri
-        .authority()
-        .map(|a| a.as_str())
-        .or_else(|| parts.headers.get(HOST).and_then(|v| v.to_str().ok()))
-        .unwrap_or("");
-    let target = parts.uri.path_and_query().map_or("/", |pq| pq.as_str());
-    // A space between them: a target has none, so `Host: a.example/x` with `/y` is not the
-    // key of `a.example` with `/x/y`.
-    ResourceKey::new(format!("{host} {target}"))
 }
 
 type ClientBody = http_body_util::combinators::UnsyncBoxBody<Bytes, BoxError>;

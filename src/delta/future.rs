@@ -151,6 +151,9 @@ where
             "delta: pass through"
         );
         Counters::add(&stats.passthrough, 1);
+        if !layer.config.trust_inner_etag {
+            layer.config.inner_tags.retag(&mut parts.headers, &ctx.resource);
+        }
         return crate::delta::body::untouched(ctx.head, parts, body);
     }
     let collected = match Limited::new(body, layer.config.max_body as usize).collect().await {
@@ -254,17 +257,20 @@ where
         Counters::add(&stats.not_modified, 1);
         return not_modified(parts);
     }
-    let wants_delta = keep
-        && !ctx.head
+    // What makes a delta possible at all, for a GET and for the HEAD that must get its status.
+    let delta_possible = keep
         && !deferred
         && !no_store
         && ctx.delta_capable_version
         && a_im.accepts("vcdiff")
+        // RFC 3229 §10.5.3 rule 2: a client rating identity above vcdiff prefers the instance.
+        && a_im.quality("identity").is_none_or(|q| a_im.quality("vcdiff").is_some_and(|v| v >= q))
         && !inm.is_empty()
         // A list cut at the parsing caps may hide the current tag further on, which would
         // make this a 304 (RFC 3229 §10.5.2 item 3): no delta then.
         && !inm.truncated()
         && !digests_content(&parts.headers);
+    let wants_delta = delta_possible && !ctx.head;
     // §5.7: If-Range naming the current instance means the client's partial delta is of it;
     // any other If-Range (an older tag, a date) asks for the whole delta.
     // And only with one strong tag offered: the range continues the delta against the base
@@ -294,11 +300,7 @@ where
     // 200's).
     let head_could_delta = ctx.head
         && identity_refused
-        && keep
-        && !deferred
-        && !no_store
-        && ctx.delta_capable_version
-        && a_im.accepts("vcdiff")
+        && delta_possible
         && any_base_held(&ctx, &layer, &inm, &tag, im_field(coding)).await;
     if identity_refused && !head_could_delta {
         tracing::debug!(resource = ctx.resource.as_str(), "delta: 406, identity refused and no delta possible");
@@ -347,6 +349,9 @@ where
     // without the base itself, so a popular transition costs one lookup) or whose instance the
     // store holds.
     let mut found = None;
+    // A remembered decline for one offered base does not stop the search: a later one may
+    // give a small delta. It stands when none does.
+    let mut declined = None;
     for candidate in inm.strong_tags() {
         let Some(base_tag) = StrongTag::from_entity_tag(candidate) else {
             continue;
@@ -360,8 +365,8 @@ where
             // A remembered decline stands, except for a client that refuses the instance:
             // it needs the base to get the larger delta.
             Some(None) if !identity_refused => {
-                found = Some((base_tag, Base::Cached(None)));
-                break;
+                declined.get_or_insert(base_tag);
+                continue;
             }
             _ => {}
         }
@@ -370,6 +375,7 @@ where
             break;
         }
     }
+    let found = found.or_else(|| declined.map(|base_tag| (base_tag, Base::Cached(None))));
     let (base_tag, delta) = match found {
         None => {
             tracing::debug!(resource = ctx.resource.as_str(), "delta: no offered strong tag is held");
@@ -477,7 +483,10 @@ where
         }
         None => (delta, im),
     };
-    Counters::add(&stats.bytes_saved, body.len().saturating_sub(delta.len()) as u64);
+    // A range resumes a delta whose saving was counted when it was first sent.
+    if !headers.contains_key(CONTENT_RANGE) {
+        Counters::add(&stats.bytes_saved, body.len().saturating_sub(delta.len()) as u64);
+    }
     set_length(&mut headers, delta.len());
     headers.insert(IM.clone(), HeaderValue::from_static(im));
     if let Some(value) = base_tag.to_field() {

@@ -40,10 +40,24 @@ impl std::fmt::Debug for Config {
     }
 }
 
-/// The default scope: the request URI's path and query (RFC 3229 §10.3: bases are earlier
-/// instances of the same Request-URI).
+/// The default scope: the request URI (RFC 3229 §10.3: bases are earlier instances of the
+/// same Request-URI), its authority included, so that the virtual hosts of one server keep
+/// their bases apart: the target's authority when it has one, else `Host` (RFC 9112 §3.2.2).
 fn uri_scope(parts: &http::request::Parts) -> ResourceKey {
-    ResourceKey::new(parts.uri.path_and_query().map_or("/", |pq| pq.as_str()))
+    let host = parts
+        .uri
+        .authority()
+        .map(|a| a.as_str())
+        .or_else(|| parts.headers.get(http::header::HOST).and_then(|v| v.to_str().ok()))
+        .unwrap_or("");
+    let target = parts.uri.path_and_query().map_or("/", |pq| pq.as_str());
+    if host.is_empty() {
+        // In-process requests often name no host: the key is the target alone.
+        return ResourceKey::new(target);
+    }
+    // A space between them: a target has none, so `Host: a.example/x` with `/y` is not the
+    // key of `a.example` with `/x/y`.
+    ResourceKey::new(format!("{host} {target}"))
 }
 
 /// Adds RFC 3229 delta encoding to a service: eligible GET responses get a strong ETag and

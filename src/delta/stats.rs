@@ -52,9 +52,11 @@ pub struct StatsSnapshot {
     pub not_modified: u64,
     /// 406 responses produced by the layer.
     pub not_acceptable: u64,
-    /// Body bytes not sent thanks to 226 responses.
+    /// Body bytes not sent thanks to 226 responses (a resumed range of a delta counts
+    /// nothing more: its saving was counted when the delta was first sent).
     pub bytes_saved: u64,
-    /// Delta requests whose base was found in the instance store.
+    /// Delta requests with a usable offered base: held in the instance store, or with its
+    /// delta (or decline) to the current instance cached.
     pub base_hits: u64,
     /// Delta requests none of whose strong tags was in the store.
     pub base_misses: u64,

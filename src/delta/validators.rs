@@ -6,37 +6,52 @@
 //! (optimistic concurrency on PUT, WebDAV) and `If-Range` (resuming a download), which the
 //! layer leaves to the inner service: it would never match them, so every such PUT would get
 //! 412 and every resumed download start from zero. The layer remembers which tag of the inner
-//! service each of its own replaced, and puts that one back on the way in.
+//! service each of its own replaced, and puts that one back on the way in; and on the way
+//! out, a response it passes through untouched (the inner service's 206 to a resumed
+//! download, its own 304) gets the layer's tag back in place of the inner one, so that the
+//! client can tell the pieces belong to the instance it holds (RFC 9110 §15.3.7, RFC 9111
+//! §3.4).
 
 use crate::negotiate::list::{Quoting, for_each_element};
 use crate::negotiate::{EntityTag, ListLimits};
 use crate::store::{ResourceKey, StrongTag};
-use http::header::{IF_MATCH, IF_RANGE};
+use http::header::{ETAG, IF_MATCH, IF_RANGE};
 use http::{HeaderMap, HeaderValue};
 use std::time::Duration;
 
-/// What the layer's tags replaced: (resource, layer's tag) → the inner service's `ETag`.
+/// What the layer's tags replaced: (resource, layer's tag) → the inner service's `ETag`, and
+/// the other way round.
 #[derive(Clone)]
-pub(crate) struct InnerTags(moka::sync::Cache<(ResourceKey, StrongTag), HeaderValue>);
+pub(crate) struct InnerTags {
+    theirs: moka::sync::Cache<(ResourceKey, StrongTag), HeaderValue>,
+    ours: moka::sync::Cache<(ResourceKey, HeaderValue), StrongTag>,
+}
 
 impl std::fmt::Debug for InnerTags {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("InnerTags").field("entries", &self.0.entry_count()).finish()
+        f.debug_struct("InnerTags").field("entries", &self.theirs.entry_count()).finish()
     }
 }
 
 impl InnerTags {
-    /// Bounded by bytes of keys and values; an entry idle for a day goes.
+    /// Bounded by bytes of keys and values (4 MiB each way); an entry idle for a day goes.
     pub(crate) fn new() -> InnerTags {
-        let cache = moka::sync::Cache::builder()
-            .max_capacity(4 << 20)
-            .weigher(|k: &(ResourceKey, StrongTag), v: &HeaderValue| {
-                let len = k.0.as_str().len() + k.1.as_str().len() + v.len() + 64;
-                u32::try_from(len).unwrap_or(u32::MAX)
-            })
-            .time_to_idle(Duration::from_secs(86_400))
-            .build();
-        InnerTags(cache)
+        let weight = |resource: &ResourceKey, ours: &StrongTag, theirs: &HeaderValue| {
+            u32::try_from(resource.as_str().len() + ours.as_str().len() + theirs.len() + 64).unwrap_or(u32::MAX)
+        };
+        let day = Duration::from_secs(86_400);
+        InnerTags {
+            theirs: moka::sync::Cache::builder()
+                .max_capacity(4 << 20)
+                .weigher(move |k: &(ResourceKey, StrongTag), v: &HeaderValue| weight(&k.0, &k.1, v))
+                .time_to_idle(day)
+                .build(),
+            ours: moka::sync::Cache::builder()
+                .max_capacity(4 << 20)
+                .weigher(move |k: &(ResourceKey, HeaderValue), v: &StrongTag| weight(&k.0, v, &k.1))
+                .time_to_idle(day)
+                .build(),
+        }
     }
 
     /// Remembers that `ours` replaced the inner service's `theirs`: only a strong tag, which
@@ -52,8 +67,20 @@ impl InnerTags {
         // than an insert. The inner service may retag the same bytes (a file touched), so a
         // different tag replaces the remembered one.
         let key = (resource.clone(), ours.clone());
-        if self.0.get(&key).as_ref() != Some(theirs) {
-            self.0.insert(key, theirs.clone());
+        if self.theirs.get(&key).as_ref() != Some(theirs) {
+            self.theirs.insert(key, theirs.clone());
+            self.ours.insert((resource.clone(), theirs.clone()), ours.clone());
+        }
+    }
+
+    /// Puts the layer's tag back in place of the inner service's `ETag` on a response the
+    /// layer passes through, when that tag is one the layer replaced for this resource.
+    pub(crate) fn retag(&self, headers: &mut HeaderMap, resource: &ResourceKey) {
+        let Some(theirs) = headers.get(ETAG) else {
+            return;
+        };
+        if let Some(value) = self.ours.get(&(resource.clone(), theirs.clone())).and_then(|ours| ours.to_field()) {
+            headers.insert(ETAG, value);
         }
     }
 
@@ -62,7 +89,7 @@ impl InnerTags {
     pub(crate) fn restore(&self, headers: &mut HeaderMap, resource: &ResourceKey, limits: ListLimits) {
         let theirs = |element: &[u8]| -> Option<HeaderValue> {
             let tag = StrongTag::from_entity_tag(&EntityTag::parse(element)?)?;
-            self.0.get(&(resource.clone(), tag))
+            self.theirs.get(&(resource.clone(), tag))
         };
         if headers.contains_key(IF_MATCH) {
             let mut elements: Vec<Vec<u8>> = Vec::new();
@@ -124,5 +151,23 @@ mod tests {
         h.insert(IF_MATCH, HeaderValue::from_str(&weak).unwrap());
         tags.restore(&mut h, &r, ListLimits::default());
         assert_eq!(h[IF_MATCH], weak.as_str(), "a weak inner tag is never put back");
+    }
+
+    #[test]
+    fn passed_through_responses_get_the_layers_tag_back() {
+        let tags = InnerTags::new();
+        let r = ResourceKey::new("/doc");
+        let ours = StrongTag::of(b"v1 bytes");
+        tags.remember(&r, &ours, &HeaderValue::from_static("\"5f-1a\""));
+        let mut h = HeaderMap::new();
+        h.insert(ETAG, HeaderValue::from_static("\"5f-1a\""));
+        tags.retag(&mut h, &ResourceKey::new("/other"));
+        assert_eq!(h[ETAG], "\"5f-1a\"", "another resource's");
+        tags.retag(&mut h, &r);
+        assert_eq!(h[ETAG], ours.header_value().as_str());
+        let mut h = HeaderMap::new();
+        h.insert(ETAG, HeaderValue::from_static("\"unknown\""));
+        tags.retag(&mut h, &r);
+        assert_eq!(h[ETAG], "\"unknown\"");
     }
 }

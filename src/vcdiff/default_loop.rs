@@ -234,11 +234,8 @@ pub(crate) fn run(
             // SELF adds to 0, the near modes to their slot, HERE subtracts from `here`; a
             // negative or overflowing result fails the check against `here` below.
             let base = if mode < 2 { 0 } else { near[mode.wrapping_sub(2) & 3] };
-            let near_addr = std::hint::select_unpredictable(
-                mode == 1,
-                here.wrapping_sub(value),
-                base.saturating_add(value),
-            );
+            let near_addr =
+                std::hint::select_unpredictable(mode == 1, here.wrapping_sub(value), base.saturating_add(value));
             let from_same = same[(mode.saturating_sub(6) * 256 + (word & 0xff) as usize).min(DEFAULT_SAME_SLOTS - 1)];
             let addr = std::hint::select_unpredictable(is_same, from_same, near_addr);
             if addr >= here {
