@@ -30,12 +30,22 @@ impl Server {
     fn set(&self, path: &str, body: &[u8]) {
         self.content.lock().unwrap().insert(path.to_owned(), body.to_vec());
     }
+
+    /// Header lines (`name: value`, one per line) the origin adds to `path`'s responses.
+    fn set_headers(&self, path: &str, lines: &str) {
+        self.content.lock().unwrap().insert(format!("{path}#headers"), lines.as_bytes().to_vec());
+    }
 }
 
 async fn origin(content: Content, req: Request<Incoming>) -> Result<Response<Full<Bytes>>, Infallible> {
     let path = req.uri().path().to_owned();
     let body = content.lock().unwrap().get(&path).cloned();
     let mut response = Response::new(Full::new(Bytes::from(body.clone().unwrap_or_default())));
+    let extra = content.lock().unwrap().get(&format!("{path}#headers")).cloned().unwrap_or_default();
+    for line in String::from_utf8(extra).unwrap().lines() {
+        let (name, value) = line.split_once(": ").unwrap();
+        response.headers_mut().append(http::HeaderName::from_bytes(name.as_bytes()).unwrap(), value.parse().unwrap());
+    }
     match path.as_str() {
         "/gzipped" => {
             response.headers_mut().insert("content-encoding", "gzip".parse().unwrap());
@@ -230,6 +240,48 @@ async fn delta_226_reconstructs_exactly_what_a_200_carries() {
 }
 
 #[tokio::test]
+async fn a_base_with_a_field_the_current_response_lacks_gets_no_delta() {
+    // A client merges the 226's fields into the base's (RFC 3229 §10.4.1): a field only the
+    // base had would survive, so the rebuilt response would not be the 200.
+    let s = start(DeltaLayer::new()).await;
+    s.set("/m", &model(1));
+    s.set_headers("/m", "content-type: text/csv\ncontent-disposition: attachment; filename=a.csv");
+    let v1 = raw(&s, &get("/m", &[])).await;
+    let t1 = v1.header("etag").unwrap().to_owned();
+    s.set("/m", &model(2));
+    s.set_headers("/m", "content-type: text/csv");
+    let ask = [&"A-IM: vcdiff"[..], &format!("If-None-Match: {t1}")];
+    let r = raw(&s, &get("/m", &ask)).await;
+    assert_eq!((r.status, r.body.as_slice()), (200, model(2).as_slice()));
+    assert!(r.header("content-disposition").is_none());
+    // Fields the current response carries too are replaced by the merge: a delta then.
+    s.set_headers("/m", "content-type: text/plain\ncontent-disposition: inline");
+    let r = raw(&s, &get("/m", &ask)).await;
+    assert_eq!(r.status, 226);
+    assert_eq!((r.header("content-type"), r.header("content-disposition")), (Some("text/plain"), Some("inline")));
+    assert_eq!(xdelta3_apply(&v1.body, &r.body), model(2));
+}
+
+#[tokio::test]
+async fn the_same_bytes_described_otherwise_get_a_200_not_a_304() {
+    // The layer's tags hash the bytes alone; a corrected Content-Type must still reach a
+    // client revalidating its copy, which a 304 would leave as it was.
+    let s = start(DeltaLayer::new()).await;
+    s.set("/m", &model(1));
+    s.set_headers("/m", "content-type: text/html");
+    let tag = raw(&s, &get("/m", &[])).await.header("etag").unwrap().to_owned();
+    let revalidate = [&"A-IM: vcdiff"[..], &format!("If-None-Match: {tag}")];
+    assert_eq!(raw(&s, &get("/m", &revalidate)).await.status, 304);
+    s.set_headers("/m", "content-type: text/html; charset=utf-8");
+    let r = raw(&s, &get("/m", &revalidate)).await;
+    assert_eq!((r.status, r.header("etag")), (200, Some(tag.as_str())));
+    assert_eq!(r.header("content-type"), Some("text/html; charset=utf-8"));
+    assert_eq!(r.body, model(1));
+    // Now held with the new description: a 304 again.
+    assert_eq!(raw(&s, &get("/m", &revalidate)).await.status, 304);
+}
+
+#[tokio::test]
 async fn stacked_gzip_and_deflate_apply_in_a_im_order() {
     use std::io::Read;
     let s = start(DeltaLayer::new()).await;
@@ -273,6 +325,21 @@ async fn current_tag_gives_304_even_when_a_delta_is_asked_for() {
     // Weak comparison: W/ of the current tag also matches.
     let weak = raw(&s, &get("/m", &[&format!("If-None-Match: W/{tag}")])).await;
     assert_eq!(weak.status, 304);
+    // RFC 9110 §15.4.5: the 304 carries the 200's Cache-Control (the retain hint included),
+    // Content-Location, Expires and Vary, and none of the other fields.
+    let s = start(DeltaLayer::new().retain(600)).await;
+    s.set("/fresh", &model(1));
+    s.set_headers("/fresh", "content-location: /fresh.x3d\nexpires: Thu, 01 Jan 2037 00:00:00 GMT\nx-other: 1");
+    let full = raw(&s, &get("/fresh", &[])).await;
+    let tag = full.header("etag").unwrap().to_owned();
+    let r = raw(&s, &get("/fresh", &[&format!("If-None-Match: {tag}")])).await;
+    assert_eq!(r.status, 304);
+    for name in ["cache-control", "content-location", "expires", "etag"] {
+        assert_eq!(r.all(name), full.all(name), "{name}");
+    }
+    assert!(r.all("cache-control").join(", ").contains("retain=600"));
+    assert_eq!(r.all("vary").join(", "), full.all("vary").join(", "));
+    assert!(r.header("x-other").is_none() && r.header("content-length").is_none_or(|l| l == "0"));
 }
 
 #[tokio::test]

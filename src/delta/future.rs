@@ -9,7 +9,7 @@ use crate::headers::{
     VaryFields, add_vary, has_token, ineligible, known_length, set, set_append, set_length, varies_only_by_presentation,
 };
 use crate::negotiate::{AcceptIm, EntityTag, IfNoneMatch};
-use crate::store::{DeltaCache, DeltaKey, InstanceStore, ResourceKey, StrongTag};
+use crate::store::{DeltaCache, DeltaKey, InstanceFields, InstanceStore, ResourceKey, StrongTag};
 use crate::vcdiff::Encoder;
 use bytes::Bytes;
 use http::header::{
@@ -236,7 +236,7 @@ where
     }
     add_vary(&mut parts.headers, &VARY_FIELDS);
     if store_it && !already_held {
-        layer.store.insert(&ctx.resource, &tag, body.clone()).await;
+        layer.store.insert_with_fields(&ctx.resource, &tag, body.clone(), InstanceFields::of(&parts.headers)).await;
     }
 
     let limits = layer.config.limits;
@@ -252,13 +252,23 @@ where
     let deferred = ctx.strict_conditions || (has_range && !range_im);
     // RFC 9110 §13.2.2: If-None-Match is evaluated before Range and If-Range, so a match is a
     // 304 with them too; only If-Match and If-Unmodified-Since come first.
-    if !ctx.strict_conditions && inm.matches(&current) {
+    let holds_current = !ctx.strict_conditions && inm.matches(&current);
+    // The tag hashes the bytes alone: the same bytes now described otherwise (a corrected
+    // Content-Type) get the 200, which replaces what the client holds, rather than a 304
+    // that would keep the old description (RFC 9110 §8.8.1).
+    let redescribed = holds_current
+        && layer.store.fields(&ctx.resource, &tag).await.is_some_and(|f| !f.same_metadata(&parts.headers));
+    if redescribed && store_it {
+        layer.store.insert_with_fields(&ctx.resource, &tag, body.clone(), InstanceFields::of(&parts.headers)).await;
+    }
+    if holds_current && !redescribed {
         tracing::debug!(resource = ctx.resource.as_str(), etag = %tag, "delta: 304, client holds the current instance");
         Counters::add(&stats.not_modified, 1);
         return not_modified(parts);
     }
     // What makes a delta possible at all, for a GET and for the HEAD that must get its status.
     let delta_possible = keep
+        && !redescribed
         && !deferred
         && !no_store
         && ctx.delta_capable_version
@@ -376,6 +386,18 @@ where
         }
     }
     let found = found.or_else(|| declined.map(|base_tag| (base_tag, Base::Cached(None))));
+    // A client merges the 226's fields into the base's: a field the base had and this
+    // response lacks would survive, so such a base gets no delta (RFC 3229 §10.4.1). Known
+    // only while the store holds the base with its fields.
+    let found = match found {
+        Some((base_tag, _))
+            if layer.store.fields(&ctx.resource, &base_tag).await.is_some_and(|f| !f.covered_by(&parts.headers)) =>
+        {
+            tracing::debug!(resource = ctx.resource.as_str(), base = %base_tag, "delta: declined, the base has fields this response lacks");
+            return None;
+        }
+        found => found,
+    };
     let (base_tag, delta) = match found {
         None => {
             tracing::debug!(resource = ctx.resource.as_str(), "delta: no offered strong tag is held");

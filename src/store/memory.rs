@@ -1,6 +1,6 @@
 //! The embedded instance store: moka, weighted by bytes.
 
-use super::{InstanceStore, ResourceKey, StrongTag};
+use super::{InstanceFields, InstanceStore, ResourceKey, StrongTag};
 use bytes::Bytes;
 use moka::future::Cache;
 use std::collections::VecDeque;
@@ -32,6 +32,8 @@ struct Recent {
 #[derive(Clone)]
 struct Held {
     body: Bytes,
+    /// `None` when inserted without fields.
+    fields: Option<InstanceFields>,
     list: Weak<Mutex<Recent>>,
 }
 
@@ -103,19 +105,8 @@ impl MemoryStore {
         self.evictions.load(Ordering::Relaxed)
     }
 
-    /// Runs pending evictions now (moka otherwise does this lazily).
-    pub async fn run_pending_tasks(&self) {
-        self.instances.run_pending_tasks().await;
-        self.recent.run_pending_tasks().await;
-    }
-}
-
-impl InstanceStore for MemoryStore {
-    async fn get(&self, resource: &ResourceKey, tag: &StrongTag) -> Option<Bytes> {
-        self.instances.get(&(resource.clone(), tag.clone())).await.map(|held| held.body)
-    }
-
-    async fn insert(&self, resource: &ResourceKey, tag: &StrongTag, body: Bytes) {
+    /// Inserts an instance, evicting the resource's oldest past the per-resource bound.
+    async fn put(&self, resource: &ResourceKey, tag: &StrongTag, body: Bytes, fields: Option<InstanceFields>) {
         let list = self.recent.get_with(resource.clone(), async { Arc::default() }).await;
         let evicted: Vec<StrongTag> = {
             // A poisoned lock only means another insert panicked mid-update; the list is still
@@ -130,7 +121,33 @@ impl InstanceStore for MemoryStore {
         for old in evicted {
             self.instances.invalidate(&(resource.clone(), old)).await;
         }
-        self.instances.insert((resource.clone(), tag.clone()), Held { body, list: Arc::downgrade(&list) }).await;
+        self.instances
+            .insert((resource.clone(), tag.clone()), Held { body, fields, list: Arc::downgrade(&list) })
+            .await;
+    }
+
+    /// Runs pending evictions now (moka otherwise does this lazily).
+    pub async fn run_pending_tasks(&self) {
+        self.instances.run_pending_tasks().await;
+        self.recent.run_pending_tasks().await;
+    }
+}
+
+impl InstanceStore for MemoryStore {
+    async fn get(&self, resource: &ResourceKey, tag: &StrongTag) -> Option<Bytes> {
+        self.instances.get(&(resource.clone(), tag.clone())).await.map(|held| held.body)
+    }
+
+    async fn insert(&self, resource: &ResourceKey, tag: &StrongTag, body: Bytes) {
+        self.put(resource, tag, body, None).await;
+    }
+
+    async fn fields(&self, resource: &ResourceKey, tag: &StrongTag) -> Option<InstanceFields> {
+        self.instances.get(&(resource.clone(), tag.clone())).await.and_then(|held| held.fields)
+    }
+
+    async fn insert_with_fields(&self, resource: &ResourceKey, tag: &StrongTag, body: Bytes, fields: InstanceFields) {
+        self.put(resource, tag, body, Some(fields)).await;
     }
 
     async fn remove(&self, resource: &ResourceKey, tag: &StrongTag) {
@@ -226,7 +243,8 @@ impl MemoryStoreBuilder {
             Cache::builder().max_capacity(self.max_bytes).weigher(|k: &(ResourceKey, StrongTag), v: &Held| {
                 // Keys count too: resource keys come from request URIs, which clients choose,
                 // and trusted inner tags can be long.
-                let len = v.body.len() + k.0.as_str().len() + k.1.as_str().len();
+                let fields = v.fields.as_ref().map_or(0, InstanceFields::weight);
+                let len = v.body.len() + fields + k.0.as_str().len() + k.1.as_str().len();
                 u32::try_from(len).unwrap_or(u32::MAX).saturating_add(ENTRY_OVERHEAD)
             });
         // Bounded by bytes of keys, not by count, for the same reason.

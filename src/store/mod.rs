@@ -27,12 +27,14 @@
 
 mod delta_cache;
 mod dictionary;
+mod fields;
 mod memory;
 mod tag;
 
 pub(crate) use delta_cache::{Computing, ComputingSet};
 pub use delta_cache::{DeltaCache, DeltaKey, MemoryDeltaCache};
 pub use dictionary::{DictionaryStore, MemoryDictionaryStore};
+pub use fields::InstanceFields;
 pub use memory::{MemoryStore, MemoryStoreBuilder};
 pub(crate) use tag::ContentHash;
 pub use tag::{ResourceKey, StrongTag};
@@ -52,6 +54,28 @@ pub trait InstanceStore: Clone + Send + Sync + 'static {
     /// Keeps `body` as the instance of `resource` tagged `tag`. The store may drop it (or
     /// older instances) at any time to stay within its bounds.
     fn insert(&self, resource: &ResourceKey, tag: &StrongTag, body: Bytes) -> impl Future<Output = ()> + Send;
+
+    /// Keeps `body` as [`insert`](Self::insert) does, with the header fields it was served
+    /// with, which the delta layer consults before answering against it. The default drops
+    /// the fields; the layer then answers as if it had none to consult (a store shared by
+    /// replicas should keep them).
+    fn insert_with_fields(
+        &self,
+        resource: &ResourceKey,
+        tag: &StrongTag,
+        body: Bytes,
+        fields: InstanceFields,
+    ) -> impl Future<Output = ()> + Send {
+        let _ = fields;
+        self.insert(resource, tag, body)
+    }
+
+    /// The fields the instance of `resource` tagged `tag` was kept with, if held and kept
+    /// with fields.
+    fn fields(&self, resource: &ResourceKey, tag: &StrongTag) -> impl Future<Output = Option<InstanceFields>> + Send {
+        let _ = (resource, tag);
+        std::future::ready(None)
+    }
 
     /// Forgets the instance of `resource` tagged `tag`, if held. A client calls this when a
     /// delta against it could not be used, so that it is not offered again.
