@@ -250,7 +250,7 @@ async fn a_base_with_a_field_the_current_response_lacks_gets_no_delta() {
     let t1 = v1.header("etag").unwrap().to_owned();
     s.set("/m", &model(2));
     s.set_headers("/m", "content-type: text/csv");
-    let ask = [&"A-IM: vcdiff"[..], &format!("If-None-Match: {t1}")];
+    let ask = ["A-IM: vcdiff", &format!("If-None-Match: {t1}")];
     let r = raw(&s, &get("/m", &ask)).await;
     assert_eq!((r.status, r.body.as_slice()), (200, model(2).as_slice()));
     assert!(r.header("content-disposition").is_none());
@@ -270,7 +270,7 @@ async fn the_same_bytes_described_otherwise_get_a_200_not_a_304() {
     s.set("/m", &model(1));
     s.set_headers("/m", "content-type: text/html");
     let tag = raw(&s, &get("/m", &[])).await.header("etag").unwrap().to_owned();
-    let revalidate = [&"A-IM: vcdiff"[..], &format!("If-None-Match: {tag}")];
+    let revalidate = ["A-IM: vcdiff", &format!("If-None-Match: {tag}")];
     assert_eq!(raw(&s, &get("/m", &revalidate)).await.status, 304);
     s.set_headers("/m", "content-type: text/html; charset=utf-8");
     let r = raw(&s, &get("/m", &revalidate)).await;
@@ -723,7 +723,7 @@ async fn bases_are_scoped_to_the_request_uri() {
     // The Request-URI includes the host: one server's virtual hosts keep their bases apart.
     let on_one = raw_to(&s, "one.example", &get("/a", &[])).await.header("etag").unwrap().to_owned();
     s.set("/a", &model(3));
-    let delta = [&"A-IM: vcdiff"[..], &format!("If-None-Match: {on_one}")];
+    let delta = ["A-IM: vcdiff", &format!("If-None-Match: {on_one}")];
     assert_eq!(raw_to(&s, "two.example", &get("/a", &delta)).await.status, 200, "another host's instance");
     assert_eq!(raw_to(&s, "one.example", &get("/a", &delta)).await.status, 226, "the same host's");
 }
