@@ -606,6 +606,14 @@ async fn vcdiff_range_resumes_an_interrupted_delta() {
     // A suffix range, without If-Range.
     let tail = raw(&s, &get("/m", &["A-IM: vcdiff, range", &inm, "Range: bytes=-10"])).await;
     assert_eq!(tail.body, whole.body[n - 10..]);
+    // A gzipped delta resumes as a range of the same gzip stream, and says so.
+    let whole = raw(&s, &get("/m", &["A-IM: vcdiff, gzip", &inm])).await;
+    assert_eq!(whole.header("im"), Some("vcdiff, gzip"));
+    let n = whole.body.len();
+    let rest = raw(&s, &get("/m", &["A-IM: vcdiff, gzip, range", &inm, "Range: bytes=20-"])).await;
+    assert_eq!(rest.header("im"), Some("vcdiff, gzip, range"));
+    assert_eq!(rest.header("content-range"), Some(format!("bytes 20-{}/{n}", n - 1).as_str()));
+    assert_eq!(rest.body, whole.body[20..]);
 }
 
 #[tokio::test]

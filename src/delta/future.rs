@@ -295,7 +295,7 @@ where
                 .map(HeaderValue::as_bytes)
                 .is_none_or(|v| EntityTag::parse(crate::negotiate::trim(v)).is_some_and(|t| t.strong_eq(&current)))
     });
-    let coding = if range_im { None } else { stacked(&a_im) };
+    let coding = stacked(&a_im);
     // RFC 3229 §10.5.3: a client that refuses identity gets a delta even when it is larger
     // than the instance; everyone else gets the instance then.
     let identity_refused = !ctx.a_im.is_empty() && !a_im.identity_acceptable();
@@ -467,9 +467,13 @@ where
             // Detached from this request: a client that disconnects must not abort the
             // computation, or the next request would start it again (and an attacker could
             // repeat that forever).
+            // A request waiting for another's computation is not detached: it holds no permit
+            // and computes nothing (unless what it waited for has gone), and a detached waiter
+            // would hold its bodies after its client left, as many as clients come and go.
+            let waiting = in_progress && !identity_refused;
             let delta = match tokio::runtime::Handle::try_current() {
-                Ok(handle) => handle.spawn(fill).await.ok().flatten(),
-                Err(_) => fill.await,
+                Ok(handle) if !waiting => handle.spawn(fill).await.ok().flatten(),
+                _ => fill.await,
             };
             // Another request may have computed it in the meantime: then this was a cache hit.
             if computed.load(std::sync::atomic::Ordering::Relaxed) {
@@ -501,7 +505,7 @@ where
     let (delta, im) = match resume.and_then(|r| byte_range(r, delta.len())) {
         Some((start, end)) => {
             set(&mut headers, CONTENT_RANGE, &format!("bytes {start}-{end}/{}", delta.len()));
-            (delta.slice(start..=end), "vcdiff, range")
+            (delta.slice(start..=end), ranged_im_field(coding))
         }
         None => (delta, im),
     };
@@ -557,6 +561,16 @@ fn im_field(coding: Option<Coding>) -> &'static str {
         None => "vcdiff",
         Some(Coding::Gzip) => "vcdiff, gzip",
         Some(Coding::Deflate) => "vcdiff, deflate",
+    }
+}
+
+/// The IM of a range of a delta with `coding` (RFC 3229 §4.1: `range` last, applying to
+/// what the IMs before it made).
+fn ranged_im_field(coding: Option<Coding>) -> &'static str {
+    match coding {
+        None => "vcdiff, range",
+        Some(Coding::Gzip) => "vcdiff, gzip, range",
+        Some(Coding::Deflate) => "vcdiff, deflate, range",
     }
 }
 
@@ -628,10 +642,14 @@ enum Coding {
 /// before `vcdiff` would mean compressing the instance and then diffing, which the client
 /// could only apply after re-compressing its base (§10.5.3's independence rule), so it is not
 /// used.
+///
+/// With `range` after `vcdiff`, only codings between the two count: the range is of what
+/// they made (a client resuming a `vcdiff, gzip` delta asks `vcdiff, gzip, range`).
 fn stacked(a_im: &AcceptIm<'_>) -> Option<Coding> {
     let vcdiff = a_im.position("vcdiff")?;
     let mut best: Option<(u16, Coding)> = None;
-    for m in a_im.acceptable().skip(vcdiff + 1) {
+    let before_range = a_im.position("range").filter(|&r| r > vcdiff).map_or(usize::MAX, |r| r - vcdiff - 1);
+    for m in a_im.acceptable().skip(vcdiff + 1).take(before_range) {
         let coding = if m.is("gzip") {
             Coding::Gzip
         } else if m.is("deflate") {
@@ -787,5 +805,7 @@ mod tests {
         assert_eq!(stacked_for("gzip, vcdiff"), None, "never compress-then-diff");
         assert_eq!(stacked_for("vcdiff"), None);
         assert_eq!(stacked_for("gzip"), None);
+        assert_eq!(stacked_for("vcdiff, gzip, range"), Some(Coding::Gzip), "a range of the gzipped delta");
+        assert_eq!(stacked_for("vcdiff, range, gzip"), None, "a range of the delta itself");
     }
 }
