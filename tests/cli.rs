@@ -204,3 +204,43 @@ fn a_report_piped_into_a_reader_that_quits_ends_quietly() {
     assert!(!stderr.contains("panicked"), "{stderr}");
     assert_eq!(run.status.code(), Some(141), "{stderr}");
 }
+
+/// stderr of a run that must fail, checked to be one line.
+fn one_line_failure(run: &std::process::Output) -> String {
+    assert!(!run.status.success(), "succeeded: {}", String::from_utf8_lossy(&run.stdout));
+    let stderr = String::from_utf8(run.stderr.clone()).unwrap();
+    assert_eq!(stderr.lines().count(), 1, "{stderr}");
+    assert!(stderr.starts_with("tower-delta: "), "{stderr}");
+    stderr
+}
+
+#[test]
+fn usage_errors_are_one_line_with_clap_exit_codes_and_help_is_unchanged() {
+    let run = bin().args(["vcdiff", "encode", "--level", "0", "-s", "a", "-t", "b"]).output().unwrap();
+    let stderr = one_line_failure(&run);
+    assert_eq!(run.status.code(), Some(2));
+    assert!(stderr.contains("--level") && stderr.contains('0'), "{stderr}");
+    let run = bin().args(["vcdiff", "encode", "--source", "a"]).output().unwrap();
+    let stderr = one_line_failure(&run);
+    assert_eq!(run.status.code(), Some(2));
+    assert!(stderr.contains("--target"), "the missing argument is named: {stderr}");
+
+    let run = bin().args(["vcdiff", "encode", "--help"]).output().unwrap();
+    assert_eq!(run.status.code(), Some(0));
+    let help = String::from_utf8(run.stdout).unwrap();
+    assert!(help.contains("Usage: tower-delta vcdiff encode") && help.lines().count() > 10, "{help}");
+    let run = bin().arg("--version").output().unwrap();
+    assert_eq!(run.status.code(), Some(0));
+    assert!(String::from_utf8(run.stdout).unwrap().starts_with("tower-delta "));
+}
+
+#[test]
+fn a_bad_config_key_is_one_line_with_its_line_number() {
+    let dir = scratch("proxy-config-line");
+    let config = dir.join("proxy.toml");
+    std::fs::write(&config, "upstream = \"http://127.0.0.1:9\"\n\nstore-byte = 1\n").unwrap();
+    let run = bin().args(["proxy", "--config"]).arg(&config).env_remove("TOWER_DELTA_UPSTREAM").output().unwrap();
+    let stderr = one_line_failure(&run);
+    assert!(stderr.contains("line 3") && stderr.contains("unknown field `store-byte`"), "{stderr}");
+    let _ = std::fs::remove_dir_all(&dir);
+}

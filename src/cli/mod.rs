@@ -1,5 +1,6 @@
 //! Subcommands of the `tower-delta` binary.
 
+use clap::error::ErrorKind;
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
 
@@ -85,7 +86,10 @@ enum Command {
 }
 
 pub(crate) fn run() -> ExitCode {
-    let cli = Cli::parse();
+    let cli = match Cli::try_parse() {
+        Ok(cli) => cli,
+        Err(e) => return parse_error(&e),
+    };
     let result = match cli.command {
         Command::Vcdiff(cmd) => vcdiff::run(cmd),
         Command::Serve(args) => serve::run(args),
@@ -99,5 +103,54 @@ pub(crate) fn run() -> ExitCode {
             eprintln!("tower-delta: {message}");
             ExitCode::FAILURE
         }
+    }
+}
+
+/// Help and version go out as clap writes them; anything else is an error, which the rule for
+/// every error of this tool keeps to one line on stderr (clap's own adds a usage block and a
+/// pointer to --help over four or five).
+fn parse_error(e: &clap::Error) -> ExitCode {
+    let code = u8::try_from(e.exit_code()).unwrap_or(2);
+    match e.kind() {
+        ErrorKind::DisplayHelp | ErrorKind::DisplayVersion | ErrorKind::DisplayHelpOnMissingArgumentOrSubcommand => {
+            // Help on a closed pipe has nobody to tell.
+            let _ = e.print();
+        }
+        _ => eprintln!("tower-delta: {}", one_line(&e.to_string())),
+    }
+    ExitCode::from(code)
+}
+
+/// clap's message before its usage block, on one line: the lines of a list (the required
+/// arguments missing) and a tip ("a similar argument exists") joined rather than dropped.
+fn one_line(rendered: &str) -> String {
+    let head = rendered.lines().take_while(|l| !l.starts_with("Usage:") && !l.starts_with("For more information"));
+    let mut paragraphs = Vec::new();
+    let mut current: Vec<&str> = Vec::new();
+    for line in head.map(str::trim).chain([""]) {
+        if !line.is_empty() {
+            current.push(line);
+        } else if !current.is_empty() {
+            paragraphs.push(current.join(" "));
+            current.clear();
+        }
+    }
+    let text = paragraphs.join("; ");
+    text.strip_prefix("error: ").unwrap_or(&text).to_owned()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::one_line;
+
+    #[test]
+    fn clap_errors_become_one_line_without_usage() {
+        let rendered = "error: the following required arguments were not provided:\n  --source <SOURCE>\n  --target <TARGET>\n\nUsage: tower-delta vcdiff encode --source <SOURCE> --target <TARGET>\n\nFor more information, try '--help'.\n";
+        assert_eq!(
+            one_line(rendered),
+            "the following required arguments were not provided: --source <SOURCE> --target <TARGET>"
+        );
+        let rendered = "error: unexpected argument '--levl' found\n\n  tip: a similar argument exists: '--level'\n\nUsage: x\n\nFor more information, try '--help'.\n";
+        assert_eq!(one_line(rendered), "unexpected argument '--levl' found; tip: a similar argument exists: '--level'");
     }
 }

@@ -60,8 +60,21 @@ pub(super) struct Settings {
 
 fn read(path: &Path) -> Result<File, String> {
     let text = std::fs::read_to_string(path).map_err(|e| format!("--config {}: {e}", path.display()))?;
-    // toml names the key and its line: "unknown field `store-byte`, expected one of ...".
-    toml::from_str(&text).map_err(|e| format!("--config {}: {e}", path.display()))
+    toml::from_str(&text).map_err(|e| format!("--config {}: {}", path.display(), toml_error(&text, &e)))
+}
+
+/// toml's message ("unknown field `store-byte`, expected one of ...") and its line: toml's
+/// own Display quotes the offending lines under it, which would break the one-line rule for
+/// errors.
+fn toml_error(text: &str, e: &toml::de::Error) -> String {
+    let message = e.message().trim_end().replace('\n', " ");
+    match e.span() {
+        Some(span) => {
+            let line = 1 + text.as_bytes()[..span.start.min(text.len())].iter().filter(|&&b| b == b'\n').count();
+            format!("line {line}: {message}")
+        }
+        None => message,
+    }
 }
 
 /// Flags and environment variables win over the file, the file over the defaults.
@@ -159,7 +172,9 @@ mod tests {
         let file: File = toml::from_str(all).unwrap();
         assert_eq!((file.dictionary_bytes, file.dictionary_max_age), (Some(5), Some(6)));
         assert_eq!((file.upstream_read_timeout.as_deref(), file.compress), (Some("3s"), Some(true)));
-        let error = toml::from_str::<File>("store-byte = 3\n").unwrap_err().to_string();
-        assert!(error.contains("unknown field `store-byte`"), "{error}");
+        let text = "upstream = \"http://127.0.0.1:8000\"\nstore-byte = 3\n";
+        let error = super::toml_error(text, &toml::from_str::<File>(text).unwrap_err());
+        assert!(error.starts_with("line 2: unknown field `store-byte`"), "{error}");
+        assert_eq!(error.lines().count(), 1, "{error}");
     }
 }
