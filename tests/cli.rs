@@ -244,3 +244,72 @@ fn a_bad_config_key_is_one_line_with_its_line_number() {
     assert!(stderr.contains("line 3") && stderr.contains("unknown field `store-byte`"), "{stderr}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[cfg(unix)]
+#[test]
+fn vcdiff_output_names_the_users_path_keeps_permissions_and_fails_on_a_lost_stdout() {
+    use std::os::unix::fs::PermissionsExt;
+    let dir = scratch("vcdiff-output");
+    let encode = |out: &Path| {
+        bin()
+            .args(["vcdiff", "encode", "-s"])
+            .arg(lod("lod030.x3d"))
+            .arg("-t")
+            .arg(lod("lod040.x3d"))
+            .arg("-o")
+            .arg(out)
+            .output()
+            .unwrap()
+    };
+    let missing = dir.join("no-such-dir/d.vcdiff");
+    let stderr = one_line_failure(&encode(&missing));
+    assert!(stderr.starts_with(&format!("tower-delta: {}:", missing.display())), "{stderr}");
+    assert!(!stderr.contains(".d.vcdiff.tower-delta-"), "the temporary name is not the user's: {stderr}");
+
+    let kept = dir.join("kept.vcdiff");
+    std::fs::write(&kept, b"old").unwrap();
+    std::fs::set_permissions(&kept, std::fs::Permissions::from_mode(0o640)).unwrap();
+    assert!(encode(&kept).status.success());
+    assert_ne!(std::fs::read(&kept).unwrap(), b"old");
+    assert_eq!(std::fs::metadata(&kept).unwrap().permissions().mode() & 0o777, 0o640);
+
+    // Standard output closed (`>&-`): the standard library would take every write as done.
+    let run = Command::new("sh")
+        .arg("-c")
+        .arg("exec \"$0\" \"$@\" >&-")
+        .arg(env!("CARGO_BIN_EXE_tower-delta"))
+        .args(["vcdiff", "encode", "-s"])
+        .arg(lod("lod030.x3d"))
+        .arg("-t")
+        .arg(lod("lod040.x3d"))
+        .output()
+        .unwrap();
+    assert!(one_line_failure(&run).contains("standard output"));
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[cfg(unix)]
+#[test]
+fn lod_mpd_replaces_its_file_cleanly_and_ends_quietly_on_a_closed_pipe() {
+    let dir = scratch("lod-mpd");
+    // A directory where the MPD should go: the rename fails, and nothing is left beside it.
+    let taken = dir.join("taken.mpd");
+    std::fs::create_dir_all(taken.join("inside")).unwrap();
+    let models = lod("");
+    let run = bin().args(["lod", "mpd"]).arg(&models).arg("-o").arg(&taken).output().unwrap();
+    assert!(one_line_failure(&run).contains(&*taken.to_string_lossy()));
+    let names: Vec<_> = std::fs::read_dir(&dir).unwrap().map(|e| e.unwrap().file_name()).collect();
+    assert_eq!(names, ["taken.mpd"], "no temporary file left");
+    let out = dir.join("m.mpd");
+    assert!(bin().args(["lod", "mpd"]).arg(&models).arg("-o").arg(&out).status().unwrap().success());
+    assert!(std::fs::read_to_string(&out).unwrap().contains("<MPD"));
+
+    // A reader that is gone before the first byte: SIGPIPE's status, no panic.
+    let (reader, writer) = std::io::pipe().unwrap();
+    drop(reader);
+    let run = bin().args(["lod", "mpd"]).arg(&models).args(["-o", "-"]).stdout(writer).output().unwrap();
+    let stderr = String::from_utf8(run.stderr).unwrap();
+    assert!(!stderr.contains("panicked"), "{stderr}");
+    assert_eq!(run.status.code(), Some(141), "{stderr}");
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -120,17 +120,9 @@ fn mpd(args: MpdArgs) -> Result<(), String> {
     let manifest = model.manifest(|lod| format!("{}{}", args.base_url, lod.file.as_deref().unwrap_or(&lod.id)));
     let xml = manifest.to_xml();
     match args.out.as_deref() {
-        Some(p) if p == Path::new("-") => {
-            print!("{xml}");
-            Ok(())
-        }
-        out => {
-            let path = out.map_or_else(|| args.dir.join("manifest.mpd"), Path::to_path_buf);
-            let tmp = sibling(&path, ".tmp");
-            std::fs::write(&tmp, xml)
-                .and_then(|()| std::fs::rename(&tmp, &path))
-                .map_err(|e| format!("{}: {e}", path.display()))
-        }
+        Some(p) if p == Path::new("-") => super::write_stdout(xml.as_bytes()),
+        Some(path) => super::replace_file(path, xml.as_bytes()),
+        None => super::replace_file(&args.dir.join("manifest.mpd"), xml.as_bytes()),
     }
 }
 

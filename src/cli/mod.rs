@@ -13,15 +13,91 @@ macro_rules! outln {
 
 /// What [`outln!`] does.
 pub(crate) fn write_line(args: std::fmt::Arguments<'_>) {
-    use std::io::Write;
-    let mut out = std::io::stdout().lock();
-    if let Err(e) = out.write_fmt(args).and_then(|()| out.write_all(b"\n")) {
-        if e.kind() == std::io::ErrorKind::BrokenPipe {
-            std::process::exit(141);
-        }
-        eprintln!("tower-delta: standard output: {e}");
+    let mut line = args.to_string();
+    line.push('\n');
+    if let Err(message) = write_stdout(line.as_bytes()) {
+        eprintln!("tower-delta: {message}");
         std::process::exit(1);
     }
+}
+
+/// Writes `bytes` to standard output and flushes. A reader that went away ends the process
+/// quietly with the status a C tool killed by SIGPIPE has, 141: it asked for no more.
+pub(crate) fn write_stdout(bytes: &[u8]) -> Result<(), String> {
+    use std::io::Write;
+    stdout_is_open()?;
+    let mut out = std::io::stdout().lock();
+    match out.write_all(bytes).and_then(|()| out.flush()) {
+        Ok(()) => Ok(()),
+        Err(e) if e.kind() == std::io::ErrorKind::BrokenPipe => std::process::exit(141),
+        Err(e) => Err(format!("standard output: {e}")),
+    }
+}
+
+/// A standard output that was closed when the process started (`tower-delta … >&-`) is an
+/// error: the standard library puts /dev/null there before `main`, so every write would
+/// succeed and a command whose whole output was lost would exit 0.
+fn stdout_is_open() -> Result<(), String> {
+    #[cfg(target_os = "linux")]
+    if stdout_at_start::closed() {
+        return Err("standard output is closed".into());
+    }
+    Ok(())
+}
+
+/// What standard output was before the standard library's set-up: found out by an ELF
+/// initialiser, which the C runtime calls before that set-up (and before `main`).
+#[cfg(target_os = "linux")]
+mod stdout_at_start {
+    use std::sync::atomic::{AtomicBool, Ordering};
+
+    static CLOSED: AtomicBool = AtomicBool::new(false);
+
+    extern "C" fn look() {
+        // A closed descriptor has no entry under /proc/self/fd; without /proc nothing can be
+        // told, and the descriptor counts as open.
+        let fds = std::path::Path::new("/proc/self/fd");
+        let closed = fds.is_dir() && std::fs::symlink_metadata(fds.join("1")).is_err();
+        CLOSED.store(closed, Ordering::Relaxed);
+    }
+
+    // SAFETY: `look` is an `extern "C" fn()` that touches nothing the runtime has yet to set
+    // up (a path, a stat, an atomic), as an `.init_array` entry must be.
+    #[used]
+    #[unsafe(link_section = ".init_array")]
+    static LOOK: extern "C" fn() = look;
+
+    pub(super) fn closed() -> bool {
+        CLOSED.load(Ordering::Relaxed)
+    }
+}
+
+/// Writes `path` through a temporary file in the same directory renamed into place, so a
+/// reader never sees a half-written file and a failure leaves nothing behind. A file it
+/// replaces keeps its permissions. Errors name `path`, never the temporary file.
+pub(crate) fn replace_file(path: &std::path::Path, bytes: &[u8]) -> Result<(), String> {
+    use std::io::Write;
+    let what = |e: std::io::Error| format!("{}: {e}", path.display());
+    let dir = path.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(std::path::Path::new("."));
+    let name = path.file_name().ok_or_else(|| format!("{}: not a file name", path.display()))?;
+    let tmp = dir.join(format!(".{}.tower-delta-{}", name.to_string_lossy(), std::process::id()));
+    // `create_new`: a file (or a symlink planted in a shared directory) already under the
+    // temporary name is neither followed nor truncated, and is left alone.
+    let mut file = std::fs::OpenOptions::new().write(true).create_new(true).open(&tmp).map_err(what)?;
+    let result = file
+        .write_all(bytes)
+        .and_then(|()| match std::fs::metadata(path) {
+            Ok(old) => file.set_permissions(old.permissions()),
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(()),
+            Err(e) => Err(e),
+        })
+        .and_then(|()| file.sync_data())
+        .and_then(|()| std::fs::rename(&tmp, path));
+    if let Err(e) = result {
+        let _ = std::fs::remove_file(&tmp);
+        return Err(what(e));
+    }
+    Ok(())
 }
 
 mod authoring;

@@ -1,7 +1,7 @@
 //! `tower-delta vcdiff encode|decode`.
 
 use clap::{Args, Subcommand, ValueEnum};
-use std::io::{Read, Write};
+use std::io::Read;
 use std::path::{Path, PathBuf};
 use tower_delta::vcdiff::{DEFAULT_LEVEL, Decoder, DecoderConfig, Encoder, Format};
 
@@ -117,30 +117,9 @@ fn read_input(p: &Path) -> Result<Vec<u8>, String> {
     Ok(out)
 }
 
-/// Writes through a temporary file in the same directory and renames it into place, so a
-/// reader never sees a half-written output and a failure leaves nothing behind.
 fn write_output(path: Option<&Path>, bytes: &[u8]) -> Result<(), String> {
-    let path = match path {
-        None => return write_stdout(bytes),
-        Some(p) if is_stdin(p) => return write_stdout(bytes),
-        Some(p) => p,
-    };
-    let dir = path.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(Path::new("."));
-    let name = path.file_name().ok_or_else(|| format!("{}: not a file name", path.display()))?;
-    let tmp = dir.join(format!(".{}.tower-delta-{}", name.to_string_lossy(), std::process::id()));
-    // `create_new`: a file (or a symlink planted in a shared directory) already under the
-    // temporary name is neither followed nor truncated, and is left alone.
-    let created = std::fs::OpenOptions::new().write(true).create_new(true).open(&tmp);
-    let mut file = created.map_err(|e| format!("{}: {e}", tmp.display()))?;
-    let result = file.write_all(bytes).and_then(|()| file.sync_data()).and_then(|()| std::fs::rename(&tmp, path));
-    if let Err(e) = result {
-        let _ = std::fs::remove_file(&tmp);
-        return Err(format!("{}: {e}", path.display()));
+    match path {
+        Some(p) if !is_stdin(p) => super::replace_file(p, bytes),
+        _ => super::write_stdout(bytes),
     }
-    Ok(())
-}
-
-fn write_stdout(bytes: &[u8]) -> Result<(), String> {
-    let mut out = std::io::stdout().lock();
-    out.write_all(bytes).and_then(|()| out.flush()).map_err(|e| format!("standard output: {e}"))
 }

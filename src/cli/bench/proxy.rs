@@ -13,7 +13,6 @@
 //!   with `A-IM: vcdiff` (and `vcdiff, gzip`) and direct with `If-None-Match` (identity and
 //!   gzip), every delta decoded and checked.
 
-use std::io::Write as _;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
@@ -512,19 +511,16 @@ pub(crate) fn bench_proxy(args: &ProxyArgs) -> Result<(), String> {
 }
 
 fn print_markdown(report: &Report) {
-    let mut out = std::io::stdout().lock();
-    let _ = writeln!(
-        out,
+    outln!(
         "Throughput: {} keep-alive connections, {} s per scenario and server, loopback; proxy worker threads: {}.\n",
         report.connections,
         report.seconds,
         report.proxy_threads.map_or("one per core".to_owned(), |n| n.to_string())
     );
-    let _ = writeln!(
-        out,
+    outln!(
         "| scenario | server | req/s | p50 µs | p99 µs | ÷ nginx direct | server CPU µs/request | CPU ÷ nginx proxy_pass |"
     );
-    let _ = writeln!(out, "|---|---|---|---|---|---|---|---|");
+    outln!("|---|---|---|---|---|---|---|---|");
     for group in report.throughput.chunks(3) {
         let direct = group[0].requests_per_second;
         let reference = group.get(1).and_then(|t| t.server_cpu_us);
@@ -535,29 +531,25 @@ fn print_markdown(report: &Report) {
                 (2, Some(ours), Some(theirs)) if theirs > 0.0 => format!("{:.2}", ours / theirs),
                 _ => String::new(),
             };
-            let _ = writeln!(
-                out,
+            outln!(
                 "| {} | {} | {:.0} | {} | {} | {ratio} | {cpu} | {cpu_ratio} |",
-                t.scenario, t.server, t.requests_per_second, t.p50_us, t.p99_us
+                t.scenario,
+                t.server,
+                t.requests_per_second,
+                t.p50_us,
+                t.p99_us
             );
         }
     }
-    let _ = writeln!(
-        out,
+    outln!(
         "\nChanging feed: {} clients fetch each of {} versions (one entry appended per version).\n",
-        report.feed_clients, report.feed_versions
+        report.feed_clients,
+        report.feed_versions
     );
-    let _ = writeln!(out, "| client | body bytes | wire bytes | body ÷ nginx identity |");
-    let _ = writeln!(out, "|---|---|---|---|");
+    outln!("| client | body bytes | wire bytes | body ÷ nginx identity |");
+    outln!("|---|---|---|---|");
     let base = report.feed.first().map_or(1, |f| f.body_bytes.max(1)) as f64;
     for f in &report.feed {
-        let _ = writeln!(
-            out,
-            "| {} | {} | {} | {:.1} % |",
-            f.client,
-            f.body_bytes,
-            f.wire_bytes,
-            100.0 * f.body_bytes as f64 / base
-        );
+        outln!("| {} | {} | {} | {:.1} % |", f.client, f.body_bytes, f.wire_bytes, 100.0 * f.body_bytes as f64 / base);
     }
 }
