@@ -245,6 +245,34 @@ fn a_bad_config_key_is_one_line_with_its_line_number() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+#[test]
+fn window_size_out_of_range_is_refused_not_clamped() {
+    for size in ["0", "1023", "1073741825"] {
+        let run = bin()
+            .args(["vcdiff", "encode", "-s"])
+            .arg(lod("lod030.x3d"))
+            .arg("-t")
+            .arg(lod("lod040.x3d"))
+            .args(["--window-size", size])
+            .output()
+            .unwrap();
+        let stderr = one_line_failure(&run);
+        assert!(stderr.contains("1024") && stderr.contains("1073741824"), "{size}: {stderr}");
+        assert!(run.stdout.is_empty(), "{size}");
+    }
+    let help = String::from_utf8(bin().args(["vcdiff", "encode", "--help"]).output().unwrap().stdout).unwrap();
+    assert!(help.contains("1024") && help.contains("1073741824"), "{help}");
+    let run = bin()
+        .args(["vcdiff", "encode", "-s"])
+        .arg(lod("lod030.x3d"))
+        .arg("-t")
+        .arg(lod("lod040.x3d"))
+        .args(["--window-size", "1024"])
+        .output()
+        .unwrap();
+    assert!(run.status.success());
+}
+
 #[cfg(unix)]
 #[test]
 fn vcdiff_output_names_the_users_path_keeps_permissions_and_fails_on_a_lost_stdout() {

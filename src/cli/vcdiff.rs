@@ -3,7 +3,7 @@
 use clap::{Args, Subcommand, ValueEnum};
 use std::io::Read;
 use std::path::{Path, PathBuf};
-use tower_delta::vcdiff::{DEFAULT_LEVEL, Decoder, DecoderConfig, Encoder, Format};
+use tower_delta::vcdiff::{DEFAULT_LEVEL, Decoder, DecoderConfig, Encoder, Format, MAX_WINDOW_SIZE, MIN_WINDOW_SIZE};
 
 #[derive(Debug, Subcommand)]
 pub(crate) enum VcdiffCommand {
@@ -30,8 +30,9 @@ pub(crate) struct EncodeArgs {
     /// Add a per-window checksum in the named dialect (default: none, strict RFC 3284).
     #[arg(long, value_enum)]
     checksum: Option<ChecksumArg>,
-    /// Largest target window in bytes.
-    #[arg(long, default_value_t = 8 << 20)]
+    /// Largest target window in bytes, from 1024 (1 KiB) to 1073741824 (1 GiB). Decoders
+    /// commonly refuse windows over 64 MiB.
+    #[arg(long, default_value_t = 8 << 20, value_parser = parse_window_size)]
     window_size: usize,
 }
 
@@ -58,6 +59,17 @@ pub(crate) struct DecodeArgs {
     /// Largest decoded output accepted, in bytes; also caps each window.
     #[arg(long, default_value_t = 1 << 30)]
     max_output: u64,
+}
+
+/// `--window-size`: the encoder would clamp a value out of range, so a typo (`0`, or a size
+/// in MiB) would silently encode with another window than the one asked for.
+fn parse_window_size(text: &str) -> Result<usize, String> {
+    let bytes: usize = text.trim().parse().map_err(|_| format!("{text:?} is not a number of bytes"))?;
+    if (MIN_WINDOW_SIZE..=MAX_WINDOW_SIZE).contains(&bytes) {
+        Ok(bytes)
+    } else {
+        Err(format!("{bytes} is not in {MIN_WINDOW_SIZE}..={MAX_WINDOW_SIZE} (1 KiB to 1 GiB)"))
+    }
 }
 
 pub(crate) fn run(cmd: VcdiffCommand) -> Result<(), String> {

@@ -44,6 +44,11 @@ pub enum Format {
 /// Windows and segments stay below 1 GiB: the match index stores positions in 32 bits.
 const MAX_SPAN: usize = 1 << 30;
 
+/// The smallest target window [`Encoder::window_size`] takes (smaller values are raised to it).
+pub const MIN_WINDOW_SIZE: usize = 1024;
+/// The largest target window [`Encoder::window_size`] takes (larger values are lowered to it).
+pub const MAX_WINDOW_SIZE: usize = MAX_SPAN;
+
 /// The encoder's default level: the fastest that keeps every delta of the LOD corpus within
 /// 0.95 × xdelta3 -9's size (README, "Figures").
 pub const DEFAULT_LEVEL: u8 = 2;
@@ -119,7 +124,7 @@ impl Encoder {
     /// Largest target window, in bytes (default 8 MiB; from 1 KiB to 1 GiB). Decoders cap windows,
     /// commonly at 64 MiB, so larger values hurt interoperability.
     pub fn window_size(mut self, bytes: usize) -> Self {
-        self.window_size = bytes.clamp(1024, MAX_SPAN);
+        self.window_size = bytes.clamp(MIN_WINDOW_SIZE, MAX_WINDOW_SIZE);
         self
     }
 

@@ -34,7 +34,7 @@ mod window;
 mod writer;
 
 pub use decoder::{Decoder, DecoderConfig, decode, decode_with_config};
-pub use encoder::{DEFAULT_LEVEL, Encoder, Format};
+pub use encoder::{DEFAULT_LEVEL, Encoder, Format, MAX_WINDOW_SIZE, MIN_WINDOW_SIZE};
 pub use error::DecodeError;
 
 #[cfg(test)]
