@@ -215,6 +215,76 @@ fn one_line_failure(run: &std::process::Output) -> String {
 }
 
 #[test]
+fn lod_build_stages_in_a_directory_of_its_own_and_leaves_others_alone() {
+    let dir = scratch("lod-build-staging");
+    let out = dir.join("out");
+    // Where an earlier version staged, and so removed whatever was there.
+    std::fs::create_dir_all(dir.join("out.partial")).unwrap();
+    std::fs::write(dir.join("out.partial/x"), b"mine").unwrap();
+    let run = bin().args(["lod", "build"]).arg(lod("lod100.x3d")).arg("--out").arg(&out).output().unwrap();
+    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    assert_eq!(std::fs::read(dir.join("out.partial/x")).unwrap(), b"mine");
+    assert!(out.join("lods.toml").is_file() && out.join("manifest.mpd").is_file());
+    let mut names: Vec<String> =
+        std::fs::read_dir(&dir).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().into_owned()).collect();
+    names.sort();
+    assert_eq!(names, ["out", "out.partial"], "no staging directory left behind");
+
+    // A failed build (the output is taken) leaves no staging directory, nor a parent it made.
+    let run = bin().args(["lod", "build"]).arg(lod("lod100.x3d")).arg("--out").arg(&out).output().unwrap();
+    assert!(one_line_failure(&run).contains("exists and is not empty"));
+    let nested = dir.join("new/deeper/out");
+    let run = bin().args(["lod", "build", "/nonexistent/mesh.obj", "--out"]).arg(&nested).output().unwrap();
+    one_line_failure(&run);
+    assert!(!dir.join("new").exists());
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn lod_build_refuses_bad_outputs_inputs_ratios_and_ids_by_name() {
+    let dir = scratch("lod-build-refusals");
+    let file = dir.join("a-file");
+    std::fs::write(&file, b"").unwrap();
+    let run = bin().args(["lod", "build"]).arg(lod("lod100.x3d")).arg("--out").arg(&file).output().unwrap();
+    let stderr = one_line_failure(&run);
+    assert!(stderr.contains(&*file.to_string_lossy()) && stderr.contains("not a directory"), "{stderr}");
+
+    // No extension: what is wrong is that there is no such file, not its format.
+    let out = dir.join("out");
+    let run = bin().args(["lod", "build", "/nonexistent/mesh", "--out"]).arg(&out).output().unwrap();
+    let stderr = one_line_failure(&run);
+    assert!(stderr.contains("/nonexistent/mesh: No such file") && !stderr.contains("format"), "{stderr}");
+    let run = bin().args(["serve", "--listen", "127.0.0.1:0", "--model", "x=/nonexistent/mesh"]).output().unwrap();
+    let stderr = one_line_failure(&run);
+    assert!(stderr.contains("/nonexistent/mesh: No such file") && !stderr.contains("format"), "{stderr}");
+
+    let many: Vec<String> = (1..=33).map(|i| format!("{:.3}", f64::from(i) / 33.0)).collect();
+    for (flag, value, expected) in [
+        ("--ratios", "0.3,0.0005", "[0.001, 1]"),
+        ("--ratios", "30", "[0.001, 1]"),
+        ("--ratios", many.join(",").as_str(), "at most 32"),
+        ("--id", "../up", "model id"),
+        ("--id", ".hidden", "model id"),
+    ] {
+        let run = bin()
+            .args(["lod", "build"])
+            .arg(lod("lod100.x3d"))
+            .arg("--out")
+            .arg(&out)
+            .args([flag, value])
+            .output()
+            .unwrap();
+        let stderr = one_line_failure(&run);
+        assert!(stderr.contains(expected), "{flag} {value}: {stderr}");
+        assert!(!out.exists(), "{flag} {value}");
+    }
+    // serve shares the ratio check: 0.0005 once passed there while its help said [0.001, 1].
+    let run = bin().args(["serve", "--listen", "127.0.0.1:0", "--ratios", "0.0005"]).output().unwrap();
+    assert!(one_line_failure(&run).contains("[0.001, 1]"));
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
 fn usage_errors_are_one_line_with_clap_exit_codes_and_help_is_unchanged() {
     let run = bin().args(["vcdiff", "encode", "--level", "0", "-s", "a", "-t", "b"]).output().unwrap();
     let stderr = one_line_failure(&run);

@@ -522,17 +522,18 @@ async fn upload_continuous(State(library): State<Arc<Library>>, body: Bytes) -> 
     created(store_continuous(&library, &body).await)
 }
 
-/// Checks the author's ratios: each in (0, 1], at most [`MAX_FILES`], at least one, none twice
-/// to the thousandth (the precision LODs are named with: 0.3 is `lod030`, 0.3005 would be too).
-/// Sorted. Each ratio is a LOD kept, announced and prepared, so the count is bounded.
+/// Checks the author's ratios: each in [0.001, 1], at most [`super::MAX_RATIOS`], at least
+/// one, none twice to the thousandth (the precision LODs are named with: 0.3 is `lod030`,
+/// 0.3005 would be too). Sorted. Each ratio is a LOD kept, announced and prepared, so the
+/// count is bounded.
 fn check_ratios(value: &serde_json::Value) -> Result<Vec<f64>, Refusal> {
     let list = value.as_array().ok_or_else(|| bad("no ranges: add at least one ratio"))?;
-    if list.len() > MAX_FILES {
-        return Err(bad(format!("{} ranges: at most {MAX_FILES}", list.len())));
+    if list.len() > super::MAX_RATIOS {
+        return Err(bad(format!("{} ranges: at most {}", list.len(), super::MAX_RATIOS)));
     }
     let mut ratios = Vec::with_capacity(list.len());
     for v in list {
-        let r = v.as_f64().filter(|r| r.is_finite() && *r >= 0.0005 && *r <= 1.0);
+        let r = v.as_f64().filter(|r| super::valid_ratio(*r));
         ratios.push(r.ok_or_else(|| bad(format!("{v} is not a ratio of faces in [0.001, 1]")))?);
     }
     if ratios.is_empty() {

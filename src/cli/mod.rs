@@ -100,6 +100,34 @@ pub(crate) fn replace_file(path: &std::path::Path, bytes: &[u8]) -> Result<(), S
     Ok(())
 }
 
+/// Most listed ratios of a continuous model, however they are given (`serve --ratios`,
+/// `lod build --ratios`, `/author`): each is a LOD cut at start-up, kept, announced and, with
+/// `--prepare all`, compressed against every other.
+pub(crate) const MAX_RATIOS: usize = 32;
+
+/// Whether `ratio` is a face ratio a listed LOD can be cut at: in [0.001, 1], since LOD ids
+/// name ratios to the thousandth and a smaller one would round to no faces.
+pub(crate) fn valid_ratio(ratio: f64) -> bool {
+    ratio.is_finite() && (0.001..=1.0).contains(&ratio)
+}
+
+/// One `--ratios` value, for clap.
+pub(crate) fn parse_ratio(text: &str) -> Result<f64, String> {
+    text.trim()
+        .parse::<f64>()
+        .ok()
+        .filter(|r| valid_ratio(*r))
+        .ok_or_else(|| format!("{text:?} is not a ratio of faces in [0.001, 1] (write 0.3 for 30 %)"))
+}
+
+/// `--ratios` as a whole: clap checks each value, not how many there are.
+pub(crate) fn check_ratio_count(ratios: &[f64]) -> Result<(), String> {
+    if ratios.len() > MAX_RATIOS {
+        return Err(format!("--ratios lists {} ratios: at most {MAX_RATIOS}", ratios.len()));
+    }
+    Ok(())
+}
+
 mod authoring;
 mod bench;
 mod bench_dictionaries;
@@ -217,7 +245,18 @@ fn one_line(rendered: &str) -> String {
 
 #[cfg(test)]
 mod tests {
-    use super::one_line;
+    use super::{one_line, parse_ratio};
+
+    #[test]
+    fn ratios_are_thousandths_up_to_one() {
+        for good in ["0.001", "0.3", " 1 ", "1.0"] {
+            assert!(parse_ratio(good).is_ok(), "{good}");
+        }
+        // 0.0005 once passed, rounding to 0.001 in the LOD id, while the help said [0.001, 1].
+        for bad in ["0.0005", "0", "-0.3", "1.01", "30", "NaN", "inf", "x"] {
+            assert!(parse_ratio(bad).is_err(), "{bad}");
+        }
+    }
 
     #[test]
     fn clap_errors_become_one_line_without_usage() {

@@ -106,7 +106,7 @@ pub(crate) struct ServeArgs {
     /// Face ratios at which continuous models are listed in their MPD, each in [0.001, 1] (so
     /// 0.3, not 30), at most 32 (any other ratio is served on request at
     /// /models/{id}/lod?faces=R).
-    #[arg(long, value_delimiter = ',', default_value = "0.3,0.4,0.6,0.7,0.9,1.0", value_parser = parse_ratio)]
+    #[arg(long, value_delimiter = ',', default_value = "0.3,0.4,0.6,0.7,0.9,1.0", value_parser = super::parse_ratio)]
     ratios: Vec<f64>,
     /// Serve discrete LODs as written instead of aligning them for small deltas.
     #[arg(long)]
@@ -210,14 +210,6 @@ pub(crate) struct ServeArgs {
     data: Option<PathBuf>,
     #[command(flatten)]
     tls: TlsArgs,
-}
-
-fn parse_ratio(text: &str) -> Result<f64, String> {
-    text.trim()
-        .parse::<f64>()
-        .ok()
-        .filter(|r| r.is_finite() && (0.0005..=1.0).contains(r))
-        .ok_or_else(|| format!("{text:?} is not a ratio of faces in [0.001, 1] (write 0.3 for 30 %)"))
 }
 
 fn parse_model(text: &str) -> Result<(String, PathBuf), String> {
@@ -404,16 +396,10 @@ pub(crate) fn run(args: ServeArgs) -> Result<(), String> {
     result
 }
 
-/// Listed ratios of a continuous model, as `/author` allows: each is cut at start-up, and
-/// `--prepare all` compresses every pair of them.
-const MAX_RATIOS: usize = 32;
-
 async fn serve(args: ServeArgs) -> Result<(), String> {
     // Before the models: a wrong certificate path should not wait for a progressive mesh.
     let tls = args.tls.load().map_err(|e| e.to_string())?;
-    if args.ratios.len() > MAX_RATIOS {
-        return Err(format!("--ratios lists {} ratios: at most {MAX_RATIOS}", args.ratios.len()));
-    }
+    super::check_ratio_count(&args.ratios)?;
     // So is an address in use. Connections made while the models load wait in the backlog.
     let listener = tokio::net::TcpListener::bind(args.listen).await.map_err(|e| format!("{}: {e}", args.listen))?;
     let options = LoadOptions {

@@ -70,9 +70,10 @@ pub fn read_mesh_file(path: &Path, limits: &Limits) -> Result<MeshFile, LodError
 }
 
 fn read(path: &Path, limits: &Limits) -> Result<MeshFile, LodError> {
+    // A file that is not there is that, whatever its name says about its format.
+    let size = std::fs::metadata(path)?.len();
     let format = MeshFormat::of(path)
         .ok_or_else(|| LodError::UnknownFormat(path.extension().and_then(|e| e.to_str()).unwrap_or("").to_owned()))?;
-    let size = std::fs::metadata(path)?.len();
     limits.check_bytes("the file", size)?;
     let mut bytes = Vec::with_capacity(size as usize);
     // `take` guards against a file that grows between the check and the read.
