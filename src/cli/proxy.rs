@@ -115,10 +115,12 @@ pub(crate) struct ProxyArgs {
     dictionaries: Option<Dictionaries>,
     /// Responses whose request path matches PATTERN are announced as RFC 9842 dictionaries
     /// with `Use-As-Dictionary: match="PATTERN"`. Only a literal path prefix ending in `*` is
-    /// supported (`/feed/*`, `/static/app-*`); the longest matching pattern wins. Repeatable;
-    /// the environment variable takes a comma-separated list. An upstream's own
+    /// supported (`/feed/*`, `/static/app-*`); the longest matching pattern wins. Repeatable,
+    /// one pattern each (a comma is part of the pattern). Without the flag, from
+    /// [env: TOWER_DELTA_USE_AS_DICTIONARY], a comma-separated list. An upstream's own
     /// Use-As-Dictionary is honoured either way.
-    #[arg(long = "use-as-dictionary", value_name = "PATTERN", env = "TOWER_DELTA_USE_AS_DICTIONARY", value_delimiter = ',', value_parser = parse_pattern)]
+    // Not clap's `env`: its `value_delimiter` would split the flag's values too.
+    #[arg(long = "use-as-dictionary", value_name = "PATTERN", value_parser = parse_flag_pattern)]
     use_as_dictionary: Vec<DictionaryPattern>,
     /// Bytes of responses kept as RFC 9842 dictionaries [default: 134217728, 128 MiB].
     #[arg(long, env = "TOWER_DELTA_DICTIONARY_BYTES", value_name = "BYTES")]
@@ -131,10 +133,10 @@ pub(crate) struct ProxyArgs {
     #[arg(long, env = "TOWER_DELTA_DICTIONARY_MAX_AGE", value_name = "SECONDS")]
     dictionary_max_age: Option<u64>,
     /// Compress upstream responses that get no delta and no dictionary coding with br, zstd or
-    /// gzip, whichever the client accepts, cached by their SHA-256 [default: false]. For an
-    /// upstream that does not compress: one that does gets no deltas either, since the layer
-    /// leaves content-coded responses alone, so turning its compression off and this on gives
-    /// both.
+    /// gzip, whichever the client accepts, cached by their SHA-256 [default: false]. `true` or
+    /// `false` (also `on` or `off`, as `serve` spells them). For an upstream that does not
+    /// compress: one that does gets no deltas either, since the layer leaves content-coded
+    /// responses alone, so turning its compression off and this on gives both.
     #[arg(long, env = "TOWER_DELTA_COMPRESS", num_args = 0..=1, default_missing_value = "true",
           value_parser = clap::builder::BoolishValueParser::new())]
     compress: Option<bool>,
@@ -176,6 +178,26 @@ pub(super) fn parse_pattern(text: &str) -> Result<DictionaryPattern, String> {
         return refuse(&format!("{c:?} cannot appear in a URL path (percent-encode it)"));
     }
     Ok(DictionaryPattern { pattern: text.to_owned() })
+}
+
+/// A `--use-as-dictionary` value: one pattern. The flag once split its values on commas, so a
+/// refused value with a comma in it says how to give several.
+fn parse_flag_pattern(text: &str) -> Result<DictionaryPattern, String> {
+    parse_pattern(text).map_err(|e| match text.contains(',') {
+        true => {
+            format!("{e} (give --use-as-dictionary once per pattern: only {USE_AS_DICTIONARY_ENV} is comma-separated)")
+        }
+        false => e,
+    })
+}
+
+/// The environment variable of `--use-as-dictionary`, a comma-separated list.
+pub(super) const USE_AS_DICTIONARY_ENV: &str = "TOWER_DELTA_USE_AS_DICTIONARY";
+
+/// The patterns of [`USE_AS_DICTIONARY_ENV`]: comma-separated, blanks around them and empty
+/// items ignored.
+pub(super) fn parse_pattern_list(text: &str) -> Result<Vec<DictionaryPattern>, String> {
+    text.split(',').map(str::trim).filter(|p| !p.is_empty()).map(parse_pattern).collect()
 }
 
 /// The `Use-As-Dictionary` of the longest pattern matching `path` (RFC 9842 §2.2.3 has clients
@@ -511,8 +533,47 @@ async fn admin_response(
 
 #[cfg(test)]
 mod tests {
-    use super::{dictionary_for, parse_duration, parse_pattern};
+    use super::{ProxyArgs, dictionary_for, parse_duration, parse_pattern, parse_pattern_list};
+    use clap::Parser;
     use std::time::Duration;
+
+    #[derive(Debug, Parser)]
+    struct Proxy {
+        #[command(flatten)]
+        args: ProxyArgs,
+    }
+
+    fn parse(args: &[&str]) -> Result<ProxyArgs, clap::Error> {
+        Proxy::try_parse_from(std::iter::once("proxy").chain(args.iter().copied())).map(|p| p.args)
+    }
+
+    #[test]
+    fn compress_takes_true_false_and_on_off() {
+        for (args, expected) in [
+            (&["--compress"][..], true),
+            (&["--compress", "true"], true),
+            (&["--compress=on"], true),
+            (&["--compress", "false"], false),
+            (&["--compress=off"], false),
+        ] {
+            assert_eq!(parse(args).ok().and_then(|a| a.compress), Some(expected), "{args:?}");
+        }
+    }
+
+    #[test]
+    fn a_use_as_dictionary_flag_is_one_pattern_and_the_environment_a_list() {
+        let args =
+            parse(&["--use-as-dictionary", "/a,b/*", "--use-as-dictionary", "/c/*"]).map(|a| a.use_as_dictionary);
+        let patterns: Vec<String> = args.unwrap_or_default().into_iter().map(|p| p.pattern).collect();
+        assert_eq!(patterns, ["/a,b/*", "/c/*"]);
+        // What the flag took before: now one pattern with a `*` inside, refused with the way out.
+        let error = parse(&["--use-as-dictionary", "/a/*,/b/*"]).map(|_| ()).unwrap_err().to_string();
+        assert!(error.contains("once per pattern"), "{error}");
+        let listed: Vec<String> =
+            parse_pattern_list(" /a/*, /b/* ,").unwrap_or_default().into_iter().map(|p| p.pattern).collect();
+        assert_eq!(listed, ["/a/*", "/b/*"]);
+        assert!(parse_pattern_list("/a/*,/b").is_err());
+    }
 
     #[test]
     fn patterns_are_literal_prefixes_ending_in_a_star() {

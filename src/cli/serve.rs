@@ -87,8 +87,12 @@ impl Prepare {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub(crate) enum Compress {
     /// `br`, `zstd` or `gzip` for what gets no delta and no dictionary.
+    // `true`/`false` too: `proxy` takes those for the same TOWER_DELTA_COMPRESS, and one
+    // environment may serve both.
+    #[value(alias = "true")]
     On,
     /// Only deltas and dictionary codings; everything else identity.
+    #[value(alias = "false")]
     Off,
 }
 
@@ -162,8 +166,9 @@ pub(crate) struct ServeArgs {
     /// without RFC 9842, /models, the MPDs) are compressed with `br`, `zstd` or `gzip`,
     /// whichever the client accepts (highest q-value; equal ones: the smallest prepared body,
     /// else `br`), at `--dcb-quality` / `--dcz-level` on the fly and the prepared settings
-    /// ahead: `on` or `off`. Deltas (`226`) are never content-coded: clients that want them
-    /// compressed ask for `A-IM: vcdiff, gzip`.
+    /// ahead: `on` or `off` (also `true` or `false`, as `proxy` spells them). Deltas (`226`)
+    /// are never content-coded: clients that want them compressed ask for `A-IM: vcdiff,
+    /// gzip`.
     #[arg(long, env = "TOWER_DELTA_COMPRESS", value_enum, default_value_t = Compress::On)]
     compress: Compress,
     /// zstd level of prepared `dcz` bodies (1–22).
@@ -912,7 +917,25 @@ async fn index(State(catalog): State<Arc<Catalog>>) -> Response {
 
 #[cfg(test)]
 mod tests {
-    use super::Prepare;
+    use super::{Compress, Prepare, ServeArgs};
+    use clap::Parser;
+
+    #[derive(Debug, Parser)]
+    struct Serve {
+        #[command(flatten)]
+        args: ServeArgs,
+    }
+
+    #[test]
+    fn compress_takes_on_off_and_true_false() {
+        for (text, expected) in
+            [("on", Compress::On), ("true", Compress::On), ("off", Compress::Off), ("false", Compress::Off)]
+        {
+            let parsed = Serve::try_parse_from(["serve", "--compress", text]).map(|s| s.args.compress);
+            assert_eq!(parsed.ok(), Some(expected), "{text}");
+        }
+        assert!(Serve::try_parse_from(["serve", "--compress", "maybe"]).is_err());
+    }
 
     #[test]
     fn prepare_lists_nearest_steps_first_and_every_upward_pair_once() {

@@ -7,7 +7,10 @@ use std::time::Duration;
 
 use serde::Deserialize;
 
-use super::{Dictionaries, DictionaryPattern, ProxyArgs, parse_duration, parse_pattern};
+use super::{
+    Dictionaries, DictionaryPattern, ProxyArgs, USE_AS_DICTIONARY_ENV, parse_duration, parse_pattern,
+    parse_pattern_list,
+};
 
 /// The `--config` file: every setting optional, keys spelt as the flags. Durations, patterns
 /// and the `dictionaries` mode are strings, parsed as their flags are.
@@ -101,8 +104,13 @@ pub(super) fn resolve(args: ProxyArgs) -> Result<Settings, String> {
         }
         (None, None) => Dictionaries::Loopback,
     };
+    // The flag, else its environment variable (empty counts as unset, as clap has it for
+    // the others), else the file.
     let use_as_dictionary = if !args.use_as_dictionary.is_empty() {
         args.use_as_dictionary
+    } else if let Some(text) = std::env::var_os(USE_AS_DICTIONARY_ENV).filter(|t| !t.is_empty()) {
+        let text = text.to_str().ok_or_else(|| format!("{USE_AS_DICTIONARY_ENV}: not UTF-8"))?;
+        parse_pattern_list(text).map_err(|e| format!("{USE_AS_DICTIONARY_ENV}: {e}"))?
     } else {
         let patterns = file.use_as_dictionary.unwrap_or_default();
         patterns
