@@ -411,3 +411,50 @@ fn lod_mpd_replaces_its_file_cleanly_and_ends_quietly_on_a_closed_pipe() {
     assert_eq!(run.status.code(), Some(141), "{stderr}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// Spawns a server command, waits for its start-up line on stdout, kills it and returns its
+/// stderr.
+fn logs_of_a_start(args: &[&str]) -> String {
+    use std::io::{BufRead, Read};
+    let mut child = bin().args(args).stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().unwrap();
+    let mut line = String::new();
+    std::io::BufReader::new(child.stdout.take().unwrap()).read_line(&mut line).unwrap();
+    assert!(line.starts_with("tower-delta "), "{line}");
+    let _ = child.kill();
+    let mut stderr = String::new();
+    child.stderr.take().unwrap().read_to_string(&mut stderr).unwrap();
+    let _ = child.wait();
+    stderr
+}
+
+#[test]
+fn logs_to_a_pipe_carry_no_colour_codes() {
+    let dir = scratch("logs");
+    let model = format!("suzanne={}", lod("").display());
+    let data = dir.join("data");
+    let stderr = logs_of_a_start(&[
+        "serve",
+        "--listen",
+        "127.0.0.1:0",
+        "--model",
+        &model,
+        "--prepare",
+        "off",
+        "--data",
+        data.to_str().unwrap(),
+    ]);
+    assert!(stderr.contains("listening on http://"), "{stderr}");
+    assert!(!stderr.contains('\u{1b}'), "{stderr:?}");
+    let stderr = logs_of_a_start(&[
+        "proxy",
+        "--upstream",
+        "http://127.0.0.1:9",
+        "--listen",
+        "127.0.0.1:0",
+        "--admin",
+        "127.0.0.1:0",
+    ]);
+    assert!(stderr.contains("proxying http://"), "{stderr}");
+    assert!(!stderr.contains('\u{1b}'), "{stderr:?}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
