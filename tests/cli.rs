@@ -458,3 +458,20 @@ fn logs_to_a_pipe_carry_no_colour_codes() {
     assert!(!stderr.contains('\u{1b}'), "{stderr:?}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn bench_lod_labels_say_what_they_measured() {
+    let run = bin().args(["bench", "lod", "--no-error"]).arg(lod("")).output().unwrap();
+    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    let report = String::from_utf8(run.stdout).unwrap();
+    let mut first_loads = 0;
+    for row in report.lines().filter(|l| l.starts_with("| first load ")) {
+        // The "vcdiff+gzip saved vs full" column: a first load has no delta to save with.
+        let cells: Vec<&str> = row.split('|').map(str::trim).collect();
+        assert_eq!(cells[8], "–", "{row}");
+        first_loads += 1;
+    }
+    assert_eq!(first_loads, 3, "{report}");
+    assert!(report.contains("Model loaded (mesh read, progressive mesh built, listed LODs cut) in "), "{report}");
+    assert!(!report.contains("Progressive mesh built in"), "{report}");
+}

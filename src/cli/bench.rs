@@ -70,7 +70,8 @@ struct Step {
     dcb: Option<usize>,
     /// The same at `serve`'s on-the-fly quality, [`dictionary::DEFAULT_DCB_QUALITY`] (5).
     dcb_default: Option<usize>,
-    /// `dcz` against the previous LOD at `serve`'s on-the-fly zstd level ([`SERVE_DCZ_LEVEL`]).
+    /// `dcz` against the previous LOD at `serve`'s on-the-fly zstd level
+    /// ([`SERVE_DCZ_LEVEL`]).
     dcz: Option<usize>,
     /// `dcz` at the level `serve` prepares pairs with ([`dictionary::PREPARED_DCZ_LEVEL`]).
     dcz_prepared: Option<usize>,
@@ -78,7 +79,8 @@ struct Step {
     /// prepared (consecutive LODs: `--prepare adjacent`): the smaller of `dcb` at quality 11
     /// and `dcz` at 19; for other pairs, `dcz` on the fly.
     served: Option<usize>,
-    /// Time the quality-11 `dcb` encode took, ms (`serve` does it once per pair and caches it).
+    /// Time the quality-11 `dcb` encode took, ms (`serve` does it once per pair and caches it):
+    /// the encode alone, not the hash of the dictionary nor the decode that checks it.
     dcb_ms: Option<f64>,
 }
 
@@ -128,6 +130,8 @@ struct Variant {
     chain_served_percent: f64,
     /// The slowest quality-11 `dcb` encode of the consecutive steps, ms.
     dcb_ms_max: f64,
+    /// `Model::load` of the mesh file, ms: reading and parsing it, building the progressive
+    /// mesh and cutting the listed LODs.
     build_ms: Option<u128>,
     /// The slowest of five cuts at unlisted ratios, X3D text included, ms.
     extract_ms: Option<f64>,
@@ -182,12 +186,10 @@ fn bench_model(path: &Path, args: &LodArgs) -> Result<Report, String> {
         let started = Instant::now();
         let model = Model::load(&name, &source, &options).map_err(|e| e.to_string())?;
         let build_ms = started.elapsed().as_millis();
-        // Cutting a fresh ratio (not one of the listed LODs, which are already cut).
-        // The target is for any ratio: the slowest of the cuts is what is reported.
         let mut slowest: f64 = 0.0;
-        for k in 0..5 {
+        for ratio in unlisted_ratios(&model, 5)? {
             let started = Instant::now();
-            let _ = model.at_ratio(0.31 + 0.13 * f64::from(k));
+            let _ = model.at_ratio(ratio);
             slowest = slowest.max(started.elapsed().as_secs_f64() * 1000.0);
         }
         let mut v = variant("CLOD (progressive mesh)", &model, args, Some(build_ms))?;
@@ -195,6 +197,23 @@ fn bench_model(path: &Path, args: &LodArgs) -> Result<Report, String> {
         variants.push(v);
     }
     Ok(Report { model: name, variants })
+}
+
+/// `n` ratios at which `model` holds no LOD yet (neither listed nor cut), so that cutting
+/// them measures a cut and not a cache lookup: the target is for any ratio, and the slowest
+/// of the cuts is what is reported.
+fn unlisted_ratios(model: &Model, n: usize) -> Result<Vec<f64>, String> {
+    // Between the usual listed ratios (tenths), each a different cut however the listed ones
+    // fall; the lookup below catches a mesh too small to tell them apart.
+    let ratios: Vec<f64> = (0..40)
+        .map(|k| 0.315 + 0.017 * f64::from(k))
+        .filter(|r| *r < 1.0 && model.cached_at_ratio(*r).is_none())
+        .take(n)
+        .collect();
+    if ratios.len() < n {
+        return Err(format!("{}: fewer than {n} ratios that are not listed LODs", model.id()));
+    }
+    Ok(ratios)
 }
 
 fn variant(name: &str, model: &Model, args: &LodArgs, build_ms: Option<u128>) -> Result<Variant, String> {
@@ -285,18 +304,22 @@ fn step(from: Option<&std::sync::Arc<Lod>>, to: &Lod, encoder: &Encoder, prepare
     // A coding that fails its round trip is an error of the bench, never a figure: counted
     // as brotli (what the chain falls back to where there is no dictionary) it would pass
     // unnoticed.
-    let coded = |what: &str, result: Option<usize>| {
+    let failed = |what: &str| {
         let from = from.map_or("-", |f| f.id.as_str());
-        result.ok_or_else(|| format!("{what} of {from} → {} failed its round trip", to.id))
+        format!("{what} of {from} → {} failed its round trip", to.id)
     };
-    let started = Instant::now();
-    let dcb_best = from.map(|from| coded("dcb q11", dcb(from.x3d.as_bytes(), target, 11))).transpose()?;
-    let dcb_ms = from.map(|_| started.elapsed().as_secs_f64() * 1000.0);
-    let dcb_default =
-        from.map(|from| coded("dcb", dcb(from.x3d.as_bytes(), target, dictionary::DEFAULT_DCB_QUALITY))).transpose()?;
-    let dcz_default = from.map(|from| coded("dcz", dcz(from.x3d.as_bytes(), target, SERVE_DCZ_LEVEL))).transpose()?;
-    let dcz_prepared =
-        from.map(|from| coded("dcz", dcz(from.x3d.as_bytes(), target, dictionary::PREPARED_DCZ_LEVEL))).transpose()?;
+    let best = from.map(|f| dcb(f.x3d.as_bytes(), target, 11).ok_or_else(|| failed("dcb q11"))).transpose()?;
+    let (dcb_best, dcb_ms) = (best.map(|(bytes, _)| bytes), best.map(|(_, ms)| ms));
+    let dcb_default = from
+        .map(|f| {
+            dcb(f.x3d.as_bytes(), target, dictionary::DEFAULT_DCB_QUALITY).map(|(b, _)| b).ok_or_else(|| failed("dcb"))
+        })
+        .transpose()?;
+    let dcz_default =
+        from.map(|f| dcz(f.x3d.as_bytes(), target, SERVE_DCZ_LEVEL).ok_or_else(|| failed("dcz"))).transpose()?;
+    let dcz_prepared = from
+        .map(|f| dcz(f.x3d.as_bytes(), target, dictionary::PREPARED_DCZ_LEVEL).ok_or_else(|| failed("dcz")))
+        .transpose()?;
     let served = if prepared { [dcb_best, dcz_prepared].into_iter().flatten().min() } else { dcz_default };
     let (vcdiff, vcdiff_gzip, attributes) = match from {
         Some(from) => {
@@ -354,15 +377,19 @@ fn brotli(data: &[u8]) -> Vec<u8> {
 }
 
 /// The bytes of a `dcb` response (RFC 9842: 36-byte header, then brotli at `quality` with
-/// `dictionary` as its custom dictionary), checked by decoding it back; `None` if either fails.
-fn dcb(dictionary: &[u8], data: &[u8], quality: u32) -> Option<usize> {
-    let body = dictionary::encode_dcb(dictionary, &DictionaryHash::of(dictionary), data, quality).ok()?;
+/// `dictionary` as its custom dictionary), checked by decoding it back, and the ms the encode
+/// took (`serve` hashes a dictionary once, when it keeps it); `None` if either fails.
+fn dcb(dictionary: &[u8], data: &[u8], quality: u32) -> Option<(usize, f64)> {
+    let hash = DictionaryHash::of(dictionary);
+    let started = Instant::now();
+    let body = dictionary::encode_dcb(dictionary, &hash, data, quality).ok()?;
+    let ms = started.elapsed().as_secs_f64() * 1000.0;
     let back = dictionary::decode_dcb(dictionary, &body, data.len()).ok()?;
-    (back == data).then_some(body.len())
+    (back == data).then_some((body.len(), ms))
 }
 
-/// `tower-delta serve`'s default `--dcz-level`; the bench measures what serve sends unless told.
-const SERVE_DCZ_LEVEL: i32 = 9;
+/// The bench measures what `serve` sends unless told: its own default `--dcz-level`.
+use super::serve::SERVE_DCZ_LEVEL;
 
 /// The bytes of a `dcz` response (RFC 9842: 40-byte header, then zstd with `dictionary` as its
 /// prefix) at `level`, checked by decoding it back; `None` if either fails.
@@ -373,12 +400,13 @@ fn dcz(dictionary: &[u8], data: &[u8], level: i32) -> Option<usize> {
 }
 
 fn print_markdown(report: &Report) {
+    let (q, z, zp) = (dictionary::DEFAULT_DCB_QUALITY, SERVE_DCZ_LEVEL, dictionary::PREPARED_DCZ_LEVEL);
     outln!("## {}\n", report.model);
     for v in &report.variants {
         outln!("### {}\n", v.name);
         if let (Some(b), Some(e)) = (v.build_ms, v.extract_ms) {
             outln!(
-                "Progressive mesh built in {b} ms; a LOD cut on request (X3D text included) in at most {e:.1} ms (the slowest of five ratios).\n"
+                "Model loaded (mesh read, progressive mesh built, listed LODs cut) in {b} ms; a LOD cut on request (X3D text included) in at most {e:.1} ms (the slowest of five unlisted ratios).\n"
             );
         }
         outln!("| LOD | faces | vertices | X3D bytes | Hausdorff max / mean (% of diagonal) |");
@@ -392,7 +420,7 @@ fn print_markdown(report: &Report) {
         }
         outln!();
         outln!(
-            "| step | full X3D | gzip | brotli | vcdiff | vcdiff+gzip | attributes vcdiff+gzip | vcdiff+gzip saved vs full | dcb q11 (previous LOD as dictionary) | dcb q5 (on the fly) | dcz 9 (on the fly) | dcz 19 | serve's default (prepared) |"
+            "| step | full X3D | gzip | brotli | vcdiff | vcdiff+gzip | attributes vcdiff+gzip | vcdiff+gzip saved vs full | dcb q11 (previous LOD as dictionary) | dcb q{q} (on the fly) | dcz {z} (on the fly) | dcz {zp} | serve's default (prepared) |"
         );
         outln!("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
         for s in &v.steps {
@@ -401,15 +429,18 @@ fn print_markdown(report: &Report) {
                 None => format!("first load {}", s.to),
             };
             let opt = |x: Option<usize>| x.map_or("–".to_owned(), |x| x.to_string());
+            // A first load has no delta: what it saves with brotli is not a vcdiff+gzip figure.
+            let saved = s
+                .vcdiff_gzip
+                .map_or("–".to_owned(), |d| format!("{:.1} %", 100.0 * (1.0 - d as f64 / s.full as f64)));
             outln!(
-                "| {label} | {} | {} | {} | {} | {} | {} | {:.1} % | {} | {} | {} | {} | {} |",
+                "| {label} | {} | {} | {} | {} | {} | {} | {saved} | {} | {} | {} | {} | {} |",
                 s.full,
                 s.gzip,
                 s.brotli,
                 opt(s.vcdiff),
                 opt(s.vcdiff_gzip),
                 opt(s.attributes_vcdiff_gzip),
-                100.0 * (1.0 - s.sent() as f64 / s.full as f64),
                 opt(s.dcb),
                 opt(s.dcb_default),
                 opt(s.dcz),
@@ -419,7 +450,7 @@ fn print_markdown(report: &Report) {
         }
         outln!();
         outln!(
-            "Chain (consecutive steps), as % of the target files' bytes: vcdiff+gzip **{:.1} %**, dcb q11 **{:.1} %**, dcb q5 {:.1} %, dcz 9 {:.1} %, serve's default **{:.1} %**, brotli of each file {:.1} %, gzip {:.1} %. Progressive overhead (brotli of the first LOD + all steps ÷ brotli of the highest LOD alone): vcdiff+gzip **{:.3}**, dcb q11 **{:.3}**, dcb q5 {:.3}, dcz 9 {:.3}, serve's default **{:.3}**. Slowest dcb q11 encode of a step: {:.0} ms.\n",
+            "Chain (consecutive steps), as % of the target files' bytes: vcdiff+gzip **{:.1} %**, dcb q11 **{:.1} %**, dcb q{q} {:.1} %, dcz {z} {:.1} %, serve's default **{:.1} %**, brotli of each file {:.1} %, gzip {:.1} %. Progressive overhead (brotli of the first LOD + all steps ÷ brotli of the highest LOD alone): vcdiff+gzip **{:.3}**, dcb q11 **{:.3}**, dcb q{q} {:.3}, dcz {z} {:.3}, serve's default **{:.3}**. Slowest dcb q11 encode of a step: {:.0} ms.\n",
             v.chain_percent,
             v.chain_dcb_percent,
             v.chain_dcb_default_percent,

@@ -83,6 +83,11 @@ impl Prepare {
     }
 }
 
+/// `serve`'s default `--dcz-level`: higher than the library's
+/// [`tower_delta::dictionary::DEFAULT_DCZ_LEVEL`], since a pair's body is computed once and
+/// cached. `bench lod` measures at it.
+pub(crate) const SERVE_DCZ_LEVEL: i32 = 9;
+
 /// `serve --compress`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub(crate) enum Compress {
@@ -147,7 +152,7 @@ pub(crate) struct ServeArgs {
     #[arg(long, env = "TOWER_DELTA_DICTIONARY_BYTES", default_value_t = 512 << 20)]
     dictionary_bytes: u64,
     /// zstd level of `dcz` responses (1–22). Computed once per pair of LODs and cached.
-    #[arg(long, default_value_t = 9, value_parser = clap::value_parser!(i32).range(1..=22))]
+    #[arg(long, default_value_t = SERVE_DCZ_LEVEL, value_parser = clap::value_parser!(i32).range(1..=22))]
     dcz_level: i32,
     /// Brotli quality of `dcb` responses (2–11). Computed once per pair of LODs and cached.
     #[arg(long, default_value_t = 5, value_parser = clap::value_parser!(u32).range(2..=11))]
