@@ -108,9 +108,9 @@ pub(crate) struct ProxyArgs {
     threads: Option<u16>,
     /// Where RFC 9842 dictionary compression may be used [default: loopback]. The proxy
     /// listens on plain HTTP, so `loopback` compresses only for clients that reach it as
-    /// localhost / 127.0.0.1 / [::1], which browsers treat as a secure context; `always` is for
-    /// a proxy behind a TLS terminator that accepts nothing else; `tls` never applies here (the
-    /// proxy does not terminate TLS) and equals `off` in effect.
+    /// localhost, *.localhost, 127.0.0.0/8 or [::1], which browsers treat as a secure context;
+    /// `always` is for a proxy behind a TLS terminator that accepts nothing else; `tls` never
+    /// applies here (the proxy does not terminate TLS) and equals `off` in effect.
     #[arg(long, env = "TOWER_DELTA_DICTIONARIES", value_enum)]
     dictionaries: Option<Dictionaries>,
     /// Responses whose request path matches PATTERN are announced as RFC 9842 dictionaries

@@ -143,9 +143,9 @@ pub(crate) struct ServeArgs {
     #[arg(long, default_value_t = 3, value_parser = clap::value_parser!(u8).range(1..=9))]
     level: u8,
     /// Where RFC 9842 dictionary compression may be used: `tls` (requests over HTTPS only),
-    /// `loopback` (also plain HTTP to localhost / 127.0.0.1 / [::1], which browsers treat as
-    /// secure), `always` (behind a TLS terminator that accepts nothing else), or `off`. `tls`
-    /// on a server without TLS is `off`, with a warning.
+    /// `loopback` (also plain HTTP to localhost, *.localhost, 127.0.0.0/8 or [::1], which
+    /// browsers treat as secure), `always` (behind a TLS terminator that accepts nothing
+    /// else), or `off`. `tls` on a server without TLS is `off`, with a warning.
     #[arg(long, env = "TOWER_DELTA_DICTIONARIES", value_enum, default_value_t = Dictionaries::Loopback)]
     dictionaries: Dictionaries,
     /// Bytes of LODs kept as RFC 9842 dictionaries (every listed LOD is seeded at start-up).
@@ -215,7 +215,8 @@ pub(crate) struct ServeArgs {
     #[arg(long, default_value_t = 4096, value_parser = clap::value_parser!(u64).range(1..=1_000_000))]
     max_connections: u64,
     /// Where models added at /author are stored (and loaded from at start-up). Default:
-    /// $XDG_DATA_HOME/tower-delta, else ~/.local/share/tower-delta.
+    /// $XDG_DATA_HOME/tower-delta, else ~/.local/share/tower-delta, else (no HOME)
+    /// ./tower-delta-data.
     #[arg(long, env = "TOWER_DELTA_DATA", value_name = "DIR")]
     data: Option<PathBuf>,
     #[command(flatten)]
