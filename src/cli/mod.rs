@@ -25,50 +25,11 @@ pub(crate) fn write_line(args: std::fmt::Arguments<'_>) {
 /// quietly with the status a C tool killed by SIGPIPE has, 141: it asked for no more.
 pub(crate) fn write_stdout(bytes: &[u8]) -> Result<(), String> {
     use std::io::Write;
-    stdout_is_open()?;
     let mut out = std::io::stdout().lock();
     match out.write_all(bytes).and_then(|()| out.flush()) {
         Ok(()) => Ok(()),
         Err(e) if e.kind() == std::io::ErrorKind::BrokenPipe => std::process::exit(141),
         Err(e) => Err(format!("standard output: {e}")),
-    }
-}
-
-/// A standard output that was closed when the process started (`tower-delta … >&-`) is an
-/// error: the standard library puts /dev/null there before `main`, so every write would
-/// succeed and a command whose whole output was lost would exit 0.
-fn stdout_is_open() -> Result<(), String> {
-    #[cfg(target_os = "linux")]
-    if stdout_at_start::closed() {
-        return Err("standard output is closed".into());
-    }
-    Ok(())
-}
-
-/// What standard output was before the standard library's set-up: found out by an ELF
-/// initialiser, which the C runtime calls before that set-up (and before `main`).
-#[cfg(target_os = "linux")]
-mod stdout_at_start {
-    use std::sync::atomic::{AtomicBool, Ordering};
-
-    static CLOSED: AtomicBool = AtomicBool::new(false);
-
-    extern "C" fn look() {
-        // A closed descriptor has no entry under /proc/self/fd; without /proc nothing can be
-        // told, and the descriptor counts as open.
-        let fds = std::path::Path::new("/proc/self/fd");
-        let closed = fds.is_dir() && std::fs::symlink_metadata(fds.join("1")).is_err();
-        CLOSED.store(closed, Ordering::Relaxed);
-    }
-
-    // SAFETY: `look` is an `extern "C" fn()` that touches nothing the runtime has yet to set
-    // up (a path, a stat, an atomic), as an `.init_array` entry must be.
-    #[used]
-    #[unsafe(link_section = ".init_array")]
-    static LOOK: extern "C" fn() = look;
-
-    pub(super) fn closed() -> bool {
-        CLOSED.load(Ordering::Relaxed)
     }
 }
 
