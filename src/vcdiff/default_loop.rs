@@ -191,7 +191,14 @@ pub(crate) fn run(
         match op.lead_slow {
             Lead::Fast => {
                 let n = usize::from(op.lead);
-                target[out..out + SHORT].copy_from_slice(&data[dp..dp + SHORT]);
+                // The room the loop keeps makes both chunks exist; the sized copy is for form.
+                match (
+                    target.get_mut(out..).and_then(<[u8]>::first_chunk_mut::<SHORT>),
+                    data.get(dp..).and_then(<[u8]>::first_chunk::<SHORT>),
+                ) {
+                    (Some(to), Some(from)) => *to = *from,
+                    _ => target[out..out + n].copy_from_slice(&data[dp..dp + n]),
+                }
                 out += n;
                 dp += n;
             }
@@ -244,18 +251,19 @@ pub(crate) fn run(
             near[next] = addr;
             next = (next + 1) & 3;
             same[(addr % DEFAULT_SAME_SLOTS as u64) as usize] = addr;
-            let from_segment = addr + SHORT as u64 <= seg_len as u64;
-            let from = addr.wrapping_sub(seg_len as u64);
-            let from_target = addr >= seg_len as u64 && from + SHORT as u64 <= out as u64;
-            if n <= SHORT && out + SHORT <= target_len && (from_segment | from_target) {
-                // As in the general loop: which of the two it reads is a coin toss.
-                let (done, rest) = target.split_at_mut(out);
-                let (buf, at): (&[u8], u64) =
-                    std::hint::select_unpredictable(from_segment, (segment, addr), (&*done, from));
-                let at = at as usize;
-                rest[..SHORT].copy_from_slice(&buf[at..at + SHORT]);
-            } else {
-                copy(segment, target, addr, out, n)?;
+            // Sixteen bytes from the segment or from what was written, whichever holds the
+            // address (a coin toss, so chosen without a branch), when they lie wholly in it.
+            let (done, rest) = target.split_at_mut(out);
+            let in_segment = addr < seg_len as u64;
+            let (buf, at): (&[u8], u64) = std::hint::select_unpredictable(
+                in_segment,
+                (segment, addr),
+                (&*done, addr.wrapping_sub(seg_len as u64)),
+            );
+            let from = usize::try_from(at).ok().and_then(|at| buf.get(at..)).and_then(<[u8]>::first_chunk::<SHORT>);
+            match (from, rest.first_chunk_mut::<SHORT>()) {
+                (Some(from), Some(to)) if n <= SHORT => *to = *from,
+                _ => copy(segment, target, addr, out, n)?,
             }
             out = end;
         }
