@@ -1185,3 +1185,142 @@ fn an_author_previews_ranges_of_a_continuous_model_with_the_slider_and_sends_the
         std::fs::read_dir(&data.0).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().into_owned()).collect();
     assert_eq!(left, ["models"], "nothing half-written beside the models");
 }
+
+/// A request as the side server read it: method, path and headers (names lower-cased).
+struct Asked {
+    method: String,
+    path: String,
+    headers: Vec<(String, String)>,
+}
+
+impl Asked {
+    fn header(&self, name: &str) -> Option<&str> {
+        self.headers.iter().find(|(n, _)| n == name).map(|(_, v)| v.as_str())
+    }
+}
+
+/// What a side server's answer starts with: the status line and the CORS and timing fields
+/// that let a page of serve's origin read the answer, its headers and its sizes.
+fn side_head(status: &str, fields: &[(&str, String)]) -> String {
+    let mut head = format!(
+        "HTTP/1.1 {status}\r\nAccess-Control-Allow-Origin: *\r\nTiming-Allow-Origin: *\r\n\
+         Access-Control-Expose-Headers: ETag, IM, Delta-Base, Content-Encoding\r\nConnection: close\r\n"
+    );
+    for (name, value) in fields {
+        head.push_str(&format!("{name}: {value}\r\n"));
+    }
+    head + "\r\n"
+}
+
+/// A loopback HTTP/1.1 server, one request per connection, for answers `serve` never gives:
+/// `answer` writes the whole response itself (see side_head), so it can stall, lie or inflate.
+/// CORS preflights are answered here, for the A-IM and If-None-Match of delta requests.
+fn side_server(answer: impl Fn(&Asked, &mut std::net::TcpStream) + Send + Sync + 'static) -> String {
+    use std::io::Write;
+    let listener = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let addr = listener.local_addr().unwrap();
+    let answer = Arc::new(answer);
+    std::thread::spawn(move || {
+        for stream in listener.incoming() {
+            let Ok(mut stream) = stream else { continue };
+            let answer = answer.clone();
+            std::thread::spawn(move || {
+                let mut reader = BufReader::new(stream.try_clone().unwrap());
+                let mut line = String::new();
+                let _ = reader.read_line(&mut line);
+                let mut headers = Vec::new();
+                loop {
+                    let mut header = String::new();
+                    if reader.read_line(&mut header).map_or(true, |n| n == 0) || header == "\r\n" {
+                        break;
+                    }
+                    if let Some((name, value)) = header.split_once(':') {
+                        headers.push((name.trim().to_ascii_lowercase(), value.trim().to_owned()));
+                    }
+                }
+                let mut words = line.split_whitespace();
+                let method = words.next().unwrap_or_default().to_owned();
+                let path = words.next().unwrap_or("/").to_owned();
+                let asked = Asked { method, path, headers };
+                if asked.method == "OPTIONS" {
+                    let allow = [
+                        ("Access-Control-Allow-Methods", "GET, HEAD".to_owned()),
+                        ("Access-Control-Allow-Headers", "A-IM, If-None-Match".to_owned()),
+                        ("Content-Length", "0".to_owned()),
+                    ];
+                    let _ = stream.write_all(side_head("204 No Content", &allow).as_bytes());
+                    return;
+                }
+                answer(&asked, &mut stream);
+            });
+        }
+    });
+    format!("http://{addr}")
+}
+
+/// `len` zero bytes, gzipped: about a thousandth of that on the wire.
+fn gzip_bomb(len: usize) -> Vec<u8> {
+    use std::io::Write;
+    let mut gz = flate2::write::GzEncoder::new(Vec::new(), flate2::Compression::best());
+    let zeros = vec![0u8; 1 << 20];
+    for _ in 0..len / zeros.len() {
+        gz.write_all(&zeros).unwrap();
+    }
+    gz.finish().unwrap()
+}
+
+/// Bodies that the browser inflates (Content-Encoding: gzip) to twice the player's cap before
+/// the script sees a byte: a 200, and a 226 to a delta request. The player stops reading at
+/// its bound and says so; the page goes on stepping.
+#[test]
+fn a_gzip_bomb_is_refused_at_the_players_bound_as_a_200_and_as_a_226() {
+    use std::io::Write;
+    let bomb = Arc::new(gzip_bomb(128 << 20));
+    let side = side_server(move |asked, stream| {
+        if asked.path != "/bomb" {
+            let _ = stream.write_all(side_head("404 Not Found", &[("Content-Length", "0".to_owned())]).as_bytes());
+            return;
+        }
+        let delta = asked.header("a-im").is_some();
+        let status = if delta { "226 IM Used" } else { "200 OK" };
+        let mut fields = vec![("Content-Encoding", "gzip".to_owned()), ("Content-Length", bomb.len().to_string())];
+        if delta {
+            fields.push(("IM", "vcdiff, gzip".to_owned()));
+        }
+        let _ = stream.write_all(side_head(status, &fields).as_bytes());
+        let _ = stream.write_all(&bomb);
+    });
+    let server = suzanne();
+    let script = format!(
+        r#"(async () => {{
+  const model = await window.viewer.ready;
+  const {{ MAX_BYTES }} = await import("/player/player.js");
+  const attempt = async (transports) => {{
+    model.transports = transports;
+    const t0 = performance.now();
+    try {{ await model.changeLOD({{ url: "{side}/bomb" }}); return {{ transports, outcome: "applied" }}; }}
+    catch (e) {{ return {{ transports, outcome: e.message, ms: Math.round(performance.now() - t0) }}; }}
+  }};
+  const out = {{ maxBytes: MAX_BYTES, attempts: [] }};
+  for (const t of [["identity"], ["delta"], ["delta", "identity"]]) out.attempts.push(await attempt(t));
+  model.transports = ["dictionary", "delta", "identity"];
+  const after = await model.changeLOD("lod060");
+  out.after = {{ transport: after.transport, current: model.currentLOD.id, hash: await model.geometryHash() }};
+  return out;
+}})()"#,
+        side = side
+    );
+    let report = run_chromium(&format!("{}/models/suzanne/viewer", server.base), &script, &flags(&[]));
+    let result = &report["result"];
+    // README's figure; the bomb is twice that.
+    let max: u64 = 64 << 20;
+    for attempt in result["attempts"].as_array().unwrap() {
+        let outcome = attempt["outcome"].as_str().unwrap();
+        println!("{}: {outcome} ({} ms)", attempt["transports"], attempt["ms"]);
+        assert!(outcome.contains(&format!("larger than {max} bytes")), "{attempt}");
+    }
+    assert_eq!(result["maxBytes"].as_u64(), Some(max), "{result}");
+    let lod060 = geometry(&get(&server.base, "/models/suzanne/lod/lod060"));
+    assert_eq!(result["after"]["current"], "lod060", "{result}");
+    assert_eq!(result["after"]["hash"].as_str(), Some(lod060.sha256.as_str()), "{result}");
+}

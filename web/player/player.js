@@ -46,6 +46,14 @@ export const domAdapter = {
 
 const TRANSPORTS = ["dictionary", "delta", "identity"];
 
+/** The most any one body may hold once the browser has undone its Content-Encoding, when the MPD
+ * gives no size for the LOD (a cut), and however stale the MPD's figure is: a few kilobytes of
+ * gzip can claim gigabytes, and the browser inflates them before the script sees a byte. Far
+ * above any LOD `serve` sends by default (`--max-body` is 8 MiB). */
+export const MAX_BYTES = 64 << 20;
+/** An MPD is a few kilobytes; one that is not is not an MPD. */
+export const MAX_MPD_BYTES = 1 << 20;
+
 /** Keeps what the player sends and checks in one place. */
 const A_IM = "vcdiff, gzip";
 
@@ -55,10 +63,12 @@ export class Player {
    * @param {object} [options]
    * @param {object} [options.adapter] how the X3D client is driven (domAdapter by default)
    * @param {string[]} [options.transports] allowed transports, best first
+   * @param {number} [options.maxBytes] the most a response body may hold (MAX_BYTES by default)
    */
   constructor(options = {}) {
     this.adapter = options.adapter || domAdapter;
     this.transports = options.transports || TRANSPORTS;
+    this.maxBytes = options.maxBytes || MAX_BYTES;
     this.models = new Map();
     // A page that steps many LODs must not lose the entries the reports are read from.
     if (globalThis.performance && performance.setResourceTimingBufferSize) performance.setResourceTimingBufferSize(2000);
@@ -82,9 +92,11 @@ export class Player {
     const element = findElement(key);
     if (!element) throw new Error(`register: no element with DEF or id "${key}"`);
     const mpdUrl = new URL(spec.mpd, document.baseURI).href;
-    const response = await fetch(mpdUrl);
-    if (!response.ok) throw new Error(`register: ${mpdUrl}: HTTP ${response.status}`);
-    const representations = parseMpd(await response.text(), mpdUrl);
+    const got = await fetchBody(mpdUrl, {}, () => {}, { limit: Math.min(this.maxBytes, MAX_MPD_BYTES) }).catch((e) => {
+      throw new Error(`register: ${e.message}`);
+    });
+    if (got.status !== 200) throw new Error(`register: ${mpdUrl}: HTTP ${got.status}`);
+    const representations = parseMpd(new TextDecoder().decode(got.bytes), mpdUrl);
     if (representations.length === 0) throw new Error(`register: ${mpdUrl} lists no representation`);
     const model = new AdaptiveModel(this, key, element, representations, spec);
     this.models.set(key, model);
@@ -258,12 +270,15 @@ export class AdaptiveModel extends EventTarget {
   async _fetch(target, progress) {
     const allowed = (t) => this.transports.includes(t);
     const result = { probeBytes: 0, baseBytes: 0 };
+    const maxBytes = this.player.maxBytes;
+    const bound = sizeBound(target, maxBytes);
     let why = "";
+    const because = (reason) => (why = (why ? why + "; " : "") + reason);
     // A plain GET (which the browser may answer dictionary-compressed), checked; `reason`
     // adds to why nothing better was used.
-    const plain = async (reason) => {
-      if (reason) why = (why ? why + "; " : "") + reason;
-      const got = await fetchBody(target.url, {}, progress, target.bytes);
+    const plain = async (reason, limit = bound) => {
+      if (reason) because(reason);
+      const got = await this._plainGet(target, progress, because, limit);
       return this._checked({ ...result, ...got, why, transport: transportOf(got) }, target);
     };
     if (allowed("dictionary") && this._current) {
@@ -292,13 +307,20 @@ export class AdaptiveModel extends EventTarget {
       if (listed && listed.etag && listed.etag !== base.etag && !listed.etag.startsWith("W/"))
         bases.push({ ...listed, moved: 0 });
       const headers = { "A-IM": A_IM, "If-None-Match": bases.map((b) => b.etag).join(", ") };
-      const got = await fetchBody(target.url, { headers, cache: "no-store" }, progress, null);
+      let got;
+      try {
+        got = await fetchBody(target.url, { headers, cache: "no-store" }, progress, { limit: bound });
+      } catch (e) {
+        // A delta larger than the LOD it rebuilds is no delta: the plain file, under the cap.
+        if (!(e instanceof TooLarge) || !allowed("identity")) throw e;
+        return plain(`the delta response was refused (${e.message})`, maxBytes);
+      }
       if (got.status === 226) {
         // With two offered, Delta-Base says which the delta is against (RFC 3229 §10.5.1).
         const named = got.deltaBase ? got.deltaBase.replace(/^W\//, "") : null;
         const against = bases.find((b) => b.etag === named) || (bases.length === 1 && !named ? base : null);
         if (!against) throw new Error("delta: the server used a base the page does not hold");
-        const bytes = await undelta(got, against, target.bytes);
+        const bytes = await undelta(got, against, bound);
         const via = against === base ? "" : `the delta is against the listed LOD ${against.url}`;
         const said = [why, via].filter(Boolean).join("; ");
         return this._checked({ ...result, ...got, bytes, why: said, transport: "delta", encoding: got.im }, target);
@@ -373,12 +395,26 @@ export class AdaptiveModel extends EventTarget {
     if (this._held) return { ...this._held, moved: 0 };
     // The LOD the page was loaded with: fetched once (usually from the HTTP cache, or a
     // few dozen dictionary-compressed bytes against itself).
-    const got = await fetchBody(this._current.url, {}, () => {}, this._current.bytes);
+    const got = await this._plainGet(this._current, () => {}, () => {});
     if (got.status !== 200) throw new Error(`fetching the held LOD ${this._current.url}: HTTP ${got.status}`);
     const checked = await this._checked({ ...got }, this._current);
     this._held = { url: this._current.url, etag: checked.etag, bytes: checked.bytes };
     if (this.representations.includes(this._current)) this._listed = this._held;
     return { ...this._held, moved: got.transferSize || 0 };
+  }
+
+  /** A plain GET of `rep`, read no further than `limit` (sizeBound by default); past a bound
+   * from the MPD, once more under the fixed cap alone, since the MPD's figure may be out of
+   * date (a model replaced since it was read), and `note` hears of it. */
+  async _plainGet(rep, progress, note, limit = sizeBound(rep, this.player.maxBytes)) {
+    const maxBytes = this.player.maxBytes;
+    try {
+      return await fetchBody(rep.url, {}, progress, { expected: rep.bytes, limit });
+    } catch (e) {
+      if (!(e instanceof TooLarge) || limit >= maxBytes) throw e;
+      note(`${rep.id} is larger than its MPD says`);
+      return fetchBody(rep.url, {}, progress, { expected: null, limit: maxBytes });
+    }
   }
 
   /** Checks `got.bytes` against its ETag when the tag is a SHA-256 (tower-delta's); returns
@@ -485,18 +521,36 @@ function transportOf(got) {
   return "identity";
 }
 
+/** The most a body for `target` may hold: twice the MPD's size of it (in case the figure is
+ * older than the file) when the MPD gives one, never more than `maxBytes`. */
+function sizeBound(target, maxBytes) {
+  const bytes = target && target.bytes;
+  return Number.isFinite(bytes) && bytes > 0 ? Math.min(maxBytes, 2 * bytes + 65536) : maxBytes;
+}
+
+/** A response body past the bound it was read with. */
+class TooLarge extends Error {}
+
 /**
- * GETs `url`, reading the body chunk by chunk for progress events. Returns the body, status,
- * ETag, Content-Encoding, IM, and what resource timing says moved: `bytes_moved` is the body
- * as it was on the wire (encodedBodySize), `transferSize` adds the headers (0 from cache).
+ * GETs `url`, reading the body chunk by chunk for progress events, and no further than
+ * `limit` bytes (as the browser hands them over, Content-Encoding undone): past it the read is
+ * cancelled and a TooLarge thrown. Returns the body, status, ETag, Content-Encoding, IM, and
+ * what resource timing says moved: `bytes_moved` is the body as it was on the wire
+ * (encodedBodySize), `transferSize` adds the headers (0 from cache).
  */
-async function fetchBody(url, init, progress, decodedTotal) {
+async function fetchBody(url, init, progress, { expected = null, limit }) {
   const t0 = performance.now();
   progress("request", { url });
   const response = await fetch(url, init);
   const encoding = (response.headers.get("content-encoding") || "").toLowerCase() || null;
   const length = Number(response.headers.get("content-length")) || null;
-  const total = encoding ? decodedTotal : length;
+  const tooLarge = () => new TooLarge(`${url}: the response is larger than ${limit} bytes`);
+  // Without a coding, Content-Length is what will arrive (the browser holds the server to it).
+  if (!encoding && length > limit) {
+    if (response.body) response.body.cancel().catch(() => {});
+    throw tooLarge();
+  }
+  const total = encoding ? expected : length;
   const chunks = [];
   let loaded = 0;
   if (response.body) {
@@ -504,8 +558,12 @@ async function fetchBody(url, init, progress, decodedTotal) {
     for (;;) {
       const { done, value } = await reader.read();
       if (done) break;
-      chunks.push(value);
       loaded += value.length;
+      if (loaded > limit) {
+        reader.cancel().catch(() => {});
+        throw tooLarge();
+      }
+      chunks.push(value);
       progress("transfer", { url, loaded, total });
     }
   }
@@ -539,10 +597,9 @@ async function timingOf(url, t0) {
   return null;
 }
 
-/** Rebuilds the target of a 226: undoes the IM list right to left, then checks Delta-Base. */
-/** Rebuilds a 226's instance from `base`; `expected` (the MPD's size of the target, when
- * known) bounds what the delta may expand to. */
-async function undelta(got, base, expected) {
+/** Rebuilds a 226's instance from `base`: undoes the IM list right to left, then checks
+ * Delta-Base; `limit` (see sizeBound) bounds what the delta may expand to. */
+async function undelta(got, base, limit) {
   const ims = (got.im || "")
     .split(",")
     .map((s) => s.trim())
@@ -550,11 +607,9 @@ async function undelta(got, base, expected) {
   if (ims[0] !== "vcdiff") throw new Error(`delta: unsupported IM "${got.im}"`);
   if (got.deltaBase && got.deltaBase.replace(/^W\//, "") !== base.etag)
     throw new Error("delta: the server used a base the page does not hold");
-  // Twice the announced size, in case an MPD's figure is older than the file.
-  const limit = Number.isFinite(expected) && expected > 0 ? 2 * expected + 65536 : undefined;
   // A delta is never much larger than its target: what a gzip or deflate layer inflates to is
   // bounded as the Rust decoder bounds a window's sections, before the VCDIFF cap applies.
-  const inflated = 4 * (limit ?? 1 << 28) + 65536;
+  const inflated = 4 * limit + 65536;
   let body = got.bytes;
   for (const coding of ims.slice(1).reverse()) {
     if (coding !== "gzip" && coding !== "deflate") throw new Error(`delta: unsupported IM "${coding}"`);
