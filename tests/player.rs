@@ -1324,3 +1324,45 @@ fn a_gzip_bomb_is_refused_at_the_players_bound_as_a_200_and_as_a_226() {
     assert_eq!(result["after"]["current"], "lod060", "{result}");
     assert_eq!(result["after"]["hash"].as_str(), Some(lod060.sha256.as_str()), "{result}");
 }
+
+/// A response whose body stalls after its first kilobyte: the step fails once the player's
+/// deadline passes (here 2 s), with a reason that says so, and the step queued behind it runs.
+#[test]
+fn a_stalled_response_fails_its_step_at_the_deadline_and_the_next_step_runs() {
+    use std::io::Write;
+    let side = side_server(|_, stream| {
+        let head = side_head("200 OK", &[("Content-Length", "100000".to_owned())]);
+        let _ = stream.write_all(head.as_bytes());
+        let _ = stream.write_all(&[b' '; 1000]);
+        let _ = stream.flush();
+        // Holds the connection open, sending nothing more, well past the test.
+        std::thread::sleep(std::time::Duration::from_secs(120));
+    });
+    let server = suzanne();
+    let script = format!(
+        r#"(async () => {{
+  await window.viewer.ready;
+  const {{ Player }} = await import("/player/player.js");
+  const {{ x3domAdapter }} = await import("/player/x3dom-adapter.js");
+  const player = new Player({{ adapter: x3domAdapter, timeout: 2000 }});
+  const model = await player.register({{ inline: "suzanne", mpd: "/models/suzanne/manifest.mpd" }});
+  // Without a deadline both would wait for ever: the test gives up on them at 20 s.
+  const hung = new Promise((r) => setTimeout(() => r("hung"), 20000));
+  const t0 = performance.now();
+  const stalled = model.changeLOD({{ url: "{side}/stall" }}).then(() => "applied", (e) => e.message);
+  const next = model.changeLOD("lod060").then((r) => r.to, (e) => `failed: ${{e.message}}`);
+  const first = await Promise.race([stalled, hung]);
+  const ms = Math.round(performance.now() - t0);
+  return {{ first, ms, next: await Promise.race([next, hung]), current: model.currentLOD.id, hash: await model.geometryHash() }};
+}})()"#
+    );
+    let report = run_chromium(&format!("{}/models/suzanne/viewer", server.base), &script, &flags(&[]));
+    let result = &report["result"];
+    assert!(result["first"].as_str().unwrap().contains("no complete answer within 2000 ms"), "{result}");
+    let ms = result["ms"].as_u64().unwrap();
+    assert!((2000..15000).contains(&ms), "the stalled step failed after {ms} ms: {result}");
+    assert_eq!(result["next"], "lod060", "{result}");
+    let lod060 = geometry(&get(&server.base, "/models/suzanne/lod/lod060"));
+    assert_eq!(result["hash"].as_str(), Some(lod060.sha256.as_str()), "{result}");
+    println!("stalled step failed after {ms} ms");
+}

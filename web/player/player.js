@@ -53,6 +53,9 @@ const TRANSPORTS = ["dictionary", "delta", "identity"];
 export const MAX_BYTES = 64 << 20;
 /** An MPD is a few kilobytes; one that is not is not an MPD. */
 export const MAX_MPD_BYTES = 1 << 20;
+/** How long one request may take, headers and body, before it is abandoned: a stalled
+ * response must fail its step, or every later step (queued behind it) waits for ever. */
+export const TIMEOUT_MS = 60000;
 
 /** Keeps what the player sends and checks in one place. */
 const A_IM = "vcdiff, gzip";
@@ -64,11 +67,13 @@ export class Player {
    * @param {object} [options.adapter] how the X3D client is driven (domAdapter by default)
    * @param {string[]} [options.transports] allowed transports, best first
    * @param {number} [options.maxBytes] the most a response body may hold (MAX_BYTES by default)
+   * @param {number} [options.timeout] ms one request may take (TIMEOUT_MS by default; 0: none)
    */
   constructor(options = {}) {
     this.adapter = options.adapter || domAdapter;
     this.transports = options.transports || TRANSPORTS;
     this.maxBytes = options.maxBytes || MAX_BYTES;
+    this.timeout = options.timeout ?? TIMEOUT_MS;
     this.models = new Map();
     // A page that steps many LODs must not lose the entries the reports are read from.
     if (globalThis.performance && performance.setResourceTimingBufferSize) performance.setResourceTimingBufferSize(2000);
@@ -83,6 +88,7 @@ export class Player {
    * @param {string} [spec.current] the representation the page shows now (deduced from the
    *   Inline's url when omitted)
    * @param {string[]} [spec.transports] allowed transports for this model
+   * @param {number} [spec.timeout] ms one request may take, for this model
    * @returns {Promise<AdaptiveModel>}
    */
   async register(spec) {
@@ -92,7 +98,10 @@ export class Player {
     const element = findElement(key);
     if (!element) throw new Error(`register: no element with DEF or id "${key}"`);
     const mpdUrl = new URL(spec.mpd, document.baseURI).href;
-    const got = await fetchBody(mpdUrl, {}, () => {}, { limit: Math.min(this.maxBytes, MAX_MPD_BYTES) }).catch((e) => {
+    const got = await fetchBody(mpdUrl, {}, () => {}, {
+      limit: Math.min(this.maxBytes, MAX_MPD_BYTES),
+      timeout: spec.timeout ?? this.timeout,
+    }).catch((e) => {
       throw new Error(`register: ${e.message}`);
     });
     if (got.status !== 200) throw new Error(`register: ${mpdUrl}: HTTP ${got.status}`);
@@ -113,6 +122,7 @@ export class AdaptiveModel extends EventTarget {
     this.element = element;
     this.adapter = player.adapter;
     this.transports = spec.transports || player.transports;
+    this.timeout = spec.timeout ?? player.timeout;
     /** Representations, lowest first (by bandwidth, then qualityRanking). */
     this.representations = representations;
     /** Every step's report, oldest first. */
@@ -272,6 +282,7 @@ export class AdaptiveModel extends EventTarget {
     const result = { probeBytes: 0, baseBytes: 0 };
     const maxBytes = this.player.maxBytes;
     const bound = sizeBound(target, maxBytes);
+    const timeout = this.timeout;
     let why = "";
     const because = (reason) => (why = (why ? why + "; " : "") + reason);
     // A plain GET (which the browser may answer dictionary-compressed), checked; `reason`
@@ -309,7 +320,7 @@ export class AdaptiveModel extends EventTarget {
       const headers = { "A-IM": A_IM, "If-None-Match": bases.map((b) => b.etag).join(", ") };
       let got;
       try {
-        got = await fetchBody(target.url, { headers, cache: "no-store" }, progress, { limit: bound });
+        got = await fetchBody(target.url, { headers, cache: "no-store" }, progress, { limit: bound, timeout });
       } catch (e) {
         // A delta larger than the LOD it rebuilds is no delta: the plain file, under the cap.
         if (!(e instanceof TooLarge) || !allowed("identity")) throw e;
@@ -368,7 +379,13 @@ export class AdaptiveModel extends EventTarget {
     // first one came too soon after the last step.
     for (let attempt = 0; attempt < 2; attempt++) {
       const t0 = performance.now();
-      const response = await fetch(url, { method: "HEAD", cache: "no-store" });
+      const signal = deadline(this.timeout);
+      let response;
+      try {
+        response = await fetch(url, { method: "HEAD", cache: "no-store", ...(signal && { signal }) });
+      } catch (e) {
+        throw timedOut(e, signal, url, this.timeout);
+      }
       const timing = await timingOf(url, t0);
       const bytes = timing ? timing.transferSize : 0;
       const coding = (response.headers.get("content-encoding") || "").toLowerCase();
@@ -409,11 +426,11 @@ export class AdaptiveModel extends EventTarget {
   async _plainGet(rep, progress, note, limit = sizeBound(rep, this.player.maxBytes)) {
     const maxBytes = this.player.maxBytes;
     try {
-      return await fetchBody(rep.url, {}, progress, { expected: rep.bytes, limit });
+      return await fetchBody(rep.url, {}, progress, { expected: rep.bytes, limit, timeout: this.timeout });
     } catch (e) {
       if (!(e instanceof TooLarge) || limit >= maxBytes) throw e;
       note(`${rep.id} is larger than its MPD says`);
-      return fetchBody(rep.url, {}, progress, { expected: null, limit: maxBytes });
+      return fetchBody(rep.url, {}, progress, { expected: null, limit: maxBytes, timeout: this.timeout });
     }
   }
 
@@ -531,14 +548,35 @@ function sizeBound(target, maxBytes) {
 /** A response body past the bound it was read with. */
 class TooLarge extends Error {}
 
+/** A signal that aborts a request, body included, `ms` after it starts (null for no deadline). */
+function deadline(ms) {
+  return ms > 0 && Number.isFinite(ms) ? AbortSignal.timeout(ms) : null;
+}
+
+/** What a request failed with, said as a deadline passed when that is why (the body's reader
+ * rejects with a plain AbortError then, not the signal's TimeoutError). */
+function timedOut(e, signal, url, ms) {
+  return signal && signal.aborted ? new Error(`${url}: no complete answer within ${ms} ms`) : e;
+}
+
 /**
  * GETs `url`, reading the body chunk by chunk for progress events, and no further than
  * `limit` bytes (as the browser hands them over, Content-Encoding undone): past it the read is
  * cancelled and a TooLarge thrown. Returns the body, status, ETag, Content-Encoding, IM, and
  * what resource timing says moved: `bytes_moved` is the body as it was on the wire
- * (encodedBodySize), `transferSize` adds the headers (0 from cache).
+ * (encodedBodySize), `transferSize` adds the headers (0 from cache). Past `timeout` ms the
+ * request is aborted, wherever it is.
  */
-async function fetchBody(url, init, progress, { expected = null, limit }) {
+async function fetchBody(url, init, progress, { expected = null, limit, timeout }) {
+  const signal = deadline(timeout);
+  try {
+    return await readBody(url, signal ? { ...init, signal } : init, progress, expected, limit);
+  } catch (e) {
+    throw timedOut(e, signal, url, timeout);
+  }
+}
+
+async function readBody(url, init, progress, expected, limit) {
   const t0 = performance.now();
   progress("request", { url });
   const response = await fetch(url, init);
