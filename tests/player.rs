@@ -1366,3 +1366,51 @@ fn a_stalled_response_fails_its_step_at_the_deadline_and_the_next_step_runs() {
     assert_eq!(result["hash"].as_str(), Some(lod060.sha256.as_str()), "{result}");
     println!("stalled step failed after {ms} ms");
 }
+
+/// A slowed fetch for page scripts: LOD requests wait `SLOW_MS` before they go.
+const SLOW: &str = r#"
+const slow = (ms) => {
+  const real = window.__realFetch || (window.__realFetch = window.fetch);
+  window.fetch = async (url, init) => {
+    if (/\/lod(\/|\?)/.test(String(url))) await new Promise((r) => setTimeout(r, ms));
+    return real(url, init);
+  };
+};
+"#;
+
+/// Where a step goes is decided when it runs: two step(1) calls made together climb two LODs,
+/// and the automatic policy started while a step to the top is on its way does not step the
+/// model back down from the top (its "next one up" would be computed from the LOD shown before).
+#[test]
+fn steps_and_the_automatic_policy_decide_their_target_when_they_run() {
+    let server = suzanne();
+    let script = format!(
+        r#"(async () => {{
+  {SLOW}
+  const model = await window.viewer.ready;
+  const ids = model.representations.map((r) => r.id);
+  const [a, b] = await Promise.all([model.step(1), model.step(1)]);
+  const climbed = [a.to, b.to, model.currentLOD.id];
+  await model.changeLOD(ids[0]);
+  slow(300);
+  const top = ids[ids.length - 1];
+  const asked = model.changeLOD(top);
+  const stopped = new Promise((resolve) => model.addEventListener("autostop", (e) => resolve(e.detail.reason), {{ once: true }}));
+  model.auto({{ interval: 50, fastMs: 10000 }});
+  await asked;
+  const reason = await Promise.race([stopped, new Promise((r) => setTimeout(() => r("still running"), 20000))]);
+  model.stopAuto();
+  await new Promise((r) => setTimeout(r, 500));
+  const after = model.history.slice(model.history.findIndex((h) => h.to === top));
+  return {{ ids, climbed, reason, current: model.currentLOD.id, after: after.map((h) => h.to || h.error) }};
+}})()"#
+    );
+    let report = run_chromium(&format!("{}/models/suzanne/viewer", server.base), &script, &flags(&[]));
+    let result = &report["result"];
+    let ids: Vec<&str> = result["ids"].as_array().unwrap().iter().map(|v| v.as_str().unwrap()).collect();
+    assert_eq!(result["climbed"], serde_json::json!([ids[1], ids[2], ids[2]]), "{result}");
+    let top = ids[ids.len() - 1];
+    assert_eq!(result["current"], top, "{result}");
+    assert_eq!(result["after"], serde_json::json!([top]), "nothing after the step to the top: {result}");
+    assert_eq!(result["reason"], "reached the top", "{result}");
+}

@@ -164,9 +164,15 @@ export class AdaptiveModel extends EventTarget {
     return this.representations.find((r) => r.id === which) || null;
   }
 
-  /** Steps `by` representations up (positive) or down from the current one. From a LOD the
-   * MPD does not list (a cut), the nearest listed one in that direction by face count. */
-  step(by, observer) {
+  /** Steps `by` representations up (positive) or down from the LOD shown when the step runs
+   * (after those queued before it: two quick step(1) calls climb two). From a LOD the MPD does
+   * not list (a cut), the nearest listed one in that direction by face count. */
+  step(by, observer = {}) {
+    return this._enqueue(() => this._change(this._stepTarget(by), observer), observer);
+  }
+
+  /** The representation (id) `by` steps from the one shown, or a refusal saying why none. */
+  _stepTarget(by) {
     let at = this._current ? this.representations.indexOf(this._current) : -1;
     if (at < 0 && this._current && Number.isFinite(this._current.faces)) {
       const faces = this._current.faces;
@@ -175,10 +181,10 @@ export class AdaptiveModel extends EventTarget {
       // One step from a cut is the listed LOD next to it; further steps go on from there.
       at = by > 0 ? (above < 0 ? this.representations.length : above) - 1 : (below < 0 ? -1 : below) + 1;
     } else if (at < 0 && this._current) {
-      return this.changeLOD({ refuse: "the model shows a LOD its MPD does not list, of unknown size" }, observer);
+      return { refuse: "the model shows a LOD its MPD does not list, of unknown size" };
     }
     const to = Math.max(0, Math.min(this.representations.length - 1, at + by));
-    return this.changeLOD(this.representations[to].id, observer);
+    return this.representations[to].id;
   }
 
   /**
@@ -188,8 +194,12 @@ export class AdaptiveModel extends EventTarget {
    * whose message is the reason. On error the scene is left as it was.
    */
   changeLOD(representationOrQualityRanking, observer = {}) {
-    const run = () => this._change(representationOrQualityRanking, observer);
-    const result = this._queue.then(run, run);
+    return this._enqueue(() => this._change(representationOrQualityRanking, observer), observer);
+  }
+
+  /** Runs `job` once every step queued before it is over; its promise is the job's. */
+  _enqueue(job, observer) {
+    const result = this._queue.then(job, job);
     this._queue = result.catch(() => {});
     // With an observer to hear it, a failure needs no catch of the author's.
     if (observer.error) result.catch(() => {});
@@ -203,11 +213,7 @@ export class AdaptiveModel extends EventTarget {
    */
   follow(which, observer = {}) {
     const ticket = (this._followed = (this._followed || 0) + 1);
-    const run = () => (ticket === this._followed ? this._change(which, observer) : null);
-    const result = this._queue.then(run, run);
-    this._queue = result.catch(() => {});
-    if (observer.error) result.catch(() => {});
-    return result;
+    return this._enqueue(() => (ticket === this._followed ? this._change(which, observer) : null), observer);
   }
 
   async _change(which, observer) {
@@ -476,12 +482,17 @@ export class AdaptiveModel extends EventTarget {
       if (at < 0) return this.stopAuto("the model shows a LOD its MPD does not list");
       const top = max ? this.representations.indexOf(max) : this.representations.length - 1;
       if (at >= top) return this.stopAuto("reached the top");
-      const next = this.representations[at + 1];
       const last = this.history[this.history.length - 1];
       if (last && !last.error && last.ms > fastMs) return this.stopAuto(`the last step took ${last.ms} ms`);
       busy = true;
+      const quiet = { error: () => {} };
       try {
-        await this.changeLOD(next.id, { error: () => {} });
+        // "The next one up" is decided when the step runs, not now: a step the page asked for
+        // may be queued before it (to the top, say), and refining must not undo it.
+        await this._enqueue(() => {
+          const now = this._current ? this.representations.indexOf(this._current) : -1;
+          return now >= 0 && now < top ? this._change(this.representations[now + 1].id, quiet) : null;
+        }, quiet);
         failures = 0;
       } catch {
         // Reported through the "error" event; tried again on the next tick, three times.
