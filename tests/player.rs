@@ -1414,3 +1414,43 @@ fn steps_and_the_automatic_policy_decide_their_target_when_they_run() {
     assert_eq!(result["after"], serde_json::json!([top]), "nothing after the step to the top: {result}");
     assert_eq!(result["reason"], "reached the top", "{result}");
 }
+
+/// From a cut, step(±1) places the cut among the listed LODs by face count; an MPD without
+/// tower-delta's SupplementalProperty has none, and the step is refused rather than sent to
+/// the top. Once the player has shown every listed LOD it knows their counts, and steps work.
+#[test]
+fn a_step_from_a_cut_needs_the_listed_face_counts() {
+    let server = start(&[("monkey", shared_models().join("suzanne/subdiv1.obj"))], &["--ratios", "0.25,0.5,1.0"]);
+    let script = r#"(async () => {
+  await window.viewer.ready;
+  const { Player, parseMpd } = await import("/player/player.js");
+  const { x3domAdapter } = await import("/player/x3dom-adapter.js");
+  const mpd = await (await fetch("/models/monkey/manifest.mpd")).text();
+  const bare = mpd.replace(/<SupplementalProperty[^>]*\/>/g, "");
+  const parsed = parseMpd(bare, new URL("/models/monkey/manifest.mpd", location.href).href);
+  const real = window.fetch;
+  window.fetch = async (url, init) =>
+    String(url).endsWith("/manifest.mpd") ? new Response(bare, { status: 200 }) : real(url, init);
+  const model = await new Player({ adapter: x3domAdapter }).register({ inline: "monkey", mpd: "/models/monkey/manifest.mpd" });
+  window.fetch = real;
+  const ids = model.representations.map((r) => r.id);
+  await model.changeLOD({ url: "/models/monkey/lod?faces=0.4" });
+  let refused = null;
+  try { await model.step(1); } catch (e) { refused = e.message; }
+  const stayed = model.currentLOD.url;
+  // Shown once each, the listed LODs have face counts: from the cut again, one step up is the
+  // listed LOD above it.
+  for (const id of ids) await model.changeLOD(id);
+  await model.changeLOD({ url: "/models/monkey/lod?faces=0.4" });
+  const up = await model.step(1);
+  return { ids, faces: parsed.map((r) => r.faces), supplemental: (mpd.match(/SupplementalProperty/g) || []).length,
+           refused, stayed, up: up.to };
+})()"#;
+    let report = run_chromium(&format!("{}/models/monkey/viewer", server.base), script, &flags(&[]));
+    let result = &report["result"];
+    assert!(result["supplemental"].as_u64().unwrap() > 0, "serve's MPD has the property to strip: {result}");
+    assert!(result["faces"].as_array().unwrap().iter().all(|f| f.is_null()), "{result}");
+    assert!(result["refused"].as_str().unwrap_or_default().contains("no face counts"), "{result}");
+    assert!(result["stayed"].as_str().unwrap().ends_with("faces=0.4"), "{result}");
+    assert_eq!(result["up"], result["ids"][1], "one step up from 0.4 is 0.5: {result}");
+}

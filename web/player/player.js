@@ -174,6 +174,13 @@ export class AdaptiveModel extends EventTarget {
   /** The representation (id) `by` steps from the one shown, or a refusal saying why none. */
   _stepTarget(by) {
     let at = this._current ? this.representations.indexOf(this._current) : -1;
+    // Where a cut lies among the listed LODs needs every listed LOD's face count (the MPD's, or
+    // learnt when the player showed it): a missing one compares as 0 and sends the step to the
+    // top.
+    const placed = this.representations.every((r) => Number.isFinite(r.faces));
+    if (at < 0 && this._current && Number.isFinite(this._current.faces) && !placed) {
+      return { refuse: "the model shows a LOD its MPD does not list, and the MPD gives no face counts to place it by" };
+    }
     if (at < 0 && this._current && Number.isFinite(this._current.faces)) {
       const faces = this._current.faces;
       const above = this.representations.findIndex((r) => r.faces > faces);
