@@ -1454,3 +1454,44 @@ fn a_step_from_a_cut_needs_the_listed_face_counts() {
     assert!(result["stayed"].as_str().unwrap().ends_with("faces=0.4"), "{result}");
     assert_eq!(result["up"], result["ids"][1], "one step up from 0.4 is 0.5: {result}");
 }
+
+/// A failed dictionary probe (a 503 from something in between) and one step whose probe finds
+/// the dictionary announced but not offered are no reason to give dictionaries up: the steps
+/// after them use the browser's dictionaries again.
+#[test]
+fn a_failed_or_early_dictionary_probe_does_not_turn_dictionaries_off() {
+    let server = suzanne();
+    let script = r#"(async () => {
+  const model = await window.viewer.ready;
+  const real = window.fetch;
+  let heads = 0;
+  window.fetch = async (url, init) => {
+    if (!init || init.method !== "HEAD") return real(url, init);
+    heads++;
+    // The first HEAD: a 503. The next two (the second step's probe and its second look): what
+    // a browser that did not offer the dictionary would see, a coding of none.
+    if (heads === 1) return new Response(null, { status: 503 });
+    if (heads <= 3) {
+      const res = await real(url, init);
+      const headers = new Headers(res.headers);
+      headers.delete("content-encoding");
+      return new Response(null, { status: res.status, headers });
+    }
+    return real(url, init);
+  };
+  const steps = [];
+  for (const id of ["lod040", "lod060", "lod070"]) {
+    const r = await model.changeLOD(id);
+    steps.push({ to: r.to, transport: r.transport, why: r.why });
+  }
+  window.fetch = real;
+  return { steps, heads };
+})()"#;
+    let report = run_chromium(&format!("{}/models/suzanne/viewer", server.base), script, &flags(&[]));
+    let result = &report["result"];
+    let steps = result["steps"].as_array().unwrap();
+    assert!(steps[0]["why"].as_str().unwrap().contains("answered 503"), "{result}");
+    assert_eq!(steps[0]["transport"], "delta", "{result}");
+    assert!(steps[1]["why"].as_str().unwrap().contains("offered no dictionary"), "{result}");
+    assert_eq!(steps[2]["transport"], "dictionary", "{result}");
+}

@@ -57,6 +57,10 @@ export const MAX_MPD_BYTES = 1 << 20;
  * response must fail its step, or every later step (queued behind it) waits for ever. */
 export const TIMEOUT_MS = 60000;
 
+/** Steps in a row whose probe finds the server announcing dictionaries and the browser
+ * offering none, before the player stops probing. */
+const MISSES = 3;
+
 /** Keeps what the player sends and checks in one place. */
 const A_IM = "vcdiff, gzip";
 
@@ -133,7 +137,8 @@ export class AdaptiveModel extends EventTarget {
     // request out of its bases (tower-delta's `serve` does), so from a cut the next step's
     // delta base is the listed LOD.
     this._listed = null;
-    this._dictionary = "unknown"; // or "unsupported" once a probe said the browser never offers one
+    this._dictionary = "unknown"; // or "unsupported" once probes said the browser never offers one
+    this._missed = 0; // steps in a row whose probe found a dictionary announced but not offered
     let current = spec.current ? representations.find((r) => r.id === spec.current) : null;
     if (!current && spec.inline) {
       const url = inlineUrl(element);
@@ -401,9 +406,13 @@ export class AdaptiveModel extends EventTarget {
       }
       const timing = await timingOf(url, t0);
       const bytes = timing ? timing.transferSize : 0;
+      // A failure (the LOD gone, a 503 from something in between) says nothing about
+      // dictionaries: the next step probes again.
+      if (!response.ok) return { ok: false, bytes, why: `the dictionary probe was answered ${response.status}` };
       const coding = (response.headers.get("content-encoding") || "").toLowerCase();
       const pattern = response.headers.get("use-as-dictionary");
       if (coding === "dcz" || coding === "dcb") {
+        this._missed = 0;
         if (!pattern || matchesDictionary(pattern, url, target.url)) return { ok: true, bytes, why: "" };
         return { ok: false, bytes, why: "the held LOD is not a dictionary for the next one" };
       }
@@ -413,7 +422,9 @@ export class AdaptiveModel extends EventTarget {
       }
       if (attempt === 0) await new Promise((r) => setTimeout(r, 100));
       else {
-        this._dictionary = "unsupported";
+        // A browser that has the feature can still miss once (the dictionary not stored yet, a
+        // cache evicted); one that lacks it misses every time: it is given up after MISSES steps.
+        if (++this._missed >= MISSES) this._dictionary = "unsupported";
         return { ok: false, bytes, why: "the browser offered no dictionary" };
       }
     }
