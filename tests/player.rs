@@ -393,6 +393,9 @@ fn a_delta_that_fails_to_apply_is_reported_and_leaves_the_scene_intact() {
   const model = await window.viewer.ready;
   await model.changeLOD("lod040");
   const out = {{ attempts: [] }};
+  // Deltas only: with the plain file allowed, a broken delta costs one plain request (below).
+  const transports = model.transports;
+  model.transports = ["delta"];
   for (const how of ["truncate", "flip"]) {{
     const before = await model.geometryHash();
     const renderer = JSON.stringify(window.viewer.player.adapter.inspect(model.element));
@@ -411,6 +414,12 @@ fn a_delta_that_fails_to_apply_is_reported_and_leaves_the_scene_intact() {
   // And the next step, with nothing broken, works.
   const after = await model.changeLOD("lod060");
   out.after = {{ transport: after.transport, hash: await model.geometryHash() }};
+  // With the plain file allowed, a broken delta is reported in `why` and the plain file used.
+  model.transports = transports;
+  corrupt("flip");
+  const fallback = await model.changeLOD("lod070");
+  heal();
+  out.fallback = {{ transport: fallback.transport, why: fallback.why, hash: await model.geometryHash() }};
   return out;
 }})()"#
     );
@@ -429,6 +438,10 @@ fn a_delta_that_fails_to_apply_is_reported_and_leaves_the_scene_intact() {
     let lod060 = geometry(&get(&server.base, "/models/suzanne/lod/lod060"));
     assert_eq!(result["after"]["transport"], "delta");
     assert_eq!(result["after"]["hash"].as_str(), Some(lod060.sha256.as_str()));
+    let lod070 = geometry(&get(&server.base, "/models/suzanne/lod/lod070"));
+    assert_eq!(result["fallback"]["transport"], "identity", "{result}");
+    assert!(result["fallback"]["why"].as_str().unwrap().contains("the 226 could not be applied"), "{result}");
+    assert_eq!(result["fallback"]["hash"].as_str(), Some(lod070.sha256.as_str()), "{result}");
 }
 
 #[test]
@@ -1494,4 +1507,91 @@ fn a_failed_or_early_dictionary_probe_does_not_turn_dictionaries_off() {
     assert_eq!(steps[0]["transport"], "delta", "{result}");
     assert!(steps[1]["why"].as_str().unwrap().contains("offered no dictionary"), "{result}");
     assert_eq!(steps[2]["transport"], "dictionary", "{result}");
+}
+
+/// RFC 3229 answers the player cannot apply as deltas: `IM: gzip` alone (the whole LOD,
+/// gzipped: a valid answer to `A-IM: vcdiff, gzip`) is gunzipped and used; a 226 without
+/// Delta-Base when two bases were offered, and a delta refused because the MPD's size of the
+/// LOD is out of date, cost one plain request, and `why` says what happened.
+#[test]
+fn a_226_the_player_cannot_apply_as_a_delta_falls_back_to_the_plain_file() {
+    let server = start(
+        &[("monkey", shared_models().join("suzanne/subdiv1.obj")), ("bunny", shared_models().join("bunny/dlod"))],
+        &["--ratios", "0.25,0.5,1.0", "--dictionaries", "off"],
+    );
+    let script = r#"(async () => {
+  await window.viewer.ready;
+  const { Player } = await import("/player/player.js");
+  const { x3domAdapter } = await import("/player/x3dom-adapter.js");
+  const real = window.fetch;
+  const answer = async (res, body, edit) => {
+    const headers = new Headers(res.headers);
+    headers.delete("content-length");
+    edit(headers);
+    return new Response(body, { status: res.status, statusText: res.statusText, headers });
+  };
+  const gzip = async (bytes) =>
+    new Uint8Array(await new Response(new Blob([bytes]).stream().pipeThrough(new CompressionStream("gzip"))).arrayBuffer());
+  const out = {};
+  const model = window.viewer.model;
+
+  // 1. IM: gzip, the whole LOD.
+  window.fetch = async (url, init) => {
+    const res = await real(url, init);
+    if (res.status !== 226) return res;
+    const plain = await real(url, { cache: "no-store" });
+    const whole = await gzip(new Uint8Array(await plain.arrayBuffer()));
+    return answer(res, whole, (h) => { h.set("IM", "gzip"); h.delete("Delta-Base"); h.set("ETag", plain.headers.get("ETag")); });
+  };
+  let r = await model.changeLOD({ url: "/models/monkey/lod?faces=0.4" });
+  out.gzip = { transport: r.transport, encoding: r.encoding, why: r.why, hash: await model.geometryHash() };
+
+  // 2. From that cut (two bases offered: it and the listed LOD held), a 226 without Delta-Base.
+  window.fetch = async (url, init) => {
+    const res = await real(url, init);
+    if (res.status !== 226) return res;
+    return answer(res, await res.arrayBuffer(), (h) => h.delete("Delta-Base"));
+  };
+  const sent = [];
+  const seen = window.fetch;
+  window.fetch = (url, init) => { sent.push((init && init.headers && init.headers["If-None-Match"]) || null); return seen(url, init); };
+  r = await model.changeLOD({ url: "/models/monkey/lod?faces=0.45" });
+  out.noBase = { transport: r.transport, why: r.why, hash: await model.geometryHash(), offered: sent.filter(Boolean) };
+  window.fetch = real;
+
+  // 3. An MPD whose sizes are out of date (a model replaced since it was read): every LOD
+  // "1 byte", so the delta is refused at the bound they give, and the plain file is fetched.
+  window.fetch = async (url, init) => {
+    const res = await real(url, init);
+    if (!String(url).endsWith("/manifest.mpd")) return res;
+    return answer(res, (await res.text()).replace(/bytes=\d+/g, "bytes=1"), () => {});
+  };
+  const bunnyInline = document.createElement("inline");
+  bunnyInline.setAttribute("DEF", "stale");
+  bunnyInline.setAttribute("url", "/models/bunny/lod/lod030");
+  document.getElementById("scene").appendChild(bunnyInline);
+  const stale = await new Player({ adapter: x3domAdapter }).register({ inline: "stale", mpd: "/models/bunny/manifest.mpd" });
+  window.fetch = real;
+  r = await stale.changeLOD("lod040");
+  out.stale = { bytes: stale.representations.map((x) => x.bytes), transport: r.transport, why: r.why, hash: await stale.geometryHash() };
+  return out;
+})()"#;
+    let report = run_chromium(&format!("{}/models/monkey/viewer", server.base), script, &flags(&[]));
+    let result = &report["result"];
+    let cut = |r: &str| geometry(&get(&server.base, &format!("/models/monkey/lod?faces={r}"))).sha256;
+    assert_eq!(result["gzip"]["transport"], "delta", "{result}");
+    assert_eq!(result["gzip"]["encoding"], "gzip", "{result}");
+    assert!(result["gzip"]["why"].as_str().unwrap().contains("whole (IM: gzip)"), "{result}");
+    assert_eq!(result["gzip"]["hash"].as_str(), Some(cut("0.4").as_str()), "{result}");
+
+    assert_eq!(result["noBase"]["offered"][0].as_str().unwrap().matches('"').count(), 4, "two bases: {result}");
+    assert_eq!(result["noBase"]["transport"], "identity", "{result}");
+    assert!(result["noBase"]["why"].as_str().unwrap().contains("no Delta-Base"), "{result}");
+    assert_eq!(result["noBase"]["hash"].as_str(), Some(cut("0.45").as_str()), "{result}");
+
+    assert!(result["stale"]["bytes"].as_array().unwrap().iter().all(|b| b == 1), "{result}");
+    assert_eq!(result["stale"]["transport"], "identity", "{result}");
+    assert!(result["stale"]["why"].as_str().unwrap().contains("larger than"), "{result}");
+    let lod040 = geometry(&get(&server.base, "/models/bunny/lod/lod040"));
+    assert_eq!(result["stale"]["hash"].as_str(), Some(lod040.sha256.as_str()), "{result}");
 }

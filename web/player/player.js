@@ -344,15 +344,38 @@ export class AdaptiveModel extends EventTarget {
         if (!(e instanceof TooLarge) || !allowed("identity")) throw e;
         return plain(`the delta response was refused (${e.message})`, maxBytes);
       }
+      // An RFC 3229 answer the page cannot use costs one plain request, not the step (the
+      // plain file is bounded by the fixed cap alone: the MPD's figure may be what was wrong).
+      const unusable = (e, what) => {
+        if (!allowed("identity")) throw e;
+        return plain(`${what} (${e.message})`, maxBytes);
+      };
       if (got.status === 226) {
-        // With two offered, Delta-Base says which the delta is against (RFC 3229 §10.5.1).
-        const named = got.deltaBase ? got.deltaBase.replace(/^W\//, "") : null;
-        const against = bases.find((b) => b.etag === named) || (bases.length === 1 && !named ? base : null);
-        if (!against) throw new Error("delta: the server used a base the page does not hold");
-        const bytes = await undelta(got, against, bound);
-        const via = against === base ? "" : `the delta is against the listed LOD ${against.url}`;
-        const said = [why, via].filter(Boolean).join("; ");
-        return this._checked({ ...result, ...got, bytes, why: said, transport: "delta", encoding: got.im }, target);
+        try {
+          const whole = imList(got.im)[0] !== "vcdiff";
+          let against = base;
+          if (!whole) {
+            // With two offered, Delta-Base says which the delta is against (RFC 3229 §10.5.1).
+            const named = got.deltaBase ? got.deltaBase.replace(/^W\//, "") : null;
+            against = bases.find((b) => b.etag === named) || (bases.length === 1 && !named ? base : null);
+            if (!against)
+              throw new Error(
+                named
+                  ? "delta: the server used a base the page does not hold"
+                  : "delta: two bases were offered and the 226 has no Delta-Base to say which it used",
+              );
+          }
+          const bytes = await undelta(got, against, bound);
+          const via = whole
+            ? `the server sent ${target.id} whole (IM: ${got.im})`
+            : against === base
+              ? ""
+              : `the delta is against the listed LOD ${against.url}`;
+          const said = [why, via].filter(Boolean).join("; ");
+          return await this._checked({ ...result, ...got, bytes, why: said, transport: "delta", encoding: got.im }, target);
+        } catch (e) {
+          return unusable(e, "the 226 could not be applied");
+        }
       }
       // The target has an offered LOD's very bytes (a cut that rounds to the same mesh): the
       // server says so with a 304 naming it, and those bytes are the answer.
@@ -664,24 +687,32 @@ async function timingOf(url, t0) {
   return null;
 }
 
-/** Rebuilds a 226's instance from `base`: undoes the IM list right to left, then checks
- * Delta-Base; `limit` (see sizeBound) bounds what the delta may expand to. */
-async function undelta(got, base, limit) {
-  const ims = (got.im || "")
+/** An IM header's instance-manipulations, in the order the server applied them. */
+function imList(im) {
+  return (im || "")
     .split(",")
     .map((s) => s.trim())
     .filter(Boolean);
-  if (ims[0] !== "vcdiff") throw new Error(`delta: unsupported IM "${got.im}"`);
-  if (got.deltaBase && got.deltaBase.replace(/^W\//, "") !== base.etag)
+}
+
+/** Rebuilds a 226's instance from `base`: undoes the IM list right to left, then checks
+ * Delta-Base; `limit` (see sizeBound) bounds what the delta may expand to. `IM: gzip` alone
+ * (a valid answer to `A-IM: vcdiff, gzip`) is the whole instance, gzipped. */
+async function undelta(got, base, limit) {
+  const ims = imList(got.im);
+  const delta = ims[0] === "vcdiff";
+  const layers = delta ? ims.slice(1) : ims;
+  if (layers.length === 0 && !delta) throw new Error(`delta: a 226 without an IM`);
+  for (const coding of layers)
+    if (coding !== "gzip" && coding !== "deflate") throw new Error(`delta: unsupported IM "${got.im}"`);
+  if (delta && got.deltaBase && got.deltaBase.replace(/^W\//, "") !== base.etag)
     throw new Error("delta: the server used a base the page does not hold");
   // A delta is never much larger than its target: what a gzip or deflate layer inflates to is
   // bounded as the Rust decoder bounds a window's sections, before the VCDIFF cap applies.
-  const inflated = 4 * limit + 65536;
+  const inflated = delta ? 4 * limit + 65536 : limit;
   let body = got.bytes;
-  for (const coding of ims.slice(1).reverse()) {
-    if (coding !== "gzip" && coding !== "deflate") throw new Error(`delta: unsupported IM "${coding}"`);
-    body = await inflate(body, coding, inflated);
-  }
+  for (const coding of layers.slice().reverse()) body = await inflate(body, coding, inflated);
+  if (!delta) return body;
   try {
     return decodeVcdiff(base.bytes, body, limit);
   } catch (e) {
