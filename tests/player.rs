@@ -1595,3 +1595,37 @@ fn a_226_the_player_cannot_apply_as_a_delta_falls_back_to_the_plain_file() {
     let lod040 = geometry(&get(&server.base, "/models/bunny/lod/lod040"));
     assert_eq!(result["stale"]["hash"].as_str(), Some(lod040.sha256.as_str()), "{result}");
 }
+
+/// A 304 to a delta request stands for the offered LOD it names by its strong ETag. One with
+/// no ETag, or naming a LOD not offered, names nothing the page holds: the player gets the
+/// plain file (it used to take the held LOD's bytes, checked against the held LOD's own tag).
+#[test]
+fn a_304_that_names_no_offered_lod_gets_the_plain_file() {
+    let server = start(&[("suzanne", shared_models().join("suzanne/dlod"))], &["--dictionaries", "off"]);
+    let script = r#"(async () => {
+  const model = await window.viewer.ready;
+  const real = window.fetch;
+  const out = [];
+  for (const [to, etag] of [["lod040", null], ["lod060", '"AAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAAA"']]) {
+    window.fetch = async (url, init) => {
+      const res = await real(url, init);
+      if (res.status !== 226) return res;
+      await res.arrayBuffer();
+      return new Response(null, { status: 304, headers: etag ? { ETag: etag } : {} });
+    };
+    const r = await model.changeLOD(to);
+    window.fetch = real;
+    out.push({ to, transport: r.transport, why: r.why, hash: await model.geometryHash() });
+  }
+  return out;
+})()"#;
+    let report = run_chromium(&format!("{}/models/suzanne/viewer", server.base), script, &flags(&[]));
+    let steps = report["result"].as_array().unwrap();
+    for (step, says) in steps.iter().zip(["names no strong ETag", "which the page did not offer"]) {
+        let to = step["to"].as_str().unwrap();
+        let served = geometry(&get(&server.base, &format!("/models/suzanne/lod/{to}")));
+        assert_eq!(step["hash"].as_str(), Some(served.sha256.as_str()), "the page shows {to}: {step}");
+        assert_eq!(step["transport"], "identity", "{step}");
+        assert!(step["why"].as_str().unwrap().contains(says), "{step}");
+    }
+}

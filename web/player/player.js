@@ -378,10 +378,15 @@ export class AdaptiveModel extends EventTarget {
         }
       }
       // The target has an offered LOD's very bytes (a cut that rounds to the same mesh): the
-      // server says so with a 304 naming it, and those bytes are the answer.
+      // server says so with a 304 naming it by its strong tag, and those bytes are the answer.
+      // A 304 with no tag, a weak one or one not offered names nothing the page holds.
       if (got.status === 304) {
-        const etag = (got.etag || base.etag).replace(/^W\//, "");
-        const same = bases.find((b) => b.etag === etag) || base;
+        const etag = got.etag && !got.etag.startsWith("W/") ? got.etag : null;
+        const same = etag && bases.find((b) => b.etag === etag);
+        if (!same) {
+          const what = etag ? `names ${etag}, which the page did not offer` : "names no strong ETag";
+          return unusable(new Error(`delta: the 304 ${what}`), "the 304 could not be used");
+        }
         return this._checked(
           { ...result, ...got, status: 200, etag, bytes: same.bytes, why, transport: "delta", encoding: "not modified" },
           target,
