@@ -1629,3 +1629,34 @@ fn a_304_that_names_no_offered_lod_gets_the_plain_file() {
         assert!(step["why"].as_str().unwrap().contains(says), "{step}");
     }
 }
+
+/// The page's Resource Timing buffer full (here: sized 1, full before the first step): the
+/// player still reports the bytes each step moved, from its own PerformanceObserver.
+#[test]
+fn a_full_resource_timing_buffer_still_gives_the_bytes_moved() {
+    let server = start(&[("suzanne", shared_models().join("suzanne/dlod"))], &["--dictionaries", "off"]);
+    let script = r#"(async () => {
+  const model = await window.viewer.ready;
+  // Entries already there stay; none is added past the size.
+  performance.setResourceTimingBufferSize(1);
+  await fetch("/models");
+  const buffered = performance.getEntriesByType("resource").length;
+  const steps = [];
+  for (const id of ["lod040", "lod060"]) {
+    const r = await model.changeLOD(id);
+    steps.push({ to: r.to, status: r.status, bytes: r.bytes, transferSize: r.transferSize });
+  }
+  return { buffered, after: performance.getEntriesByType("resource").length, steps };
+})()"#;
+    let report = run_chromium(&format!("{}/models/suzanne/viewer", server.base), script, &flags(&[]));
+    let result = &report["result"];
+    assert_eq!(result["after"], result["buffered"], "the page's buffer took no entry of the steps: {result}");
+    for step in result["steps"].as_array().unwrap() {
+        let path = format!("/models/suzanne/lod/{}", step["to"].as_str().unwrap());
+        let wire = wire_response(&report, &path);
+        let length: u64 = wire["content-length"].as_str().unwrap().parse().unwrap();
+        assert_eq!(step["status"], 226, "{step}");
+        assert_eq!(step["bytes"].as_u64(), Some(length), "reported vs on the wire: {step}");
+        assert!(step["transferSize"].as_u64().unwrap() > length, "{step}");
+    }
+}

@@ -79,8 +79,7 @@ export class Player {
     this.maxBytes = options.maxBytes || MAX_BYTES;
     this.timeout = options.timeout ?? TIMEOUT_MS;
     this.models = new Map();
-    // A page that steps many LODs must not lose the entries the reports are read from.
-    if (globalThis.performance && performance.setResourceTimingBufferSize) performance.setResourceTimingBufferSize(2000);
+    observeTimings();
   }
 
   /**
@@ -681,13 +680,37 @@ async function readBody(url, init, progress, expected, limit) {
   };
 }
 
-/** The resource timing entry of the fetch of `url` started at `t0` (it can trail the body). */
+/** Resource timing entries the player's own observer saw, oldest first, at most TIMINGS_KEPT.
+ * The page's buffer (shared with the page's own code, 250 entries by default) stops taking
+ * entries once full, and a long session fills it; an observer hears of every entry. */
+const timings = [];
+const TIMINGS_KEPT = 256;
+let observing = false;
+
+function observeTimings() {
+  if (observing || !globalThis.PerformanceObserver) return;
+  try {
+    new PerformanceObserver((list) => {
+      timings.push(...list.getEntries());
+      if (timings.length > TIMINGS_KEPT) timings.splice(0, timings.length - TIMINGS_KEPT);
+    }).observe({ type: "resource" });
+    observing = true;
+  } catch {
+    // No resource timing here: reports say null for the bytes moved.
+  }
+}
+
+/** The resource timing entry of the fetch of `url` started at `t0` (it can trail the body,
+ * and an observer hears of it a little later still). */
 async function timingOf(url, t0) {
   const href = new URL(url, document.baseURI).href;
-  for (let i = 0; i < 40; i++) {
-    const entries = performance.getEntriesByName(href, "resource").filter((e) => e.startTime >= t0 - 1);
+  const mine = (e) => e.name === href && e.startTime >= t0 - 1;
+  for (let i = 0; i < 60; i++) {
+    const entries = performance.getEntriesByName(href, "resource").filter(mine);
     if (entries.length) return entries[entries.length - 1];
-    await new Promise((r) => setTimeout(r, 5));
+    const heard = timings.filter(mine);
+    if (heard.length) return heard[heard.length - 1];
+    await new Promise((r) => setTimeout(r, i < 40 ? 5 : 25));
   }
   return null;
 }
