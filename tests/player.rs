@@ -1660,3 +1660,37 @@ fn a_full_resource_timing_buffer_still_gives_the_bytes_moved() {
         assert!(step["transferSize"].as_u64().unwrap() > length, "{step}");
     }
 }
+
+/// A held LOD that came with a weak ETag of another server's form (a proxy's, say) is never
+/// offered as a delta base: its bytes are only "equivalent" to what the tag names. The step
+/// gets the plain file and says why. (`serve`'s own weak tags, on its br copies, are SHA-256
+/// tags the player checks the bytes against: with_dictionaries_off_the_player_uses_rfc3229_deltas
+/// starts from one.)
+#[test]
+fn a_weak_etag_is_never_offered_as_a_delta_base() {
+    let server = start(&[("suzanne", shared_models().join("suzanne/dlod"))], &["--dictionaries", "off"]);
+    let script = r#"(async () => {
+  const model = await window.viewer.ready;
+  const held = model.currentLOD.url;
+  const real = window.fetch;
+  const sent = [];
+  window.fetch = async (url, init) => {
+    sent.push({ url: String(url), inm: (init && init.headers && init.headers["If-None-Match"]) || null });
+    const res = await real(url, init);
+    if (String(url) !== held || (init && init.method === "HEAD")) return res;
+    const headers = new Headers(res.headers);
+    headers.set("ETag", 'W/"lod030-v1"');
+    return new Response(await res.arrayBuffer(), { status: res.status, headers });
+  };
+  const r = await model.changeLOD("lod040");
+  window.fetch = real;
+  return { transport: r.transport, why: r.why, sent, hash: await model.geometryHash() };
+})()"#;
+    let report = run_chromium(&format!("{}/models/suzanne/viewer", server.base), script, &flags(&[]));
+    let result = &report["result"];
+    assert_eq!(result["transport"], "identity", "{result}");
+    assert!(result["why"].as_str().unwrap().contains("no strong ETag"), "{result}");
+    assert!(result["sent"].as_array().unwrap().iter().all(|s| s["inm"].is_null()), "no base offered: {result}");
+    let lod040 = geometry(&get(&server.base, "/models/suzanne/lod/lod040"));
+    assert_eq!(result["hash"].as_str(), Some(lod040.sha256.as_str()), "{result}");
+}

@@ -131,7 +131,7 @@ export class AdaptiveModel extends EventTarget {
     /** Every step's report, oldest first. */
     this.history = [];
     this._queue = Promise.resolve();
-    this._held = null; // { url, etag, bytes } of the LOD shown, once the player has its bytes
+    this._held = null; // { url, etag, weak, bytes } of the LOD shown, once the player has its bytes
     // The last listed LOD held, kept beside a cut the page shows: a server keeps cuts made on
     // request out of its bases (tower-delta's `serve` does), so from a cut the next step's
     // delta base is the listed LOD.
@@ -257,7 +257,7 @@ export class AdaptiveModel extends EventTarget {
       // know where it lies among the listed LODs.
       if (target.faces == null) target.faces = faceCount(lod);
       this._current = target;
-      this._held = { url: target.url, etag: fetched.etag, bytes: fetched.bytes };
+      this._held = { url: target.url, etag: fetched.etag, weak: fetched.weak, bytes: fetched.bytes };
       if (this.representations.includes(target)) this._listed = this._held;
       const report = {
         from: from ? from.id : null,
@@ -328,11 +328,11 @@ export class AdaptiveModel extends EventTarget {
       result.baseBytes = base.moved;
       // A held LOD without a strong tag cannot be named as a base (and must not be offered
       // as the string "null"): the plain file then.
-      if (!base.etag || base.etag.startsWith("W/")) return plain("the held LOD has no strong ETag to offer as a delta base");
+      if (!base.etag || base.weak) return plain("the held LOD has no strong ETag to offer as a delta base");
       // The LOD shown first, then the last listed one when the shown one is a cut.
       const bases = [base];
       const listed = this._listed;
-      if (listed && listed.etag && listed.etag !== base.etag && !listed.etag.startsWith("W/"))
+      if (listed && listed.etag && !listed.weak && listed.etag !== base.etag)
         bases.push({ ...listed, moved: 0 });
       const headers = { "A-IM": A_IM, "If-None-Match": bases.map((b) => b.etag).join(", ") };
       let got;
@@ -466,7 +466,7 @@ export class AdaptiveModel extends EventTarget {
     const got = await this._plainGet(this._current, () => {}, () => {});
     if (got.status !== 200) throw new Error(`fetching the held LOD ${this._current.url}: HTTP ${got.status}`);
     const checked = await this._checked({ ...got }, this._current);
-    this._held = { url: this._current.url, etag: checked.etag, bytes: checked.bytes };
+    this._held = { url: this._current.url, etag: checked.etag, weak: checked.weak, bytes: checked.bytes };
     if (this.representations.includes(this._current)) this._listed = this._held;
     return { ...this._held, moved: got.transferSize || 0 };
   }
@@ -486,7 +486,10 @@ export class AdaptiveModel extends EventTarget {
   }
 
   /** Checks `got.bytes` against its ETag when the tag is a SHA-256 (tower-delta's); returns
-   * the result with its strong ETag. */
+   * the result with the tag's opaque part as `etag`, and `weak` set for a W/ tag the check
+   * could not vouch for: such a tag promises equivalent bytes only, never a delta base. (A weak
+   * SHA-256 tag whose hash the bytes match names them exactly: `serve` weakens the tag of a
+   * br or gzip copy, and the browser has undone the coding.) */
   async _checked(got, target) {
     if (got.status !== 200 && got.status !== 226) throw new Error(`${target.url}: HTTP ${got.status}`);
     const opaque = (got.etag || "").replace(/^W\//, "");
@@ -496,7 +499,7 @@ export class AdaptiveModel extends EventTarget {
       if (base64url(digest) !== tag[1])
         throw new Error(`${got.transport || "response"}: what arrived for ${target.id} does not match its ETag`);
     }
-    return { ...got, etag: opaque || null };
+    return { ...got, etag: opaque || null, weak: /^W\//.test(got.etag || "") && !tag };
   }
 
   /**
