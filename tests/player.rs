@@ -1694,3 +1694,36 @@ fn a_weak_etag_is_never_offered_as_a_delta_base() {
     let lod040 = geometry(&get(&server.base, "/models/suzanne/lod/lod040"));
     assert_eq!(result["hash"].as_str(), Some(lod040.sha256.as_str()), "{result}");
 }
+
+/// An MPD reached through a redirect: its BaseURLs are relative to where it came from in the
+/// end (DASH resolves them against the MPD's final URL), not to the URL the page asked for.
+#[test]
+fn base_urls_resolve_against_the_mpd_url_after_redirects() {
+    use std::io::Write;
+    let server = suzanne();
+    let target = format!("{}/models/suzanne/manifest.mpd", server.base);
+    let side = side_server(move |asked, stream| {
+        let (status, fields) = if asked.path == "/moved.mpd" {
+            ("302 Found", vec![("Location", target.clone()), ("Content-Length", "0".to_owned())])
+        } else {
+            ("404 Not Found", vec![("Content-Length", "0".to_owned())])
+        };
+        let _ = stream.write_all(side_head(status, &fields).as_bytes());
+    });
+    let script = format!(
+        r#"(async () => {{
+  await window.viewer.ready;
+  const {{ Player }} = await import("/player/player.js");
+  const model = await new Player().register({{ inline: "suzanne", mpd: "{side}/moved.mpd" }});
+  return {{ urls: model.representations.map((r) => r.url), current: model.currentLOD && model.currentLOD.id }};
+}})()"#
+    );
+    let report = run_chromium(&format!("{}/models/suzanne/viewer", server.base), &script, &flags(&[]));
+    let result = &report["result"];
+    let urls = result["urls"].as_array().unwrap();
+    assert!(!urls.is_empty(), "{result}");
+    for url in urls {
+        assert!(url.as_str().unwrap().starts_with(&format!("{}/models/suzanne/lod/", server.base)), "{result}");
+    }
+    assert_eq!(result["current"], "lod030", "the Inline's LOD is found among them: {result}");
+}

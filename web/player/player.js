@@ -108,7 +108,8 @@ export class Player {
       throw new Error(`register: ${e.message}`);
     });
     if (got.status !== 200) throw new Error(`register: ${mpdUrl}: HTTP ${got.status}`);
-    const representations = parseMpd(new TextDecoder().decode(got.bytes), mpdUrl);
+    // BaseURLs are relative to where the MPD came from, after redirects (DASH §5.6.4).
+    const representations = parseMpd(new TextDecoder().decode(got.bytes), got.url || mpdUrl);
     if (representations.length === 0) throw new Error(`register: ${mpdUrl} lists no representation`);
     const model = new AdaptiveModel(this, key, element, representations, spec);
     this.models.set(key, model);
@@ -673,6 +674,7 @@ async function readBody(url, init, progress, expected, limit) {
   const timing = await timingOf(url, t0);
   return {
     status: response.status,
+    url: response.url,
     bytes,
     etag: response.headers.get("etag"),
     deltaBase: response.headers.get("delta-base"),
