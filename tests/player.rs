@@ -1727,3 +1727,54 @@ fn base_urls_resolve_against_the_mpd_url_after_redirects() {
     }
     assert_eq!(result["current"], "lod030", "the Inline's LOD is found among them: {result}");
 }
+
+/// /author's continuous preview when the author moves faster than the network: two sources
+/// picked in quick succession leave one preview in the scene (the later one), and after the
+/// slider goes 0.4, 0.6, 0.4 with the first step still on its way, only the last call's
+/// answer is shown (the first, for the same ratio, came before the last call ran).
+#[test]
+fn the_author_preview_shows_only_the_latest_source_and_ratio() {
+    let model = shared_models().join("suzanne/subdiv1.obj");
+    let server = start(&[("monkey", model.clone()), ("other", model)], &[]);
+    let script = r##"(async () => {
+  const author = window.author;
+  await author.sources;
+  await Promise.all([author.preview("monkey"), author.preview("other")]);
+  const inlines = [...document.querySelectorAll("#preview-scene inline")].map((i) => i.getAttribute("DEF"));
+  const source = author.clod.source;
+  const real = window.fetch;
+  let started;
+  const begun = new Promise((r) => (started = r));
+  window.fetch = async (url, init) => {
+    if (/\/lod\?faces=0\.4/.test(String(url))) {
+      started();
+      await new Promise((r) => setTimeout(r, 500));
+    }
+    return real(url, init);
+  };
+  const shown = [];
+  const status = document.getElementById("preview-status");
+  new MutationObserver((ms) => { for (const m of ms) for (const n of m.addedNodes) shown.push(n.textContent); })
+    .observe(status, { childList: true });
+  const slider = document.getElementById("ratio");
+  slider.value = "0.4";
+  const first = author.showRatio();
+  await begun;
+  slider.value = "0.6";
+  const second = author.showRatio();
+  slider.value = "0.4";
+  const third = author.showRatio();
+  const answers = (await Promise.all([first, second, third])).map((r) => (r ? r.transport : null));
+  await new Promise((r) => setTimeout(r, 100));
+  window.fetch = real;
+  return { inlines, source, answers, shown: shown.filter((t) => t !== "loading…"), final: status.textContent };
+})()"##;
+    let report = run_chromium(&format!("{}/author", server.base), script, &flags(&[]));
+    let result = &report["result"];
+    assert_eq!(result["inlines"], serde_json::json!(["preview-other"]), "{result}");
+    assert_eq!(result["source"], "other", "{result}");
+    let answers = result["answers"].as_array().unwrap();
+    assert!(answers[0].is_string() && answers[1].is_null(), "{result}");
+    assert_eq!(result["shown"], serde_json::json!(["none, 0 bytes"]), "only the last call's answer: {result}");
+    assert_eq!(result["final"], "none, 0 bytes", "{result}");
+}
