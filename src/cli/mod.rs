@@ -33,6 +33,20 @@ pub(crate) fn write_stdout(bytes: &[u8]) -> Result<(), String> {
     }
 }
 
+/// Logs for `serve` and `proxy`: on stderr, since stdout carries only the start-up lines
+/// scripts read; `RUST_LOG` or `info`; colour only for a person at a terminal (a log file or a
+/// collector gets plain text).
+pub(crate) fn init_logging() {
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into());
+    let ansi = std::io::IsTerminal::is_terminal(&std::io::stderr());
+    tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_target(false)
+        .with_ansi(ansi)
+        .with_writer(std::io::stderr)
+        .init();
+}
+
 /// Writes `path` through a temporary file in the same directory renamed into place, so a
 /// reader never sees a half-written file and a failure leaves nothing behind. A file it
 /// replaces keeps its permissions. Errors name `path`, never the temporary file.

@@ -236,16 +236,7 @@ pub(super) fn parse_duration(text: &str) -> Result<Duration, String> {
 
 pub(crate) fn run(args: ProxyArgs) -> Result<(), String> {
     let args = config::resolve(args)?;
-    let filter = tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into());
-    // Logs on stderr: stdout carries only the start-up line scripts read.
-    // Colour only for a person at a terminal: a log file or a collector gets plain text.
-    let ansi = std::io::IsTerminal::is_terminal(&std::io::stderr());
-    tracing_subscriber::fmt()
-        .with_env_filter(filter)
-        .with_target(false)
-        .with_ansi(ansi)
-        .with_writer(std::io::stderr)
-        .init();
+    super::init_logging();
     let mut runtime = tokio::runtime::Builder::new_multi_thread();
     if let Some(threads) = args.threads {
         runtime.worker_threads(usize::from(threads));

@@ -396,16 +396,7 @@ fn spawn_preparer(layer: DictionaryLayer) -> tokio::sync::mpsc::UnboundedSender<
 }
 
 pub(crate) fn run(args: ServeArgs) -> Result<(), String> {
-    let filter = tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into());
-    // Logs on stderr: stdout carries only the start-up lines scripts read.
-    // Colour only for a person at a terminal: a log file or a collector gets plain text.
-    let ansi = std::io::IsTerminal::is_terminal(&std::io::stderr());
-    tracing_subscriber::fmt()
-        .with_env_filter(filter)
-        .with_target(false)
-        .with_ansi(ansi)
-        .with_writer(std::io::stderr)
-        .init();
+    super::init_logging();
     let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build().map_err(|e| e.to_string())?;
     let result = runtime.block_on(serve(args));
     // Dropping a runtime waits for every blocking task (a brotli-11 preparation, a cut): the

@@ -151,7 +151,13 @@ where
             "delta: pass through"
         );
         Counters::add(&stats.passthrough, 1);
-        if !layer.config.trust_inner_etag {
+        // A 304 answering a tag of the inner service's that the client named keeps it: the
+        // client finds the copy it updates by that tag (RFC 9111 §4.3.4).
+        let answers_their_tag = parts.status == StatusCode::NOT_MODIFIED
+            && parts.headers.get(ETAG).and_then(|v| EntityTag::parse(v.as_bytes().trim_ascii())).is_some_and(|t| {
+                IfNoneMatch::parse(ctx.if_none_match.iter().map(HeaderValue::as_bytes), layer.config.limits).matches(&t)
+            });
+        if !layer.config.trust_inner_etag && !answers_their_tag {
             layer.config.inner_tags.retag(&mut parts.headers, &ctx.resource);
         }
         return crate::delta::body::untouched(ctx.head, parts, body);

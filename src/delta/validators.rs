@@ -8,7 +8,7 @@
 //! 412 and every resumed download start from zero. The layer remembers which tag of the inner
 //! service each of its own replaced, and puts that one back on the way in; and on the way
 //! out, a response it passes through untouched (the inner service's 206 to a resumed
-//! download, its own 304) gets the layer's tag back in place of the inner one, so that the
+//! download, its own 304 to a request that named no tag of its) gets the layer's tag back in place of the inner one, so that the
 //! client can tell the pieces belong to the instance it holds (RFC 9110 §15.3.7, RFC 9111
 //! §3.4).
 
