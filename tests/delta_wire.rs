@@ -254,31 +254,35 @@ async fn a_base_with_a_field_the_current_response_lacks_gets_no_delta() {
     let r = raw(&s, &get("/m", &ask)).await;
     assert_eq!((r.status, r.body.as_slice()), (200, model(2).as_slice()));
     assert!(r.header("content-disposition").is_none());
+    // A HEAD gets the status its GET gets: with identity refused, both a 406.
+    let refuse = ["A-IM: vcdiff, identity;q=0", &format!("If-None-Match: {t1}")];
+    assert_eq!(raw(&s, &get("/m", &refuse)).await.status, 406);
+    let head = raw(&s, &format!("HEAD /m HTTP/1.1\r\n{}\r\n{}", refuse[0], refuse[1])).await;
+    assert_eq!(head.status, 406);
     // Fields the current response carries too are replaced by the merge: a delta then.
     s.set_headers("/m", "content-type: text/plain\ncontent-disposition: inline");
     let r = raw(&s, &get("/m", &ask)).await;
     assert_eq!(r.status, 226);
     assert_eq!((r.header("content-type"), r.header("content-disposition")), (Some("text/plain"), Some("inline")));
     assert_eq!(xdelta3_apply(&v1.body, &r.body), model(2));
-}
-
-#[tokio::test]
-async fn the_same_bytes_described_otherwise_get_a_200_not_a_304() {
-    // The layer's tags hash the bytes alone; a corrected Content-Type must still reach a
-    // client revalidating its copy, which a 304 would leave as it was.
-    let s = start(DeltaLayer::new()).await;
-    s.set("/m", &model(1));
-    s.set_headers("/m", "content-type: text/html");
-    let tag = raw(&s, &get("/m", &[])).await.header("etag").unwrap().to_owned();
-    let revalidate = ["A-IM: vcdiff", &format!("If-None-Match: {tag}")];
-    assert_eq!(raw(&s, &get("/m", &revalidate)).await.status, 304);
-    s.set_headers("/m", "content-type: text/html; charset=utf-8");
-    let r = raw(&s, &get("/m", &revalidate)).await;
-    assert_eq!((r.status, r.header("etag")), (200, Some(tag.as_str())));
-    assert_eq!(r.header("content-type"), Some("text/html; charset=utf-8"));
-    assert_eq!(r.body, model(1));
-    // Now held with the new description: a 304 again.
-    assert_eq!(raw(&s, &get("/m", &revalidate)).await.status, 304);
+    // The same bytes served later with another field: what is kept follows what was sent.
+    s.set("/n", &model(1));
+    s.set_headers("/n", "content-type: text/csv");
+    let t1 = raw(&s, &get("/n", &[])).await.header("etag").unwrap().to_owned();
+    s.set_headers("/n", "content-type: text/csv\ncontent-disposition: attachment");
+    assert_eq!(raw(&s, &get("/n", &[])).await.header("etag"), Some(t1.as_str()));
+    s.set("/n", &model(2));
+    s.set_headers("/n", "content-type: text/csv");
+    let r = raw(&s, &get("/n", &["A-IM: vcdiff", &format!("If-None-Match: {t1}")])).await;
+    assert_eq!(r.status, 200, "the base is now held with the Content-Disposition it was last sent with");
+    // Fields an origin sends to some clients and not others (CORS, timing) do not count.
+    s.set("/c", &model(1));
+    s.set_headers("/c", "access-control-allow-origin: https://a.example\nserver-timing: db;dur=53");
+    let t1 = raw(&s, &get("/c", &[])).await.header("etag").unwrap().to_owned();
+    s.set("/c", &model(2));
+    s.set_headers("/c", "");
+    let r = raw(&s, &get("/c", &["A-IM: vcdiff", &format!("If-None-Match: {t1}")])).await;
+    assert_eq!(r.status, 226);
 }
 
 #[tokio::test]
@@ -943,6 +947,10 @@ async fn if_match_and_if_range_naming_the_layers_tags_reach_the_origin_as_its_ow
     assert_eq!(r.body, &model(1)[100..]);
     // RFC 9110 §15.3.7: the 206 carries the tag the 200 carried, so the client can join them.
     assert_eq!(r.header("etag"), Some(ours.as_str()));
+    // A client resuming with the origin's own tag joins by that one: it stays.
+    let theirs = format!("\"v-{}\"", model(1).len());
+    let r = raw(&s, &get("/versioned", &["Range: bytes=100-", &format!("If-Range: {theirs}")])).await;
+    assert_eq!((r.status, r.header("etag")), (206, Some(theirs.as_str())));
     // Once the content changed, the old tag is the old instance's: the whole new one.
     s.set("/versioned", &model(2));
     assert_eq!(raw(&s, &put(&ours)).await.status, 412);

@@ -153,10 +153,20 @@ where
         Counters::add(&stats.passthrough, 1);
         // A 304 answering a tag of the inner service's that the client named keeps it: the
         // client finds the copy it updates by that tag (RFC 9111 §4.3.4).
-        let answers_their_tag = parts.status == StatusCode::NOT_MODIFIED
-            && parts.headers.get(ETAG).and_then(|v| EntityTag::parse(v.as_bytes().trim_ascii())).is_some_and(|t| {
-                IfNoneMatch::parse(ctx.if_none_match.iter().map(HeaderValue::as_bytes), layer.config.limits).matches(&t)
-            });
+        // So does a 206 to an If-Range naming it: the client joins the parts by that tag
+        // (RFC 9110 §15.3.7.3).
+        let theirs = parts.headers.get(ETAG).and_then(|v| EntityTag::parse(v.as_bytes().trim_ascii()));
+        let answers_their_tag = theirs.as_ref().is_some_and(|t| match parts.status {
+            StatusCode::NOT_MODIFIED => {
+                IfNoneMatch::parse(ctx.if_none_match.iter().map(HeaderValue::as_bytes), layer.config.limits).matches(t)
+            }
+            StatusCode::PARTIAL_CONTENT => ctx
+                .if_range
+                .as_ref()
+                .and_then(|v| EntityTag::parse(crate::negotiate::trim(v.as_bytes())))
+                .is_some_and(|asked| asked.strong_eq(t)),
+            _ => false,
+        });
         if !layer.config.trust_inner_etag && !answers_their_tag {
             layer.config.inner_tags.retag(&mut parts.headers, &ctx.resource);
         }
@@ -243,6 +253,10 @@ where
     add_vary(&mut parts.headers, &VARY_FIELDS);
     if store_it && !already_held {
         layer.store.insert_with_fields(&ctx.resource, &tag, body.clone(), InstanceFields::of(&parts.headers)).await;
+    } else if store_it && layer.store.fields(&ctx.resource, &tag).await.is_some_and(|f| !f.matches(&parts.headers)) {
+        // The same bytes served with other fields: kept with the fields now sent, which are
+        // what a client holding this instance from now on has.
+        layer.store.insert_with_fields(&ctx.resource, &tag, body.clone(), InstanceFields::of(&parts.headers)).await;
     }
 
     let limits = layer.config.limits;
@@ -258,23 +272,13 @@ where
     let deferred = ctx.strict_conditions || (has_range && !range_im);
     // RFC 9110 §13.2.2: If-None-Match is evaluated before Range and If-Range, so a match is a
     // 304 with them too; only If-Match and If-Unmodified-Since come first.
-    let holds_current = !ctx.strict_conditions && inm.matches(&current);
-    // The tag hashes the bytes alone: the same bytes now described otherwise (a corrected
-    // Content-Type) get the 200, which replaces what the client holds, rather than a 304
-    // that would keep the old description (RFC 9110 §8.8.1).
-    let redescribed = holds_current
-        && layer.store.fields(&ctx.resource, &tag).await.is_some_and(|f| !f.same_metadata(&parts.headers));
-    if redescribed && store_it {
-        layer.store.insert_with_fields(&ctx.resource, &tag, body.clone(), InstanceFields::of(&parts.headers)).await;
-    }
-    if holds_current && !redescribed {
+    if !ctx.strict_conditions && inm.matches(&current) {
         tracing::debug!(resource = ctx.resource.as_str(), etag = %tag, "delta: 304, client holds the current instance");
         Counters::add(&stats.not_modified, 1);
         return not_modified(parts);
     }
     // What makes a delta possible at all, for a GET and for the HEAD that must get its status.
     let delta_possible = keep
-        && !redescribed
         && !deferred
         && !no_store
         && ctx.delta_capable_version
@@ -317,7 +321,7 @@ where
     let head_could_delta = ctx.head
         && identity_refused
         && delta_possible
-        && any_base_held(&ctx, &layer, &inm, &tag, im_field(coding)).await;
+        && any_base_held(&ctx, &layer, &inm, &tag, im_field(coding), &parts.headers).await;
     if identity_refused && !head_could_delta {
         tracing::debug!(resource = ctx.resource.as_str(), "delta: 406, identity refused and no delta possible");
         Counters::add(&stats.not_acceptable, 1);
@@ -588,6 +592,7 @@ async fn any_base_held<S, C, P>(
     inm: &IfNoneMatch<'_>,
     tag: &StrongTag,
     im: &'static str,
+    headers: &HeaderMap,
 ) -> bool
 where
     S: InstanceStore,
@@ -598,9 +603,10 @@ where
             continue;
         };
         let key = DeltaKey::new(ctx.resource.clone(), base_tag.clone(), tag.clone(), im);
-        if matches!(layer.cache.get(&key).await, Some(Some(_)))
-            || layer.store.get(&ctx.resource, &base_tag).await.is_some()
-        {
+        let usable = matches!(layer.cache.get(&key).await, Some(Some(_)))
+            || layer.store.get(&ctx.resource, &base_tag).await.is_some();
+        // As the GET decides: a base with fields this response lacks gives no delta.
+        if usable && layer.store.fields(&ctx.resource, &base_tag).await.is_none_or(|f| f.covered_by(headers)) {
             return true;
         }
     }

@@ -44,12 +44,20 @@ impl std::fmt::Debug for Config {
 /// same Request-URI), its authority included, so that the virtual hosts of one server keep
 /// their bases apart: the target's authority when it has one, else `Host` (RFC 9112 §3.2.2).
 fn uri_scope(parts: &http::request::Parts) -> ResourceKey {
-    let host = parts
-        .uri
-        .authority()
-        .map(|a| a.as_str())
-        .or_else(|| parts.headers.get(http::header::HOST).and_then(|v| v.to_str().ok()))
-        .unwrap_or("");
+    // The host and port, never userinfo (which would put credentials in keys and logs),
+    // lower-cased as hosts compare; a Host that is not UTF-8 keeps its bytes apart.
+    let host = match parts.uri.authority() {
+        Some(a) => match a.port() {
+            Some(port) => format!("{}:{port}", a.host()),
+            None => a.host().to_owned(),
+        },
+        None => parts
+            .headers
+            .get(http::header::HOST)
+            .map(|v| String::from_utf8_lossy(v.as_bytes()).into_owned())
+            .unwrap_or_default(),
+    }
+    .to_ascii_lowercase();
     let target = parts.uri.path_and_query().map_or("/", |pq| pq.as_str());
     if host.is_empty() {
         // In-process requests often name no host: the key is the target alone.

@@ -67,9 +67,14 @@ impl InnerTags {
         // than an insert. The inner service may retag the same bytes (a file touched), so a
         // different tag replaces the remembered one.
         let key = (resource.clone(), ours.clone());
+        let back = (resource.clone(), theirs.clone());
         if self.theirs.get(&key).as_ref() != Some(theirs) {
             self.theirs.insert(key, theirs.clone());
-            self.ours.insert((resource.clone(), theirs.clone()), ours.clone());
+            self.ours.insert(back, ours.clone());
+        } else if !self.ours.contains_key(&back) {
+            // The way back is read only by pass-throughs, so it can go (idle, or evicted)
+            // while this way stays: put back.
+            self.ours.insert(back, ours.clone());
         }
     }
 
@@ -169,5 +174,12 @@ mod tests {
         h.insert(ETAG, HeaderValue::from_static("\"unknown\""));
         tags.retag(&mut h, &r);
         assert_eq!(h[ETAG], "\"unknown\"");
+        // The way back, gone while the way in stays, is put back by the next response.
+        tags.ours.invalidate_all();
+        tags.remember(&r, &ours, &HeaderValue::from_static("\"5f-1a\""));
+        let mut h = HeaderMap::new();
+        h.insert(ETAG, HeaderValue::from_static("\"5f-1a\""));
+        tags.retag(&mut h, &r);
+        assert_eq!(h[ETAG], ours.header_value().as_str());
     }
 }

@@ -2,9 +2,8 @@
 
 use http::HeaderMap;
 use http::header::{
-    ACCEPT_RANGES, AGE, CACHE_CONTROL, CONNECTION, CONTENT_DISPOSITION, CONTENT_ENCODING, CONTENT_LANGUAGE,
-    CONTENT_LENGTH, CONTENT_TYPE, DATE, HeaderName, HeaderValue, PROXY_AUTHENTICATE, PROXY_AUTHORIZATION, TE, TRAILER,
-    TRANSFER_ENCODING, UPGRADE,
+    ACCEPT_RANGES, AGE, CACHE_CONTROL, CONNECTION, CONTENT_LENGTH, DATE, HeaderName, HeaderValue, PROXY_AUTHENTICATE,
+    PROXY_AUTHORIZATION, SET_COOKIE, TE, TRAILER, TRANSFER_ENCODING, UPGRADE,
 };
 use std::sync::Arc;
 
@@ -14,11 +13,10 @@ use std::sync::Arc;
 /// A client rebuilds a 226 by merging its fields into those of the base it held (RFC 3229
 /// §10.4.1, RFC 9111 §3.2): a field the base had and the current response lacks would
 /// survive the merge, so the layer sends a delta only against a base whose fields the
-/// current response all carries ([`covered_by`](Self::covered_by)). And since the layer's
-/// tags hash the bytes alone, a change to the metadata describing them (say a corrected
-/// Content-Type) is caught by [`same_metadata`](Self::same_metadata), which turns what
-/// would be a 304 into a 200. Fields about the message rather than the instance (framing,
-/// Date, Age, Cache-Control, which a 226 replaces) are not kept.
+/// current response all carries ([`covered_by`](Self::covered_by)). Fields about the message
+/// rather than the instance (framing, Date, Age, Cache-Control, which a 226 replaces) are not
+/// kept, nor those an origin sends to some requests and not others (Set-Cookie, CORS,
+/// Server-Timing, trace context).
 ///
 /// ```
 /// use http::HeaderMap;
@@ -34,15 +32,11 @@ use std::sync::Arc;
 /// let mut v2 = HeaderMap::new();
 /// v2.insert("content-type", "text/csv".parse()?);
 /// assert!(!kept.covered_by(&v2), "a 226 would leave the old Content-Disposition in place");
-/// assert!(kept.same_metadata(&v1) && !kept.same_metadata(&v2));
+/// assert!(kept.matches(&v1) && !kept.matches(&v2));
 /// # Ok::<(), http::header::InvalidHeaderValue>(())
 /// ```
 #[derive(Debug, Clone, PartialEq, Eq, Default)]
 pub struct InstanceFields(Arc<[(HeaderName, HeaderValue)]>);
-
-/// Fields that describe the content itself: the same bytes under another of these are
-/// another representation.
-const METADATA: [HeaderName; 4] = [CONTENT_TYPE, CONTENT_LANGUAGE, CONTENT_ENCODING, CONTENT_DISPOSITION];
 
 impl InstanceFields {
     /// The fields of `headers` that belong to the instance.
@@ -66,13 +60,11 @@ impl InstanceFields {
         self.names().all(|name| headers.contains_key(name))
     }
 
-    /// Whether `headers` describe the content as these do: the same Content-Type,
-    /// Content-Language, Content-Encoding and Content-Disposition.
-    pub fn same_metadata(&self, headers: &HeaderMap) -> bool {
-        METADATA.iter().all(|name| {
-            let kept = self.0.iter().filter(|(n, _)| n == name).map(|(_, v)| v);
-            kept.eq(headers.get_all(name).iter())
-        })
+    /// Whether `headers` carry exactly these fields (in the order [`of`](Self::of) reads
+    /// them), without building a new set.
+    pub fn matches(&self, headers: &HeaderMap) -> bool {
+        let now = headers.iter().filter(|(name, _)| !about_the_message(name));
+        self.0.iter().map(|(n, v)| (n, v)).eq(now)
     }
 
     /// Bytes these take, for stores bounded by bytes.
@@ -81,7 +73,9 @@ impl InstanceFields {
     }
 }
 
-/// Fields about the message, or that a 226 replaces: not the instance's.
+/// Fields about the message, or that a 226 replaces, or that an origin sends to some
+/// requests and not others (cookies, CORS, timing and trace context): not the instance's.
+/// Kept, the last would make a base fetched by one kind of client unusable for the others.
 fn about_the_message(name: &HeaderName) -> bool {
     [
         CONTENT_LENGTH,
@@ -98,5 +92,7 @@ fn about_the_message(name: &HeaderName) -> bool {
         ACCEPT_RANGES,
     ]
     .contains(name)
-        || name == "keep-alive"
+        || name == SET_COOKIE
+        || ["keep-alive", "server-timing", "timing-allow-origin", "traceparent", "tracestate"].contains(&name.as_str())
+        || name.as_str().starts_with("access-control-")
 }
