@@ -435,19 +435,11 @@ impl<'a, const INTERLEAVED: bool> Sections<'a, INTERLEAVED> {
         // Fast path: an integer of up to four bytes (256 MiB) with four bytes to read, decoded
         // without a branch on its length: the lengths of addresses vary unpredictably, and a
         // mispredicted branch costs more than this arithmetic.
-        if let Some(&[b0, b1, b2, b3]) = bytes.get(pos..pos.wrapping_add(4)) {
-            let word = u32::from_le_bytes([b0, b1, b2, b3]);
-            // Bit 7 of byte k is clear where the integer ends.
-            let ends = !word & 0x8080_8080;
-            if ends != 0 {
-                let n = ends.trailing_zeros() / 8 + 1;
-                let all = u64::from(b0 & 0x7f) << 21
-                    | u64::from(b1 & 0x7f) << 14
-                    | u64::from(b2 & 0x7f) << 7
-                    | u64::from(b3 & 0x7f);
-                self.pos[i] = pos + n as usize;
-                return Ok(all >> (7 * (4 - n)));
-            }
+        if let Some(four) = bytes.get(pos..pos.wrapping_add(4))
+            && let Some((value, n)) = varint::read4(u32::from_le_bytes(four.try_into().unwrap_or([0x80; 4])))
+        {
+            self.pos[i] = pos + n;
+            return Ok(value);
         }
         match varint::read(bytes.get(pos..).unwrap_or(&[])) {
             Varint::Complete(v, n) => {

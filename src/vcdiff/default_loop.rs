@@ -15,7 +15,7 @@
 use super::address_cache::{AddressCache, DEFAULT_SAME_SLOTS};
 use super::decoder::copy;
 use super::error::DecodeError;
-use super::varint::{self, Varint};
+use super::varint::{self, Varint, read4};
 
 /// One opcode of the default table, as this loop executes it. Eight bytes, so that the
 /// table is indexed by a shift.
@@ -113,22 +113,6 @@ const ADDR_ROOM: usize = 4;
 const OUT_ROOM: usize = 32;
 const SHORT: usize = 16;
 
-/// A varint of up to four bytes from `word` (its bytes in little-endian order), without a
-/// branch on its length: `None` when it is longer.
-#[inline(always)]
-fn varint4(word: u32) -> Option<(u64, usize)> {
-    let ends = !word & 0x8080_8080;
-    if ends == 0 {
-        return None;
-    }
-    let n = (ends.trailing_zeros() / 8 + 1) as usize;
-    // The first byte is the most significant group: gather the four 7-bit groups of the
-    // big-endian word into 28 bits, then drop the groups past the integer's end.
-    let x = word.swap_bytes() & 0x7f7f_7f7f;
-    let all = (x & 0x7f) | (x >> 1 & 0x3f80) | (x >> 2 & 0x1f_c000) | (x >> 3 & 0xfe0_0000);
-    Some((u64::from(all >> (28 - 7 * n as u32)), n))
-}
-
 /// The four bytes at `bytes[at..]` as one load, or bytes that read as an unfinished varint
 /// where fewer are left.
 #[inline(always)]
@@ -142,7 +126,7 @@ fn word_at(bytes: &[u8], at: usize) -> u32 {
 /// A size or address integer at `bytes[*at..]`, any length.
 #[inline(always)]
 fn integer(bytes: &[u8], at: &mut usize) -> Result<u64, DecodeError> {
-    if let Some((v, n)) = varint4(word_at(bytes, *at)) {
+    if let Some((v, n)) = read4(word_at(bytes, *at)) {
         *at += n;
         return Ok(v);
     }
@@ -228,7 +212,7 @@ pub(crate) fn run(
             let is_same = mode >= 6;
             // A same-cache mode reads one byte; the others an integer, which takes the
             // general reader only when it is over four bytes (an address past 256 MiB).
-            let (value, len) = match varint4(word) {
+            let (value, len) = match read4(word) {
                 Some(v) => std::hint::select_unpredictable(is_same, (u64::from(word & 0xff), 1), v),
                 None if is_same => (u64::from(word & 0xff), 1),
                 None => {

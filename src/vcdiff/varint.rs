@@ -31,6 +31,22 @@ pub(crate) fn read(input: &[u8]) -> Varint {
     if input.len() >= 10 { Varint::Overflow } else { Varint::Partial }
 }
 
+/// A varint of up to four bytes from `word` (its bytes in little-endian order), without a
+/// branch on its length: `None` when it is longer.
+#[inline(always)]
+pub(crate) fn read4(word: u32) -> Option<(u64, usize)> {
+    let ends = !word & 0x8080_8080;
+    if ends == 0 {
+        return None;
+    }
+    let n = (ends.trailing_zeros() / 8 + 1) as usize;
+    // The first byte is the most significant group: gather the four 7-bit groups of the
+    // big-endian word into 28 bits, then drop the groups past the integer's end.
+    let x = word.swap_bytes() & 0x7f7f_7f7f;
+    let all = (x & 0x7f) | (x >> 1 & 0x3f80) | (x >> 2 & 0x1f_c000) | (x >> 3 & 0xfe0_0000);
+    Some((u64::from(all >> (28 - 7 * n as u32)), n))
+}
+
 /// Number of bytes `value` takes when written.
 #[inline]
 pub(crate) fn len(value: u64) -> usize {
@@ -76,6 +92,19 @@ mod tests {
         assert_eq!(read(&[]), Varint::Partial);
         assert_eq!(read(&[0x80; 10]), Varint::Overflow);
         assert_eq!(read(&[0xFF; 11]), Varint::Overflow);
+    }
+
+    #[test]
+    fn four_byte_reads_agree_with_the_general_reader() {
+        for value in [0u64, 1, 127, 128, 300, 16_383, 16_384, 2_097_151, 2_097_152, (1 << 28) - 1, 1 << 28] {
+            let mut out = Vec::new();
+            write(&mut out, value);
+            let n = out.len();
+            out.extend_from_slice(&[0xAB; 4]);
+            let word = u32::from_le_bytes(out[..4].try_into().unwrap());
+            let expected = (n <= 4).then_some((value, n));
+            assert_eq!(read4(word), expected, "{value}");
+        }
     }
 
     #[test]
