@@ -191,7 +191,8 @@ async fn main() {
             let headers = headers.to_vec();
             move || {
                 let mut s = std::net::TcpStream::connect(addr).expect("connect");
-                let mut req = String::from("GET /model HTTP/1.1\r\nHost: bench\r\nConnection: close\r\n");
+                // The Host wrk sends: the layer's default scope keys instances by host as well.
+                let mut req = format!("GET /model HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n");
                 for h in &headers {
                     req.push_str(h);
                     req.push_str("\r\n");

@@ -191,9 +191,11 @@ where
     // Most requests see the same bytes as the last one: comparing with the newest held
     // instance costs a memcmp, where SHA-256 would cost ~50 times more on every request.
     let trusted = inner_strong_tag(&parts.headers, layer.config.trust_inner_etag);
+    // One lookup: the newest instance, its tag and the fields it was kept with.
+    let newest = layer.store.newest_with_fields(&ctx.resource).await;
     let unchanged = match &trusted {
         Some(_) => None,
-        None => newest_if_same(&layer.store, &ctx.resource, &body).await,
+        None => newest.as_ref().and_then(|(tag, held, _)| same_bytes(held, &body).then(|| (tag.clone(), held.clone()))),
     };
     // The same bytes as the held instance: send those, and let the inner service's copy go
     // now rather than when the client has read it (a slow client would otherwise hold two).
@@ -207,7 +209,7 @@ where
             // A trusted tag names these bytes. As for an untrusted one, the newest instance
             // is not stored again (a lookup costs less than an insert on every request); an
             // older one is, which makes it the newest.
-            already_held = layer.store.newest(&ctx.resource).await.is_some_and(|(newest, _)| newest == tag);
+            already_held = newest.as_ref().is_some_and(|(newest, _, _)| *newest == tag);
             tag
         }
         (None, Some(tag)) => tag,
@@ -253,7 +255,7 @@ where
     add_vary(&mut parts.headers, &VARY_FIELDS);
     if store_it && !already_held {
         layer.store.insert_with_fields(&ctx.resource, &tag, body.clone(), InstanceFields::of(&parts.headers)).await;
-    } else if store_it && layer.store.fields(&ctx.resource, &tag).await.is_some_and(|f| !f.matches(&parts.headers)) {
+    } else if store_it && newest.as_ref().and_then(|(_, _, f)| f.as_ref()).is_some_and(|f| !f.matches(&parts.headers)) {
         // The same bytes served with other fields: kept with the fields now sent, which are
         // what a client holding this instance from now on has.
         layer.store.insert_with_fields(&ctx.resource, &tag, body.clone(), InstanceFields::of(&parts.headers)).await;
@@ -397,17 +399,14 @@ where
     }
     let found = found.or_else(|| declined.map(|base_tag| (base_tag, Base::Cached(None))));
     // A client merges the 226's fields into the base's: a field the base had and this
-    // response lacks would survive, so such a base gets no delta (RFC 3229 §10.4.1). Known
-    // only while the store holds the base with its fields.
-    let found = match found {
-        Some((base_tag, _))
-            if layer.store.fields(&ctx.resource, &base_tag).await.is_some_and(|f| !f.covered_by(&parts.headers)) =>
-        {
-            tracing::debug!(resource = ctx.resource.as_str(), base = %base_tag, "delta: declined, the base has fields this response lacks");
-            return None;
-        }
-        found => found,
-    };
+    // response lacks would survive, so such a base gets no delta (RFC 3229 §10.4.1). Checked
+    // when the delta is computed from a held base; a cached one was checked then.
+    if let Some((base_tag, Base::Held(..))) = &found
+        && layer.store.fields(&ctx.resource, base_tag).await.is_some_and(|f| !f.covered_by(&parts.headers))
+    {
+        tracing::debug!(resource = ctx.resource.as_str(), base = %base_tag, "delta: declined, the base has fields this response lacks");
+        return None;
+    }
     let (base_tag, delta) = match found {
         None => {
             tracing::debug!(resource = ctx.resource.as_str(), "delta: no offered strong tag is held");
@@ -761,17 +760,11 @@ fn inner_strong_tag(headers: &HeaderMap, trust: bool) -> Option<StrongTag> {
     StrongTag::from_entity_tag(&EntityTag::parse(headers.get(ETAG)?.as_bytes())?)
 }
 
-/// The tag of the newest instance held for `resource` and its held bytes, if they are
-/// `body`'s.
-async fn newest_if_same<S: InstanceStore>(
-    store: &S,
-    resource: &ResourceKey,
-    body: &Bytes,
-) -> Option<(StrongTag, Bytes)> {
-    let (newest, held) = store.newest(resource).await?;
+/// Whether `held` are the bytes of `body`.
+fn same_bytes(held: &Bytes, body: &Bytes) -> bool {
     // Services that serve a shared buffer hand back the very bytes we hold: no need to compare.
     let same_buffer = held.as_ptr() == body.as_ptr() && held.len() == body.len();
-    (same_buffer || held == *body).then_some((newest, held))
+    same_buffer || held == body
 }
 
 fn append_cache_directive(headers: &mut HeaderMap, directive: &str) {

@@ -44,28 +44,32 @@ impl std::fmt::Debug for Config {
 /// same Request-URI), its authority included, so that the virtual hosts of one server keep
 /// their bases apart: the target's authority when it has one, else `Host` (RFC 9112 §3.2.2).
 fn uri_scope(parts: &http::request::Parts) -> ResourceKey {
-    // The host and port, never userinfo (which would put credentials in keys and logs),
-    // lower-cased as hosts compare; a Host that is not UTF-8 keeps its bytes apart.
-    let host = match parts.uri.authority() {
-        Some(a) => match a.port() {
-            Some(port) => format!("{}:{port}", a.host()),
-            None => a.host().to_owned(),
-        },
-        None => parts
-            .headers
-            .get(http::header::HOST)
-            .map(|v| String::from_utf8_lossy(v.as_bytes()).into_owned())
-            .unwrap_or_default(),
-    }
-    .to_ascii_lowercase();
     let target = parts.uri.path_and_query().map_or("/", |pq| pq.as_str());
+    // The host and port, never userinfo (which would put credentials in keys and logs),
+    // lower-cased as hosts compare; a Host that is not UTF-8 keeps its bytes apart. Built in
+    // one allocation: this runs on every request.
+    let (host, port) = match parts.uri.authority() {
+        Some(a) => (std::borrow::Cow::Borrowed(a.host()), a.port().map(|p| p.as_u16())),
+        None => match parts.headers.get(http::header::HOST) {
+            Some(v) => (String::from_utf8_lossy(v.as_bytes()), None),
+            None => (std::borrow::Cow::Borrowed(""), None),
+        },
+    };
     if host.is_empty() {
         // In-process requests often name no host: the key is the target alone.
         return ResourceKey::new(target);
     }
+    let mut key = String::with_capacity(host.len() + 7 + target.len());
+    key.extend(host.chars().map(|c| c.to_ascii_lowercase()));
+    if let Some(port) = port {
+        use std::fmt::Write;
+        let _ = write!(key, ":{port}");
+    }
     // A space between them: a target has none, so `Host: a.example/x` with `/y` is not the
     // key of `a.example` with `/x/y`.
-    ResourceKey::new(format!("{host} {target}"))
+    key.push(' ');
+    key.push_str(target);
+    ResourceKey::new(key)
 }
 
 /// Adds RFC 3229 delta encoding to a service: eligible GET responses get a strong ETag and

@@ -21,10 +21,10 @@ const TAG_BYTES: u64 = 80;
 struct Recent {
     /// Oldest first.
     tags: VecDeque<StrongTag>,
-    /// The body of the last tag in `tags` while `instances` holds it, and when it was stored.
-    /// The eviction listener clears it, so it never keeps memory the byte bound gave back
-    /// (for longer than moka takes to run the listener).
-    newest: Option<(Bytes, Instant)>,
+    /// The body of the last tag in `tags` while `instances` holds it, its fields, and when it
+    /// was stored. The eviction listener clears it, so it never keeps memory the byte bound
+    /// gave back (for longer than moka takes to run the listener).
+    newest: Option<(Bytes, Option<InstanceFields>, Instant)>,
 }
 
 /// An instance as `instances` holds it: with the list that names it, for the eviction
@@ -114,7 +114,7 @@ impl MemoryStore {
             let mut recent = list.lock().unwrap_or_else(|e| e.into_inner());
             recent.tags.retain(|t| t != tag);
             recent.tags.push_back(tag.clone());
-            recent.newest = Some((body.clone(), Instant::now()));
+            recent.newest = Some((body.clone(), fields.clone(), Instant::now()));
             let excess = recent.tags.len().saturating_sub(self.per_resource);
             recent.tags.drain(..excess).collect()
         };
@@ -169,15 +169,19 @@ impl InstanceStore for MemoryStore {
     }
 
     async fn newest(&self, resource: &ResourceKey) -> Option<(StrongTag, Bytes)> {
+        self.newest_with_fields(resource).await.map(|(tag, body, _)| (tag, body))
+    }
+
+    async fn newest_with_fields(&self, resource: &ResourceKey) -> Option<(StrongTag, Bytes, Option<InstanceFields>)> {
         // One lookup, not two: this runs on every response.
         let list = self.recent.get(resource).await?;
         let recent = list.lock().unwrap_or_else(|e| e.into_inner());
-        let (body, stored) = recent.newest.as_ref()?;
+        let (body, fields, stored) = recent.newest.as_ref()?;
         // Expired in `instances` already, though its listener may not have run yet.
         if self.time_to_live.is_some_and(|ttl| stored.elapsed() >= ttl) {
             return None;
         }
-        Some((recent.tags.back()?.clone(), body.clone()))
+        Some((recent.tags.back()?.clone(), body.clone(), fields.clone()))
     }
 }
 
@@ -271,7 +275,7 @@ impl MemoryStoreBuilder {
             // since (its body is then a newer one of the same bytes).
             if let Some(list) = held.list.upgrade() {
                 let mut recent = list.lock().unwrap_or_else(|e| e.into_inner());
-                let same = recent.newest.as_ref().is_some_and(|(body, _)| body.as_ptr() == held.body.as_ptr());
+                let same = recent.newest.as_ref().is_some_and(|(body, _, _)| body.as_ptr() == held.body.as_ptr());
                 if same && recent.tags.back() == Some(&key.1) {
                     recent.newest = None;
                 }

@@ -77,6 +77,19 @@ pub trait InstanceStore: Clone + Send + Sync + 'static {
         std::future::ready(None)
     }
 
+    /// [`newest`](Self::newest) with the fields it was kept with. The layer calls this on
+    /// every response, so a store that can answer in one lookup should override it.
+    fn newest_with_fields(
+        &self,
+        resource: &ResourceKey,
+    ) -> impl Future<Output = Option<(StrongTag, Bytes, Option<InstanceFields>)>> + Send {
+        async move {
+            let (tag, body) = self.newest(resource).await?;
+            let fields = self.fields(resource, &tag).await;
+            Some((tag, body, fields))
+        }
+    }
+
     /// Forgets the instance of `resource` tagged `tag`, if held. A client calls this when a
     /// delta against it could not be used, so that it is not offered again.
     fn remove(&self, resource: &ResourceKey, tag: &StrongTag) -> impl Future<Output = ()> + Send;
