@@ -28,9 +28,15 @@ pub(crate) fn strip_hop_by_hop(headers: &mut HeaderMap) {
     for name in named {
         headers.remove(name);
     }
-    for name in [&CONNECTION, &KEEP_ALIVE, &PROXY_CONNECTION, &TE, &TRANSFER_ENCODING, &UPGRADE] {
+    for name in hop_by_hop() {
         headers.remove(name);
     }
+}
+
+/// The fields RFC 9110 §7.6.1 lists as connection-specific (and `Proxy-Connection`), besides
+/// those a `Connection` field names.
+pub(crate) fn hop_by_hop() -> [&'static HeaderName; 6] {
+    [&CONNECTION, &KEEP_ALIVE, &PROXY_CONNECTION, &TE, &TRANSFER_ENCODING, &UPGRADE]
 }
 
 /// Replaces `name` with `value`; a value that is not a valid field value leaves it alone.

@@ -155,7 +155,9 @@ where
         // client finds the copy it updates by that tag (RFC 9111 §4.3.4).
         // So does a 206 to an If-Range naming it: the client joins the parts by that tag
         // (RFC 9110 §15.3.7.3).
-        let theirs = parts.headers.get(ETAG).and_then(|v| EntityTag::parse(v.as_bytes().trim_ascii()));
+        let theirs = (!layer.config.trust_inner_etag)
+            .then(|| parts.headers.get(ETAG).and_then(|v| EntityTag::parse(v.as_bytes().trim_ascii())))
+            .flatten();
         let answers_their_tag = theirs.as_ref().is_some_and(|t| match parts.status {
             StatusCode::NOT_MODIFIED => {
                 IfNoneMatch::parse(ctx.if_none_match.iter().map(HeaderValue::as_bytes), layer.config.limits).matches(t)
@@ -167,7 +169,7 @@ where
                 .is_some_and(|asked| asked.strong_eq(t)),
             _ => false,
         });
-        if !layer.config.trust_inner_etag && !answers_their_tag {
+        if theirs.is_some() && !answers_their_tag {
             layer.config.inner_tags.retag(&mut parts.headers, &ctx.resource);
         }
         return crate::delta::body::untouched(ctx.head, parts, body);
@@ -253,11 +255,11 @@ where
         append_cache_directive(&mut parts.headers, &format!("retain={secs}"));
     }
     add_vary(&mut parts.headers, &VARY_FIELDS);
-    if store_it && !already_held {
-        layer.store.insert_with_fields(&ctx.resource, &tag, body.clone(), InstanceFields::of(&parts.headers)).await;
-    } else if store_it && newest.as_ref().and_then(|(_, _, f)| f.as_ref()).is_some_and(|f| !f.matches(&parts.headers)) {
-        // The same bytes served with other fields: kept with the fields now sent, which are
-        // what a client holding this instance from now on has.
+    // The same bytes served with other fields are kept again, with the fields now sent: what a
+    // client holding this instance from now on has.
+    let refields =
+        already_held && newest.as_ref().and_then(|(_, _, f)| f.as_ref()).is_some_and(|f| !f.matches(&parts.headers));
+    if store_it && (!already_held || refields) {
         layer.store.insert_with_fields(&ctx.resource, &tag, body.clone(), InstanceFields::of(&parts.headers)).await;
     }
 

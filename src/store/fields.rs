@@ -2,8 +2,8 @@
 
 use http::HeaderMap;
 use http::header::{
-    ACCEPT_RANGES, AGE, CACHE_CONTROL, CONNECTION, CONTENT_LENGTH, DATE, HeaderName, HeaderValue, PROXY_AUTHENTICATE,
-    PROXY_AUTHORIZATION, SET_COOKIE, TE, TRAILER, TRANSFER_ENCODING, UPGRADE,
+    ACCEPT_RANGES, AGE, CACHE_CONTROL, CONTENT_LENGTH, DATE, HeaderName, HeaderValue, PROXY_AUTHENTICATE,
+    PROXY_AUTHORIZATION, SET_COOKIE, TRAILER,
 };
 use std::sync::Arc;
 
@@ -77,22 +77,10 @@ impl InstanceFields {
 /// requests and not others (cookies, CORS, timing and trace context): not the instance's.
 /// Kept, the last would make a base fetched by one kind of client unusable for the others.
 fn about_the_message(name: &HeaderName) -> bool {
-    [
-        CONTENT_LENGTH,
-        TRANSFER_ENCODING,
-        CONNECTION,
-        TE,
-        TRAILER,
-        UPGRADE,
-        PROXY_AUTHENTICATE,
-        PROXY_AUTHORIZATION,
-        DATE,
-        AGE,
-        CACHE_CONTROL,
-        ACCEPT_RANGES,
-    ]
-    .contains(name)
+    crate::headers::hop_by_hop().contains(&name)
+        || [CONTENT_LENGTH, TRAILER, PROXY_AUTHENTICATE, PROXY_AUTHORIZATION, DATE, AGE, CACHE_CONTROL, ACCEPT_RANGES]
+            .contains(name)
         || name == SET_COOKIE
-        || ["keep-alive", "server-timing", "timing-allow-origin", "traceparent", "tracestate"].contains(&name.as_str())
+        || ["server-timing", "timing-allow-origin", "traceparent", "tracestate"].contains(&name.as_str())
         || name.as_str().starts_with("access-control-")
 }

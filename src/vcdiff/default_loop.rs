@@ -24,9 +24,10 @@ use super::varint::{self, Varint, read4};
 struct Op {
     /// Size of the leading ADD when it takes the 16-byte move (0 when there is none).
     lead: u8,
-    /// The leading instruction takes the checked path: a RUN, or an ADD whose size is read
-    /// from the instruction section (opcodes 0 and 1) or is 17 (opcode 18).
-    lead_slow: Lead,
+    /// How the leading instruction runs: the 16-byte move of `lead` bytes, or the checked
+    /// path for a RUN and for an ADD whose size is read from the instruction section
+    /// (opcodes 0 and 1) or is 17 (opcode 18).
+    leading: Lead,
     /// Whether a COPY follows, its size (0: read from the instruction section) and mode.
     copy: bool,
     copy_size: u8,
@@ -37,13 +38,14 @@ struct Op {
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum Lead {
+    /// The 16-byte move (of no bytes, when the opcode has no leading ADD).
     Fast,
     Run,
     /// An ADD of this size (0: read from the instruction section).
     Add(u8),
 }
 
-const NONE: Op = Op { lead: 0, lead_slow: Lead::Fast, copy: false, copy_size: 0, mode: 0, tail: 0 };
+const NONE: Op = Op { lead: 0, leading: Lead::Fast, copy: false, copy_size: 0, mode: 0, tail: 0 };
 
 /// The default table (§5.6) in this loop's terms, in the order `code_table::build_default`
 /// lists it; a test checks the two agree opcode by opcode.
@@ -51,14 +53,14 @@ const OPS: [Op; 256] = build();
 
 const fn build() -> [Op; 256] {
     let mut ops = [NONE; 256];
-    ops[0] = Op { lead_slow: Lead::Run, ..NONE };
-    ops[1] = Op { lead_slow: Lead::Add(0), ..NONE };
+    ops[0] = Op { leading: Lead::Run, ..NONE };
+    ops[1] = Op { leading: Lead::Add(0), ..NONE };
     let mut size = 1;
     while size <= 16 {
         ops[1 + size] = Op { lead: size as u8, ..NONE };
         size += 1;
     }
-    ops[18] = Op { lead_slow: Lead::Add(17), ..NONE };
+    ops[18] = Op { leading: Lead::Add(17), ..NONE };
     let mut i = 19;
     let mut mode = 0;
     while mode < 9 {
@@ -147,17 +149,16 @@ fn size(v: u64) -> Result<usize, DecodeError> {
 
 /// Executes opcodes of the default table from the start of a window's sections while they
 /// and `target` have room, updating `cache` as the general interpreter would; returns where
-/// it stopped. `None` in place of the cache's parts means a cache of other sizes: nothing is
-/// done.
+/// it stopped. A cache of other sizes than the default table's is left to the general
+/// interpreter: nothing is done.
 pub(crate) fn run(
     cache: &mut AddressCache,
     segment: &[u8],
     target: &mut [u8],
     [inst, data, addrs]: [&[u8]; 3],
 ) -> Result<Position, DecodeError> {
-    let mut at = Position { inst: 0, data: 0, addr: 0, out: 0 };
     let Some((bases, next_slot, same)) = cache.default_parts() else {
-        return Ok(at);
+        return Ok(Position::default());
     };
     // The near cache and its next slot live in locals for the loop, and go back at the end.
     let mut near = [bases[2], bases[3], bases[4], bases[5]];
@@ -172,7 +173,7 @@ pub(crate) fn run(
     {
         let op = OPS[usize::from(inst[ip])];
         ip += 1;
-        match op.lead_slow {
+        match op.leading {
             Lead::Fast => {
                 let n = usize::from(op.lead);
                 // The room the loop keeps makes both chunks exist; the sized copy is for form.
@@ -261,8 +262,7 @@ pub(crate) fn run(
     }
     bases[2..].copy_from_slice(&near);
     *next_slot = next + 2;
-    at = Position { inst: ip, data: dp, addr: ap, out };
-    Ok(at)
+    Ok(Position { inst: ip, data: dp, addr: ap, out })
 }
 
 #[cfg(test)]
@@ -275,7 +275,7 @@ mod tests {
         for (op, e) in CodeTable::default_table().entries.iter().enumerate() {
             let o = OPS[op];
             let (lead_inst, lead_size) = if e.inst1 == COPY { (NOOP, 0) } else { (e.inst1, e.size1) };
-            match (lead_inst, o.lead_slow) {
+            match (lead_inst, o.leading) {
                 (NOOP, Lead::Fast) => assert_eq!(o.lead, 0, "opcode {op}"),
                 (RUN, Lead::Run) => assert_eq!(lead_size, 0, "opcode {op}"),
                 (ADD, Lead::Fast) => {
